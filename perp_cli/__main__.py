@@ -1,0 +1,3 @@
+from perp_cli.cli import app
+
+app(prog_name="perp")

@@ -1,0 +1,273 @@
+"""The one experiment config: pydantic models whose defaults are the paper's values.
+
+Resolution order is defaults ← TOML file ← ``--set key=value``. Every model forbids
+unknown keys so that a typo is an error, never a silently ignored setting. This module
+must stay import-light (no torch, no libsumo): the CLI loads it for ``--help``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Any, Literal
+
+import tomllib
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from perp_cli.errors import UserError
+
+#: The five driver traits of the paper (§III-A): the mean offset from the advised speed.
+TRAITS: tuple[float, ...] = (-5.0, -2.5, 0.0, 2.5, 5.0)
+#: The paper's hold lengths δ (sim steps of 0.1 s an advice is held).
+PAPER_DELTAS: tuple[int, ...] = (1, 10, 20, 50, 100)
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+
+class ScenarioConfig(_Model):
+    """The ring road and its vehicles (SPEC §1): the reference code's network and vTypes."""
+
+    circumference: float = Field(640.0, gt=50, description="ring length in metres")
+    num_vehicles: int = Field(40, ge=2, description="vehicles on the ring, the ego included")
+    vehicle_length: float = Field(5.0, gt=0, description="length of every vehicle (m)")
+    lane_speed_limit: float = Field(17.88, gt=0, description="lane limit; IDM's desired speed")
+    step_length: float = Field(0.1, gt=0, description="SUMO step (s)")
+    # The human vType (reference code). sigma has no effect on SUMO's IDM.
+    accel: float = Field(1.0, gt=0, description="IDM maximum acceleration (m/s²)")
+    decel: float = Field(1.5, gt=0, description="IDM comfortable deceleration (m/s²)")
+    tau: float = Field(1.0, gt=0, description="IDM desired time headway T (s)")
+    min_gap: float = Field(2.0, ge=0, description="IDM jam distance s0 (m)")
+    idm_delta: float = Field(4.0, gt=0, description="IDM acceleration exponent δ")
+    max_speed: float = Field(35.0, gt=0, description="vehicle maximum speed (m/s)")
+    speed_dev: float = Field(0.1, ge=0, description="vType speedDev")
+    sigma: float = Field(0.2, ge=0, le=1, description="vType sigma (ignored by IDM)")
+    ego_min_gap: float = Field(
+        0.1, ge=0, description="ego minGap after warm-up (0 makes SUMO report stops as crashes)"
+    )
+    ego_safety: Literal["sumo", "off"] = Field(
+        "sumo", description="'sumo': speed mode 31, SUMO may cap unsafe speeds; 'off': mode 32"
+    )
+    collision_penalty: float = Field(0.0, description="reward of a decision that collides")
+    initial_gaps: Literal["random", "uniform"] = Field(
+        "random", description="seeded random gaps make stop-and-go waves; uniform stays uniform"
+    )
+    perturbation_step: int | None = Field(
+        100, ge=0, description="warm-up step at which one car brakes briefly (None: never)"
+    )
+    perturbation_duration: float = Field(3.0, gt=0, description="that braking's duration (s)")
+
+
+class PCPConfig(_Model):
+    """Piecewise-constant policy training (SPEC §4, the PCP row)."""
+
+    iterations: int = Field(1000, ge=1, description="TRPO iterations; one = one episode per env")
+    warmup_steps: int = Field(1000, ge=0, description="IDM warm-up W (sim steps)")
+    horizon: int = Field(2000, ge=1, description="sim steps after warm-up H")
+    gamma: float = Field(0.99, gt=0, le=1)
+    learning_rate: float = Field(1e-4, gt=0, description="critic learning rate")
+    net_arch: tuple[int, ...] = Field((64, 64), description="hidden layers of actor and critic")
+    activation: Literal["tanh", "relu"] = "tanh"
+    driver: Literal["perfect", "trait"] = Field(
+        "perfect", description="'perfect' is the PC assumption; 'trait' trains with the 5 traits"
+    )
+    n_envs: int = Field(1, ge=1, description="parallel SUMO processes")
+    trials: int = Field(1, ge=1, description="seeds trained; the best by mean ego speed is kept")
+    trial_rollouts: int = Field(5, ge=1, description="rollouts (five traits) to score a trial")
+    target_kl: float = Field(0.01, gt=0, description="TRPO trust-region size")
+
+
+class CollectConfig(_Model):
+    """The DTI dataset (SPEC §5): windows of ego states under PCP advice."""
+
+    rollouts: int = Field(50, ge=1, description="rollouts per PCP, traits balanced")
+    warmup_steps: int = Field(600, ge=0)
+    horizon: int = Field(1000, ge=1)
+    window: int = Field(20, ge=2, description="window length T (sim steps)")
+    window_stride: int = Field(1, ge=1, description="sim steps between window starts")
+    val_fraction: float = Field(0.2, gt=0, lt=1, description="rollouts held out for validation")
+    pcp_action: Literal["argmax", "sample"] = "argmax"
+
+
+class DTIConfig(_Model):
+    """The LSTM variational autoencoder (SPEC §5)."""
+
+    latent_dim: int = Field(2, ge=1)
+    hidden_size: int = Field(32, ge=1)
+    beta_recon: float = Field(1.0, ge=0)
+    beta_kl: float = Field(1e-4, ge=0)
+    learning_rate: float = Field(1e-4, gt=0)
+    batch_size: int = Field(16, ge=1)
+    epochs: int = Field(100, ge=1)
+    patience: int = Field(10, ge=1, description="epochs without val improvement before stopping")
+    knn_k: int = Field(15, ge=1, description="k of the k-NN separability score")
+
+
+class ResidualConfig(_Model):
+    """Residual policies PeRP, V-RP, TA-RP (SPEC §4)."""
+
+    iterations: int = Field(200, ge=1)
+    warmup_steps: int = Field(600, ge=0)
+    horizon: int = Field(4000, ge=1)
+    gamma: float = Field(0.99, gt=0, le=1)
+    learning_rate: float = Field(1e-4, gt=0)
+    net_arch: tuple[int, ...] = (64, 64)
+    activation: Literal["tanh", "relu"] = "tanh"
+    residual_bound: float = Field(6.0, gt=0, description="residual action in [-b, b] m/s")
+    reward: Literal["paper", "speed"] = Field(
+        "paper", description="'paper': a_driver-|a_driver-a_PCP|; 'speed': the reference code's"
+    )
+    pcp_action: Literal["argmax", "sample"] = "argmax"
+    n_envs: int = Field(1, ge=1)
+    target_kl: float = Field(0.01, gt=0)
+
+
+class EvalConfig(_Model):
+    """Paired evaluation protocol (SPEC §6)."""
+
+    rollouts: int = Field(100, ge=1, description="rollouts per (policy, δ); traits cycled evenly")
+    deltas: tuple[int, ...] | None = Field(
+        None, description="hold lengths evaluated (None: every δ with a PCP in the store)"
+    )
+    warmup_steps: int = Field(600, ge=0)
+    horizon: int = Field(4000, ge=1)
+    jobs: int = Field(1, ge=1, description="processes running rollouts")
+    bootstrap_resamples: int = Field(2000, ge=100)
+    confidence: float = Field(0.95, gt=0, lt=1)
+    trajectory_rollout: int = Field(0, ge=0, description="rollout whose trajectories are kept")
+
+
+class PerpConfig(_Model):
+    """Everything an experiment sets. ``seed`` is the one root seed (STYLE §4)."""
+
+    seed: int = Field(0, ge=0)
+    scenario: ScenarioConfig = ScenarioConfig()
+    pcp: PCPConfig = PCPConfig()
+    collect: CollectConfig = CollectConfig()
+    dti: DTIConfig = DTIConfig()
+    residual: ResidualConfig = ResidualConfig()
+    eval: EvalConfig = EvalConfig()
+
+    @field_validator("seed")
+    @classmethod
+    def _seed_fits_sumo(cls, seed: int) -> int:
+        if seed >= 2**31:
+            raise ValueError("seed must be below 2**31 (SUMO's --seed is a signed int)")
+        return seed
+
+
+# --------------------------------------------------------------------------- resolution
+
+
+def canonical_json(data: Any) -> str:
+    """Sorted keys, no whitespace: the form every hash in perp is taken over."""
+    return json.dumps(data, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
+
+
+def sha256_of(data: Any) -> str:
+    return hashlib.sha256(canonical_json(data).encode()).hexdigest()
+
+
+def _parse_value(raw: str) -> Any:
+    """A ``--set`` value as TOML would read it (``5``, ``1e-4``, ``"x"``, ``true``, ``[1,2]``).
+
+    Anything TOML cannot read as a value is taken as a bare string, so
+    ``--set pcp.driver=trait`` works without quotes.
+    """
+    try:
+        return tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        return raw
+
+
+def _set_dotted(tree: dict[str, Any], dotted: str, value: Any, source: str) -> None:
+    parts = dotted.split(".")
+    if not all(parts):
+        raise UserError(f"{source}: '{dotted}' is not a dotted key such as pcp.iterations.")
+    node = tree
+    for part in parts[:-1]:
+        child = node.setdefault(part, {})
+        if not isinstance(child, dict):
+            raise UserError(f"{source}: '{dotted}' goes below '{part}', which is a value.")
+        node = child
+    node[parts[-1]] = value
+
+
+def _describe_error(exc: ValidationError, source: str) -> str:
+    first = exc.errors()[0]
+    key = ".".join(str(p) for p in first["loc"]) or "(top level)"
+    if first["type"] == "extra_forbidden":
+        known = _known_keys(first["loc"][:-1])
+        return f"{source}: unknown config key '{key}' (known here: {', '.join(known)})."
+    return f"{source}: config key '{key}': {first['msg']} (got {first.get('input')!r})."
+
+
+def _known_keys(loc: tuple) -> list[str]:
+    model: type[BaseModel] = PerpConfig
+    for part in loc:
+        field = model.model_fields.get(str(part))
+        if field is None or not isinstance(field.annotation, type):
+            break
+        if issubclass(field.annotation, BaseModel):
+            model = field.annotation
+    return sorted(model.model_fields)
+
+
+def read_toml(path: Path) -> dict[str, Any]:
+    if not path.is_file():
+        raise UserError(f"config file {path} does not exist: check the path given to --config.")
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise UserError(f"config file {path} is not valid TOML: {exc}.") from None
+    except UnicodeDecodeError:
+        raise UserError(f"config file {path} is not UTF-8 text.") from None
+
+
+def resolve_config(
+    files: list[Path] | tuple[Path, ...] = (),
+    overrides: list[str] | tuple[str, ...] = (),
+    seed: int | None = None,
+) -> PerpConfig:
+    """Defaults ← each file in order ← ``--set`` overrides ← ``--seed``."""
+    tree: dict[str, Any] = {}
+    for path in files:
+        layer = read_toml(path)
+        _merge(tree, layer)
+        _validate(tree, str(path))
+    for item in overrides:
+        key, sep, raw = item.partition("=")
+        if not sep:
+            raise UserError(f"--set {item!r}: expected key=value, e.g. --set pcp.iterations=5.")
+        _set_dotted(tree, key.strip(), _parse_value(raw.strip()), f"--set {key.strip()}")
+        _validate(tree, f"--set {key.strip()}")
+    if seed is not None:
+        tree["seed"] = seed
+    return _validate(tree, "--seed")
+
+
+def _merge(base: dict[str, Any], layer: dict[str, Any]) -> None:
+    for key, value in layer.items():
+        if isinstance(value, dict) and isinstance(base.get(key), dict):
+            _merge(base[key], value)
+        else:
+            base[key] = value
+
+
+def _validate(tree: dict[str, Any], source: str) -> PerpConfig:
+    try:
+        return PerpConfig.model_validate(tree)
+    except ValidationError as exc:
+        raise UserError(_describe_error(exc, source)) from None
+
+
+def stage_config(cfg: PerpConfig, *sections: str) -> dict[str, Any]:
+    """The parts of the config a stage depends on, as plain JSON data for its artifact id.
+
+    A stage hashes only what changes its output, so that (say) a new eval rollout count
+    does not retrain the PCP.
+    """
+    dumped = cfg.model_dump(mode="json")
+    return {name: dumped[name] for name in sections}

@@ -1,0 +1,36 @@
+"""What every stage is handed: the resolved config, the store and how to behave.
+
+Stages take a ``Run`` instead of CLI arguments so that they can be called from Python (tests,
+notebooks, benchmarks) exactly as the CLI calls them.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from perp_cli.config import PerpConfig
+from perp_cli.store import ArtifactStore
+
+#: Where the presets live: ``experiments/`` at the top of the source tree.
+EXPERIMENTS_DIR = Path(__file__).resolve().parent.parent / "experiments"
+
+
+@dataclass
+class Run:
+    cfg: PerpConfig
+    store: ArtifactStore
+    progress: bool = False
+    verbose: bool = False
+    force: bool = False
+    build_missing: bool = False
+    command: list[str] = field(default_factory=lambda: ["perp", *sys.argv[1:]])
+
+    def log(self, message: str) -> None:
+        """A line for the user on stderr (stdout is for tables and ids)."""
+        print(message, file=sys.stderr, flush=True)
+
+    def debug(self, message: str) -> None:
+        if self.verbose:
+            self.log(message)

@@ -1,0 +1,486 @@
+"""The content-addressed artifact store (SPEC §8).
+
+Every stage's result is an artifact: ``<root>/<kind>/<id>/`` holding ``manifest.json`` and
+the files it lists. The id is a hash of what made it (kind, resolved config, input ids), so
+the same inputs find the same artifact and nothing is rebuilt. Builds happen in a private
+temporary directory inside the store and are renamed into place only when complete, under a
+per-id lock, so a crash, a Ctrl-C or a concurrent build never leaves half an artifact.
+Every read verifies the files against the manifest's sha256.
+
+This module must not import torch, libsumo or stable-baselines3.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import fcntl
+import hashlib
+import json
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from importlib import metadata
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from perp_cli import __version__
+from perp_cli.config import canonical_json, sha256_of
+from perp_cli.errors import ArtifactError, UserError
+
+SCHEMA_VERSION = 1
+KINDS: tuple[str, ...] = ("pcp", "dataset", "dti", "residual", "eval", "report")
+Kind = Literal["pcp", "dataset", "dti", "residual", "eval", "report"]
+MANIFEST = "manifest.json"
+#: Scratch space inside the store: on the same filesystem, so the final rename is atomic.
+_TMP = ".tmp"
+_LOCKS = ".locks"
+
+
+class FileRecord(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    path: str
+    sha256: str
+    bytes: int = Field(ge=0)
+
+
+class InputRecord(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    kind: Kind
+    id: str
+    manifest_sha256: str
+
+
+class GitInfo(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    commit: str | None = None
+    dirty: bool | None = None
+
+
+class Environment(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    python: str
+    platform: str
+    sumo: str | None = None
+    torch: str | None = None
+    stable_baselines3: str | None = None
+    sb3_contrib: str | None = None
+    gymnasium: str | None = None
+    numpy: str | None = None
+    pyarrow: str | None = None
+
+
+class Manifest(BaseModel):
+    """What an artifact is and how it was made; plain JSON, validated on every read."""
+
+    model_config = ConfigDict(extra="forbid")
+    schema_version: int = SCHEMA_VERSION
+    kind: Kind
+    id: str
+    created_utc: str
+    perp_version: str
+    command: list[str]
+    git: GitInfo
+    config: dict[str, Any]
+    config_sha256: str
+    seed: int | None
+    inputs: list[InputRecord]
+    files: list[FileRecord]
+    environment: Environment
+    metrics: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class Artifact:
+    """An artifact on disk whose files matched its manifest when it was opened."""
+
+    path: Path
+    manifest: Manifest
+
+    @property
+    def id(self) -> str:
+        return self.manifest.id
+
+    @property
+    def kind(self) -> str:
+        return self.manifest.kind
+
+    @property
+    def config(self) -> dict[str, Any]:
+        return self.manifest.config
+
+    @property
+    def manifest_sha256(self) -> str:
+        return _sha256_file(self.path / MANIFEST)
+
+    def file(self, name: str) -> Path:
+        """The path of one of the artifact's files; an error if the manifest does not list it."""
+        if not any(record.path == name for record in self.manifest.files):
+            raise ArtifactError(
+                f"{self.kind} artifact {self.id} has no file '{name}': it was made by another "
+                f"version of perp; rebuild it with --force."
+            )
+        return self.path / name
+
+    def ref(self) -> InputRecord:
+        return InputRecord(kind=self.kind, id=self.id, manifest_sha256=self.manifest_sha256)
+
+
+def artifact_id(kind: str, config: dict[str, Any], inputs: Sequence[Artifact], prefix: str) -> str:
+    """``<prefix>-<12 hex>``: a hash of the kind, the resolved config and the input ids.
+
+    Paths, times and machine facts are left out on purpose: they do not change what an
+    artifact holds, and an id that depended on them would never be found again.
+    """
+    payload = {"kind": kind, "config": config, "inputs": sorted(a.id for a in inputs)}
+    return f"{prefix}-{sha256_of(payload)[:12]}"
+
+
+# --------------------------------------------------------------------------- provenance
+
+
+def _sha256_file(path: Path) -> str:
+    digest = hashlib.sha256()
+    with path.open("rb") as handle:
+        for chunk in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def _version(dist: str) -> str | None:
+    try:
+        return metadata.version(dist)
+    except metadata.PackageNotFoundError:
+        return None
+
+
+def environment() -> Environment:
+    return Environment(
+        python=platform.python_version(),
+        platform=platform.platform(),
+        sumo=_version("eclipse-sumo") or _version("libsumo"),
+        torch=_version("torch"),
+        stable_baselines3=_version("stable-baselines3"),
+        sb3_contrib=_version("sb3-contrib"),
+        gymnasium=_version("gymnasium"),
+        numpy=_version("numpy"),
+        pyarrow=_version("pyarrow"),
+    )
+
+
+def git_info() -> GitInfo:
+    """The commit of the perp source tree, and whether it had uncommitted changes."""
+    source = Path(__file__).resolve().parent.parent
+    try:
+        commit = subprocess.run(
+            ["git", "-C", str(source), "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=True,
+        ).stdout.strip()
+        status = subprocess.run(
+            ["git", "-C", str(source), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=True,
+        ).stdout
+    except (OSError, subprocess.SubprocessError):
+        return GitInfo()
+    return GitInfo(commit=commit or None, dirty=bool(status.strip()))
+
+
+def _fsync_tree(directory: Path) -> None:
+    for path in sorted(directory.rglob("*")):
+        if path.is_file():
+            with path.open("rb") as handle:
+                os.fsync(handle.fileno())
+    _fsync_dir(directory)
+
+
+def _fsync_dir(directory: Path) -> None:
+    fd = os.open(directory, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+# --------------------------------------------------------------------------- the store
+
+
+class ArtifactStore:
+    """A directory of artifacts; see the module docstring."""
+
+    def __init__(self, root: Path | str) -> None:
+        self.root = Path(root).expanduser()
+        if self.root.exists() and not self.root.is_dir():
+            raise UserError(
+                f"artifact store {self.root} is a file, not a directory: pass another path "
+                f"with --artifacts or PERP_ARTIFACTS."
+            )
+
+    # ----------------------------------------------------------------- reading
+
+    def _dir(self, kind: str, artifact_id: str) -> Path:
+        return self.root / kind / artifact_id
+
+    def exists(self, kind: str, artifact_id: str) -> bool:
+        return (self._dir(kind, artifact_id) / MANIFEST).is_file()
+
+    def open(self, kind: str, artifact_id: str, verify: bool = True) -> Artifact:
+        """Open one artifact, checking its manifest and (by default) every file's sha256."""
+        directory = self._dir(kind, artifact_id)
+        if not directory.is_dir():
+            raise ArtifactError(f"no {kind} artifact {artifact_id} in {self.root}.")
+        artifact = Artifact(directory, self._read_manifest(directory, kind, artifact_id))
+        if verify:
+            problems = self._file_problems(artifact)
+            if problems:
+                raise ArtifactError(problems[0] + " Rebuild it with --force.")
+        return artifact
+
+    def get(self, artifact_id: str, verify: bool = True) -> Artifact:
+        """Open an artifact by id alone (ids are unique across kinds)."""
+        for kind in KINDS:
+            if self._dir(kind, artifact_id).is_dir():
+                return self.open(kind, artifact_id, verify=verify)
+        raise ArtifactError(
+            f"no artifact {artifact_id} in {self.root}: `perp artifacts list` shows what is there."
+        )
+
+    def _read_manifest(self, directory: Path, kind: str, artifact_id: str) -> Manifest:
+        path = directory / MANIFEST
+        try:
+            manifest = Manifest.model_validate_json(path.read_bytes())
+        except FileNotFoundError:
+            raise ArtifactError(
+                f"{kind} artifact {artifact_id} has no {MANIFEST}: "
+                f"delete {directory} and rebuild it."
+            ) from None
+        except ValidationError as exc:
+            first = exc.errors()[0]
+            where = ".".join(str(p) for p in first["loc"]) or "(top level)"
+            raise ArtifactError(
+                f"{kind} artifact {artifact_id} has an invalid {MANIFEST} "
+                f"({where}: {first['msg']}): delete {directory} and rebuild it."
+            ) from None
+        if manifest.id != artifact_id or manifest.kind != kind:
+            raise ArtifactError(
+                f"{kind} artifact {artifact_id}: its {MANIFEST} says "
+                f"{manifest.kind} {manifest.id}; the directory was renamed or copied over: "
+                f"delete it and rebuild it."
+            )
+        return manifest
+
+    def _file_problems(self, artifact: Artifact) -> list[str]:
+        problems = []
+        for record in artifact.manifest.files:
+            path = artifact.path / record.path
+            label = f"{artifact.kind} artifact {artifact.id}: file '{record.path}'"
+            if not path.is_file():
+                problems.append(f"{label} is missing.")
+            elif path.stat().st_size != record.bytes or _sha256_file(path) != record.sha256:
+                problems.append(f"{label} does not match its sha256 in the manifest (edited?).")
+        return problems
+
+    def manifests(self, kind: str | None = None) -> list[Manifest]:
+        """Every readable manifest (files not hashed), oldest first; broken ones are skipped."""
+        found = []
+        for directory in self._artifact_dirs(kind):
+            try:
+                found.append(self._read_manifest(directory, directory.parent.name, directory.name))
+            except ArtifactError:
+                continue
+        return sorted(found, key=lambda m: (m.created_utc, m.id))
+
+    def find(self, kind: str, where: Callable[[Manifest], bool] | None = None) -> list[Artifact]:
+        """Verified artifacts of a kind that satisfy ``where``, oldest first."""
+        return [self.open(kind, m.id) for m in self.manifests(kind) if where is None or where(m)]
+
+    def _artifact_dirs(self, kind: str | None) -> Iterator[Path]:
+        for k in (kind,) if kind else KINDS:
+            base = self.root / k
+            if base.is_dir():
+                yield from sorted(p for p in base.iterdir() if p.is_dir())
+
+    def verify(self, artifact_id: str | None = None) -> tuple[int, list[str]]:
+        """(artifacts checked, problems): every problem names the artifact and the file."""
+        if artifact_id is not None:
+            directories = [self.get(artifact_id, verify=False).path]
+        else:
+            directories = list(self._artifact_dirs(None))
+        problems: list[str] = []
+        for directory in directories:
+            try:
+                artifact = Artifact(
+                    directory,
+                    self._read_manifest(directory, directory.parent.name, directory.name),
+                )
+            except ArtifactError as exc:
+                problems.append(str(exc))
+                continue
+            problems.extend(self._file_problems(artifact))
+            problems.extend(self._input_problems(artifact))
+        return len(directories), problems
+
+    def _input_problems(self, artifact: Artifact) -> list[str]:
+        problems = []
+        for record in artifact.manifest.inputs:
+            manifest = self._dir(record.kind, record.id) / MANIFEST
+            if manifest.is_file() and _sha256_file(manifest) != record.manifest_sha256:
+                problems.append(
+                    f"{artifact.kind} artifact {artifact.id}: input {record.kind} {record.id} "
+                    f"has changed since it was used (manifest sha256 differs)."
+                )
+        return problems
+
+    def size_bytes(self, manifest: Manifest) -> int:
+        return sum(record.bytes for record in manifest.files)
+
+    # ----------------------------------------------------------------- writing
+
+    def _ensure_writable(self) -> None:
+        try:
+            self.root.mkdir(parents=True, exist_ok=True)
+            (self.root / _TMP).mkdir(exist_ok=True)
+            (self.root / _LOCKS).mkdir(exist_ok=True)
+            probe = tempfile.NamedTemporaryFile(dir=self.root / _TMP, delete=True)
+            probe.close()
+        except (NotADirectoryError, FileExistsError):
+            raise UserError(
+                f"artifact store {self.root} is not a directory (a file is in its path): pass "
+                f"another path with --artifacts or PERP_ARTIFACTS."
+            ) from None
+        except PermissionError:
+            raise UserError(
+                f"artifact store {self.root} is not writable: fix its permissions or pass another "
+                f"path with --artifacts or PERP_ARTIFACTS."
+            ) from None
+
+    @contextlib.contextmanager
+    def _lock(self, artifact_id: str) -> Iterator[None]:
+        with (self.root / _LOCKS / f"{artifact_id}.lock").open("a") as handle:
+            fcntl.flock(handle, fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(handle, fcntl.LOCK_UN)
+
+    def build(
+        self,
+        kind: Kind,
+        artifact_id: str,
+        *,
+        config: dict[str, Any],
+        seed: int | None,
+        inputs: Sequence[Artifact],
+        make: Callable[[Path], dict[str, Any]],
+        force: bool = False,
+        command: Sequence[str] | None = None,
+    ) -> tuple[Artifact, bool]:
+        """The artifact ``artifact_id``, built by ``make(tmpdir) -> metrics`` unless it exists.
+
+        Returns ``(artifact, cached)``. ``make`` writes the artifact's files into the
+        directory it is given. Whatever happens inside ``make`` (an exception, a
+        KeyboardInterrupt), the temporary directory is removed and nothing is published.
+        """
+        if kind not in KINDS:
+            raise ValueError(f"unknown artifact kind {kind!r}")
+        self._ensure_writable()
+        if not force and self.exists(kind, artifact_id):
+            return self.open(kind, artifact_id), True
+        with self._lock(artifact_id):
+            # Another process may have finished the same build while we waited.
+            if not force and self.exists(kind, artifact_id):
+                return self.open(kind, artifact_id), True
+            staging = Path(tempfile.mkdtemp(prefix=f"{artifact_id}-", dir=self.root / _TMP))
+            try:
+                metrics = make(staging)
+                self._write_manifest(
+                    staging, kind, artifact_id, config, seed, inputs, metrics, command
+                )
+                _fsync_tree(staging)
+                self._publish(staging, kind, artifact_id)
+            except BaseException:
+                shutil.rmtree(staging, ignore_errors=True)
+                raise
+        return self.open(kind, artifact_id), False
+
+    def _write_manifest(
+        self,
+        staging: Path,
+        kind: str,
+        artifact_id: str,
+        config: dict[str, Any],
+        seed: int | None,
+        inputs: Sequence[Artifact],
+        metrics: dict[str, Any],
+        command: Sequence[str] | None,
+    ) -> None:
+        files = [
+            FileRecord(
+                path=path.relative_to(staging).as_posix(),
+                sha256=_sha256_file(path),
+                bytes=path.stat().st_size,
+            )
+            for path in sorted(staging.rglob("*"))
+            if path.is_file() and path.name != MANIFEST
+        ]
+        manifest = Manifest(
+            kind=kind,
+            id=artifact_id,
+            created_utc=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+            perp_version=__version__,
+            command=list(command if command is not None else ["perp", *sys.argv[1:]]),
+            git=git_info(),
+            config=config,
+            config_sha256=sha256_of(config),
+            seed=seed,
+            inputs=[a.ref() for a in inputs],
+            files=files,
+            environment=environment(),
+            metrics=json.loads(canonical_json(metrics)),
+        )
+        (staging / MANIFEST).write_text(manifest.model_dump_json(indent=2) + "\n")
+
+    def _publish(self, staging: Path, kind: str, artifact_id: str) -> None:
+        target = self._dir(kind, artifact_id)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        if target.exists():
+            # --force: move the old one aside first so the swap never leaves no artifact
+            # for longer than two renames, and never a mixed one.
+            trash = Path(tempfile.mkdtemp(prefix=f"old-{artifact_id}-", dir=self.root / _TMP))
+            target.rename(trash / "old")
+            staging.rename(target)
+            shutil.rmtree(trash, ignore_errors=True)
+        else:
+            staging.rename(target)
+        _fsync_dir(target.parent)
+
+    def clean_stale(self) -> None:
+        """Remove scratch directories left by builds that were killed (SIGKILL, power loss)."""
+        scratch = self.root / _TMP
+        if not scratch.is_dir():
+            return
+        for entry in scratch.iterdir():
+            lock = self.root / _LOCKS / f"{entry.name.rsplit('-', 1)[0]}.lock"
+            # Only when nobody holds the build's lock: a live build must keep its staging.
+            if lock.exists():
+                with lock.open("a") as handle:
+                    try:
+                        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                    except BlockingIOError:
+                        continue
+                    shutil.rmtree(entry, ignore_errors=True)
+                    fcntl.flock(handle, fcntl.LOCK_UN)
+            else:
+                shutil.rmtree(entry, ignore_errors=True)

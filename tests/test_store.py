@@ -1,0 +1,182 @@
+"""The artifact store on real files: ids, manifests, verification, atomic and concurrent builds."""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+
+import pytest
+from typer.testing import CliRunner
+
+from perp_cli.cli import app
+from perp_cli.errors import ArtifactError, UserError
+from perp_cli.store import ArtifactStore, Manifest, artifact_id
+
+
+def _write(files: dict[str, str]):
+    def make(directory):
+        for name, text in files.items():
+            (directory / name).write_text(text)
+        return {"lines": len(files)}
+
+    return make
+
+
+def _build(store, config=None, files=None, inputs=(), **kwargs):
+    config = config if config is not None else {"pcp": {"iterations": 1}}
+    aid = artifact_id("pcp", config, inputs, "pcp-d20")
+    return store.build(
+        "pcp",
+        aid,
+        config=config,
+        seed=0,
+        inputs=list(inputs),
+        make=_write(files or {"model.zip": "weights"}),
+        **kwargs,
+    )
+
+
+def test_same_config_same_id_and_any_change_a_new_one(tmp_path):
+    base = {"pcp": {"iterations": 5, "gamma": 0.99}, "scenario": {"circumference": 640.0}}
+    same = json.loads(json.dumps(base))
+    assert artifact_id("pcp", base, [], "pcp") == artifact_id("pcp", same, [], "pcp")
+    changed = {**base, "pcp": {**base["pcp"], "gamma": 0.98}}
+    assert artifact_id("pcp", base, [], "pcp") != artifact_id("pcp", changed, [], "pcp")
+    assert artifact_id("pcp", base, [], "pcp") != artifact_id("dti", base, [], "pcp")
+    store = ArtifactStore(tmp_path)
+    upstream, _ = _build(store)
+    assert artifact_id("dti", base, [upstream], "dti") != artifact_id("dti", base, [], "dti")
+
+
+def test_manifest_validates_and_round_trips(tmp_path):
+    store = ArtifactStore(tmp_path)
+    artifact, cached = _build(store)
+    assert not cached
+    raw = (artifact.path / "manifest.json").read_text()
+    manifest = Manifest.model_validate_json(raw)
+    assert Manifest.model_validate(json.loads(manifest.model_dump_json())) == manifest
+    assert manifest.files[0].path == "model.zip" and manifest.files[0].bytes == 7
+    assert manifest.environment.python and manifest.seed == 0
+    assert manifest.metrics == {"lines": 1}
+
+
+def test_rebuild_is_cached_unless_forced(tmp_path):
+    store = ArtifactStore(tmp_path)
+    _build(store)
+    again, cached = _build(store, files={"model.zip": "other"})
+    assert cached and again.file("model.zip").read_text() == "weights"
+    forced, cached = _build(store, files={"model.zip": "other"}, force=True)
+    assert not cached and forced.file("model.zip").read_text() == "other"
+    assert len(store.manifests()) == 1
+
+
+def test_edited_or_deleted_file_fails_verify_naming_it(tmp_path):
+    store = ArtifactStore(tmp_path)
+    artifact, _ = _build(store, files={"model.zip": "weights", "curve.parquet": "rows"})
+    (artifact.path / "model.zip").write_text("tampered")
+    (artifact.path / "curve.parquet").unlink()
+    checked, problems = store.verify()
+    assert checked == 1 and len(problems) == 2
+    assert any(artifact.id in p and "model.zip" in p for p in problems)
+    assert any("curve.parquet" in p and "missing" in p for p in problems)
+    with pytest.raises(ArtifactError, match=r"model\.zip|curve\.parquet"):
+        store.open("pcp", artifact.id)
+    result = CliRunner().invoke(app, ["artifacts", "verify", "--artifacts", str(tmp_path)])
+    assert result.exit_code == 1
+    assert "model.zip" in result.output and artifact.id in result.output
+
+
+def test_invalid_manifest_is_a_clear_error(tmp_path):
+    store = ArtifactStore(tmp_path)
+    artifact, _ = _build(store)
+    (artifact.path / "manifest.json").write_text('{"kind": "pcp"')
+    with pytest.raises(ArtifactError, match=r"invalid manifest\.json"):
+        store.open("pcp", artifact.id)
+    runner = CliRunner()
+    result = runner.invoke(app, ["artifacts", "show", artifact.id, "--artifacts", str(tmp_path)])
+    assert result.exit_code == 1 and "Traceback" not in result.output
+    result = runner.invoke(app, ["artifacts", "verify", "--artifacts", str(tmp_path)])
+    assert result.exit_code == 1 and "invalid manifest.json" in result.output
+
+
+@pytest.mark.parametrize("failure", [RuntimeError("boom"), KeyboardInterrupt()])
+def test_failed_build_leaves_nothing(tmp_path, failure):
+    store = ArtifactStore(tmp_path)
+
+    def make(directory):
+        (directory / "model.zip").write_text("half")
+        raise failure
+
+    with pytest.raises(type(failure)):
+        store.build("pcp", "pcp-x", config={}, seed=0, inputs=[], make=make)
+    assert store.manifests() == []
+    assert list((tmp_path / ".tmp").iterdir()) == []
+    assert not (tmp_path / "pcp" / "pcp-x").exists()
+    artifact, cached = store.build(
+        "pcp", "pcp-x", config={}, seed=0, inputs=[], make=_write({"model.zip": "ok"})
+    )
+    assert not cached and artifact.file("model.zip").read_text() == "ok"
+
+
+def _concurrent_build(root, barrier, queue):
+    import time
+
+    store = ArtifactStore(root)
+
+    def make(directory):
+        (directory / "model.zip").write_text(f"from {os.getpid()}")
+        time.sleep(0.3)  # widen the window in which both processes are building
+        return {}
+
+    barrier.wait()
+    artifact, cached = store.build("pcp", "pcp-race", config={}, seed=0, inputs=[], make=make)
+    queue.put((cached, artifact.file("model.zip").read_text()))
+
+
+def test_two_processes_building_the_same_id_end_with_one_intact_artifact(tmp_path):
+    ctx = mp.get_context("fork")
+    barrier, queue = ctx.Barrier(2), ctx.Queue()
+    workers = [
+        ctx.Process(target=_concurrent_build, args=(tmp_path, barrier, queue)) for _ in range(2)
+    ]
+    for worker in workers:
+        worker.start()
+    for worker in workers:
+        worker.join(timeout=30)
+    results = sorted(queue.get(timeout=5) for _ in workers)
+    assert [cached for cached, _ in results] == [False, True]
+    assert results[0][1] == results[1][1]
+    store = ArtifactStore(tmp_path)
+    assert store.verify() == (1, [])
+
+
+def test_store_path_that_is_a_file_is_a_clear_error(tmp_path):
+    path = tmp_path / "afile"
+    path.write_text("x")
+    with pytest.raises(UserError, match="is a file"):
+        ArtifactStore(path)
+    result = CliRunner().invoke(app, ["artifacts", "list", "--artifacts", str(path)])
+    assert result.exit_code == 2 and "is a file" in result.output
+
+
+def test_store_below_a_file_is_a_clear_error(tmp_path):
+    (tmp_path / "afile").write_text("x")
+    with pytest.raises(UserError, match="not a directory"):
+        _build(ArtifactStore(tmp_path / "afile" / "store"))
+
+
+def test_artifacts_list_and_show(tmp_path):
+    store = ArtifactStore(tmp_path)
+    artifact, _ = _build(store)
+    runner = CliRunner()
+    listed = runner.invoke(app, ["artifacts", "list", "--artifacts", str(tmp_path)])
+    assert listed.exit_code == 0 and artifact.id[:8] in listed.output
+    empty = runner.invoke(app, ["artifacts", "list", "--kind", "dti", "--artifacts", str(tmp_path)])
+    assert empty.exit_code == 0 and artifact.id[:8] not in empty.output
+    shown = runner.invoke(app, ["--artifacts", str(tmp_path), "artifacts", "show", artifact.id])
+    assert shown.exit_code == 0 and "config_sha256" in shown.output
+    verified = runner.invoke(
+        app, ["artifacts", "verify", artifact.id, "--artifacts", str(tmp_path)]
+    )
+    assert verified.exit_code == 0 and "1 artifact" in verified.output
