@@ -1,0 +1,108 @@
+"""Paired rollouts of advisory policies on the ring (SPEC §6): the library behind ``perp eval``.
+
+A ``PolicySpec`` is everything one rollout of a policy needs — the env's keyword arguments
+and how to turn an observation into the env's action — and pickles into worker processes,
+where each rollout starts its own SUMO (libsumo runs one simulation per process).
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+
+@dataclass
+class PolicySpec:
+    """``act``: "constant" (``advice`` m/s every decision), "pcp" (``advisor.action``) or
+    "residual" (``advisor.residual``)."""
+
+    name: str
+    act: str
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    advisor: Any = None
+    advice: float | None = None
+
+    def action(self, obs: np.ndarray):
+        if self.act == "constant":
+            return np.array([self.advice], dtype=np.float32)
+        if self.act == "pcp":
+            return self.advisor.action(obs)
+        return np.array([self.advisor.residual(obs)], dtype=np.float32)
+
+    @property
+    def env_action(self) -> str:
+        return {"constant": "speed", "pcp": "pcp", "residual": "residual"}[self.act]
+
+
+@dataclass(frozen=True)
+class RolloutTask:
+    policy: PolicySpec
+    delta: int
+    rollout: int
+    seed: int
+    trait_mu: float
+    warmup_steps: int
+    horizon: int
+    trajectory: bool
+
+
+def run_rollout(task: RolloutTask) -> tuple[dict[str, Any], dict[str, np.ndarray] | None]:
+    """One rollout: its SPEC §6 metrics and, if asked, every vehicle's trajectory."""
+    from perp_cli.sim import RingEnv
+
+    spec = task.policy
+    env = RingEnv(
+        **{
+            **spec.env_kwargs,
+            "hold_length": task.delta,
+            "warmup_steps": task.warmup_steps,
+            "horizon": task.horizon,
+            "driver": "trait",
+            "trait_mu": task.trait_mu,
+            "action": spec.env_action,
+            "record": "all",
+            "trajectory": task.trajectory,
+        }
+    )
+    try:
+        obs, _ = env.reset(seed=task.seed)
+        done = False
+        while not done:
+            obs, _, terminated, truncated, info = env.step(spec.action(obs))
+            done = terminated or truncated
+    finally:
+        env.close()
+    row = {
+        "policy": spec.name,
+        "delta": task.delta,
+        "rollout": task.rollout,
+        "seed": task.seed,
+        "trait_mu": task.trait_mu,
+        **info["metrics"],
+    }
+    return row, info.get("trajectory") if task.trajectory else None
+
+
+def run_rollouts(
+    tasks: list[RolloutTask], jobs: int, on_done: Callable[[], None] | None = None
+) -> list[tuple[dict[str, Any], dict[str, np.ndarray] | None]]:
+    """Every task's result in the order of ``tasks``, on ``jobs`` processes."""
+    results = []
+    for result in _iterate(tasks, jobs):
+        results.append(result)
+        if on_done is not None:
+            on_done()
+    return results
+
+
+def _iterate(tasks: list[RolloutTask], jobs: int) -> Iterator:
+    if jobs <= 1:
+        yield from map(run_rollout, tasks)
+        return
+    # forkserver: workers never inherit a live libsumo or torch's thread pools.
+    with mp.get_context("forkserver").Pool(jobs, maxtasksperchild=50) as pool:
+        yield from pool.imap(run_rollout, tasks, chunksize=1)

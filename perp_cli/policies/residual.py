@@ -1,0 +1,68 @@
+"""Residual advisors (PeRP, V-RP, TA-RP): a correction in [-b, b] m/s on the PCP's advice.
+
+What each variant observes (SPEC §4): the PCP state s and the PCP's advice for all three;
+TA-RP also the true trait, PeRP the DTI latent z of the last T sim-step states.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from perp_cli.errors import ArtifactError
+from perp_cli.policies.mlp import MLPActor
+
+if TYPE_CHECKING:
+    from perp_cli.store import Artifact
+
+VARIANTS: tuple[str, ...] = ("perp", "vrp", "tarp")
+#: The env's ``observe`` extras per variant, in the env's order.
+OBSERVE: dict[str, tuple[str, ...]] = {
+    "vrp": ("base_speed",),
+    "tarp": ("base_speed", "trait"),
+    "perp": ("base_speed", "latent"),
+}
+MODEL_FILE = "model.zip"
+MAX_ADVICE = 35.0
+
+
+class ResidualAdvisor:
+    """``advisor.residual(obs)`` is the deterministic residual (the Gaussian mean, clipped);
+    ``advisor(obs, info)`` the advised speed clip(a_PCP + residual, 0, 35)."""
+
+    def __init__(self, actor: MLPActor, bound: float, variant: str) -> None:
+        self.actor = actor
+        self.bound = bound
+        self.variant = variant
+
+    def residual(self, obs: np.ndarray) -> float:
+        return float(np.clip(self.actor(obs)[0], -self.bound, self.bound))
+
+    def __call__(self, obs: np.ndarray, info: dict[str, Any] | None = None) -> float:
+        # The env puts a_PCP/35 right after the 3-d state for every variant.
+        base = float(obs[3]) * MAX_ADVICE
+        return float(np.clip(base + self.residual(obs), 0.0, MAX_ADVICE))
+
+
+def load_model(artifact: Artifact):
+    from sb3_contrib import TRPO
+
+    path = artifact.file(MODEL_FILE)
+    try:
+        return TRPO.load(path, device="cpu")
+    except Exception as exc:  # SB3 raises zipfile, pickle or torch errors for a bad zip
+        raise ArtifactError(
+            f"residual artifact {artifact.id}: {MODEL_FILE} cannot be loaded "
+            f"({type(exc).__name__}): rebuild it with `perp train-perp --force`."
+        ) from None
+
+
+def load(artifact: Artifact) -> ResidualAdvisor:
+    """The residual policy of a ``residual`` artifact."""
+    config = artifact.config
+    return ResidualAdvisor(
+        MLPActor.from_sb3(load_model(artifact)),
+        bound=float(config["residual"]["residual_bound"]),
+        variant=config["variant"],
+    )

@@ -1,0 +1,134 @@
+"""TRPO training shared by the PCP and the residual policies (sb3-contrib).
+
+One iteration is one episode per environment (``n_steps`` = decisions in a horizon), as in
+the paper. The callback records a training curve row per iteration and drives the progress
+bar; Ctrl-C propagates so that the store discards the half-built artifact.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+#: The state's speed normaliser v_max (SPEC §3).
+MAX_SPEED = 35.0
+
+
+@dataclass
+class TrainingRun:
+    model: Any
+    curve: list[dict[str, float]] = field(default_factory=list)
+    wall_seconds: float = 0.0
+    sim_steps: int = 0
+
+    @property
+    def final_mean_ego_speed(self) -> float:
+        return self.curve[-1]["mean_ego_speed"] if self.curve else float("nan")
+
+
+def decisions_per_episode(horizon: int, hold_length: int) -> int:
+    return math.ceil(horizon / hold_length)
+
+
+def make_training_env(n_envs: int, seed: int, **env_kwargs: Any):
+    """One env in-process (no IPC cost), or ``n_envs`` SUMO processes."""
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
+
+    from perp_cli.sim import RingEnv, make_vec_env
+
+    if n_envs == 1:
+        venv = DummyVecEnv([lambda: RingEnv(**env_kwargs)])
+    else:
+        venv = make_vec_env(n_envs, seed=seed, **env_kwargs)
+    venv.seed(seed)
+    return VecMonitor(venv)
+
+
+def train_trpo(
+    venv,
+    *,
+    iterations: int,
+    n_steps: int,
+    hold_length: int,
+    warmup_steps: int,
+    gamma: float,
+    learning_rate: float,
+    net_arch: tuple[int, ...],
+    activation: str,
+    target_kl: float,
+    seed: int,
+    tensorboard_dir: Path | None,
+    on_iteration: Callable[[dict[str, float]], None] | None = None,
+    speed_of_reward: Callable[[np.ndarray], np.ndarray] | None = None,
+) -> TrainingRun:
+    """Train TRPO for ``iterations`` episodes per env and return the model and its curve.
+
+    ``speed_of_reward`` turns a decision's rewards into the ego's mean speed over the hold
+    (for the PCP the reward *is* v_ego/35); without it the ego's speed at the end of each
+    hold (observation[0] · 35) is averaged instead.
+    """
+    import torch
+    from sb3_contrib import TRPO
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    n_envs = venv.num_envs
+    run = TrainingRun(model=None)
+    started = time.perf_counter()
+
+    class _Curve(BaseCallback):
+        def _on_rollout_start(self) -> None:
+            self._speeds: list[float] = []
+
+        def _on_step(self) -> bool:
+            if speed_of_reward is not None:
+                speeds = speed_of_reward(self.locals["rewards"])
+            else:
+                speeds = np.asarray(self.locals["new_obs"])[:, 0] * MAX_SPEED
+            self._speeds.extend(float(v) for v in speeds)
+            return True
+
+        def _on_rollout_end(self) -> None:
+            episodes = [info["r"] for info in self.model.ep_info_buffer]
+            row = {
+                "iteration": len(run.curve) + 1,
+                "timesteps": int(self.num_timesteps),
+                "mean_episode_reward": float(np.mean(episodes[-n_envs:])) if episodes else math.nan,
+                "mean_ego_speed": float(np.mean(self._speeds)) if self._speeds else math.nan,
+                "wall_seconds": time.perf_counter() - started,
+            }
+            run.curve.append(row)
+            if on_iteration is not None:
+                on_iteration(row)
+
+    activation_fn = torch.nn.Tanh if activation == "tanh" else torch.nn.ReLU
+    model = TRPO(
+        "MlpPolicy",
+        venv,
+        learning_rate=learning_rate,
+        n_steps=n_steps,
+        batch_size=min(128, n_steps * n_envs),
+        gamma=gamma,
+        target_kl=target_kl,
+        policy_kwargs={"net_arch": list(net_arch), "activation_fn": activation_fn},
+        tensorboard_log=str(tensorboard_dir) if tensorboard_dir is not None else None,
+        seed=seed,
+        device="cpu",
+        verbose=0,
+    )
+    model.learn(
+        total_timesteps=iterations * n_steps * n_envs,
+        callback=_Curve(),
+        tb_log_name="trpo",
+        progress_bar=False,
+    )
+    run.model = model
+    run.wall_seconds = time.perf_counter() - started
+    # Every episode simulates its warm-up too: that is real cost, so it is counted.
+    run.sim_steps = iterations * n_envs * (warmup_steps + n_steps * hold_length)
+    return run

@@ -1,0 +1,128 @@
+"""``perp collect``: the DTI dataset — windows of ego states under a PCP's advice (SPEC §5).
+
+Rollouts cycle the five traits so that they stay balanced; every sim step's ego state after
+warm-up is recorded and cut into windows of T steps; rollouts (never windows) are split
+80/20 into train and val.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from perp_cli.config import TRAITS, stage_config
+from perp_cli.progress import progress_bar
+from perp_cli.runtime import Run
+from perp_cli.seeding import derive_seed, episode_seeds
+from perp_cli.stages import train_pcp
+from perp_cli.stages.common import require
+from perp_cli.store import Artifact, artifact_id
+
+DATASET_FILE = "windows.parquet"
+
+
+def dataset_config(run: Run, delta: int) -> dict:
+    return {"delta": delta, "seed": run.cfg.seed, **stage_config(run.cfg, "scenario", "collect")}
+
+
+def dataset_id(run: Run, delta: int, pcp: Artifact) -> str:
+    return artifact_id("dataset", dataset_config(run, delta), [pcp], f"dataset-d{delta}")
+
+
+def find(run: Run, delta: int) -> Artifact | None:
+    pcp = train_pcp.find(run, delta)
+    if pcp is None:
+        return None
+    aid = dataset_id(run, delta, pcp)
+    return run.store.open("dataset", aid) if run.store.exists("dataset", aid) else None
+
+
+def run(run: Run, delta: int) -> Artifact:
+    pcp = require(
+        run,
+        train_pcp.find(run, delta),
+        f"PCP for hold length {delta}",
+        f"perp train-pcp --delta {delta}",
+        lambda: train_pcp.run(run, delta),
+    )
+    aid = dataset_id(run, delta, pcp)
+    artifact, cached = run.store.build(
+        "dataset",
+        aid,
+        config=dataset_config(run, delta),
+        seed=run.cfg.seed,
+        inputs=[pcp],
+        make=lambda directory: _collect(run, delta, pcp, aid, directory),
+        force=run.force,
+        command=run.command,
+    )
+    m = artifact.manifest.metrics
+    run.log(f"{'cached' if cached else 'collected'}: dataset {aid} ({m['windows']:,} windows)")
+    return artifact
+
+
+def rollout_states(
+    run: Run, delta: int, advisor, trait_mu: float, seed: int, warmup_steps: int, horizon: int
+) -> np.ndarray:
+    """Every sim step's ego state after warm-up, (horizon, 3), of one rollout."""
+    from perp_cli.sim import RingEnv
+
+    env = RingEnv(
+        hold_length=delta,
+        warmup_steps=warmup_steps,
+        horizon=horizon,
+        driver="trait",
+        trait_mu=trait_mu,
+        action="pcp",
+        record="ego",
+        record_states=True,
+        scenario=run.cfg.scenario,
+    )
+    try:
+        obs, _ = env.reset(seed=seed)
+        done = False
+        while not done:
+            obs, _, terminated, truncated, info = env.step(advisor.action(obs))
+            done = terminated or truncated
+        return np.asarray(info["states"], dtype=np.float32)
+    finally:
+        env.close()
+
+
+def _collect(run: Run, delta: int, pcp: Artifact, aid: str, directory: Path) -> dict:
+    from perp_cli.dti.windows import RolloutStates, windows_table, write_dataset
+    from perp_cli.policies import pcp as pcp_policy
+
+    c = run.cfg.collect
+    advisor = pcp_policy.load(
+        pcp, sample=c.pcp_action == "sample", seed=derive_seed(run.cfg.seed, "collect-pcp")
+    )
+    seeds = episode_seeds(run.cfg.seed, f"collect-d{delta}", c.rollouts)
+    rollouts = []
+    with progress_bar(run.progress, f"collect δ={delta}", c.rollouts) as advance:
+        for i, seed in enumerate(seeds):
+            trait_index = i % len(TRAITS)
+            states = rollout_states(
+                run, delta, advisor, TRAITS[trait_index], seed, c.warmup_steps, c.horizon
+            )
+            rollouts.append(RolloutStates(i, TRAITS[trait_index], trait_index, delta, seed, states))
+            advance()
+    table = windows_table(
+        rollouts,
+        c.window,
+        c.window_stride,
+        c.val_fraction,
+        derive_seed(run.cfg.seed, "collect-split", delta),
+        aid,
+    )
+    write_dataset(table, directory / DATASET_FILE)
+    traits = np.asarray(table.column("trait_mu").to_numpy())
+    splits = np.asarray(table.column("split").to_pylist())
+    return {
+        "windows": int(table.num_rows),
+        "rollouts": c.rollouts,
+        "windows_per_trait": {f"{t:+.1f}": int(np.sum(traits == t)) for t in TRAITS},
+        "windows_per_split": {s: int(np.sum(splits == s)) for s in ("train", "val")},
+        "short_rollouts": sum(len(r.states) < c.horizon for r in rollouts),
+    }

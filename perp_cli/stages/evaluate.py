@@ -1,0 +1,205 @@
+"""``perp eval``: every requested policy on the same seeded rollouts, one artifact per δ.
+
+Rollout i of every policy at a δ uses the same episode seed and the same trait
+(``TRAITS[i % 5]``: cycled evenly), so differences between policies are paired (common
+random numbers). Per-rollout metrics go to Parquet; one rollout per policy also keeps
+every vehicle's trajectory for the time–space diagram. The report is printed at the end.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from perp_cli.config import TRAITS, stage_config
+from perp_cli.errors import UserError
+from perp_cli.evaluation import PolicySpec, RolloutTask, run_rollouts
+from perp_cli.progress import progress_bar
+from perp_cli.runtime import Run
+from perp_cli.seeding import episode_seeds
+from perp_cli.stages import train_pcp, train_perp
+from perp_cli.stages.common import require
+from perp_cli.store import Artifact, artifact_id
+
+ROLLOUTS_FILE = "rollouts.parquet"
+TRAJECTORIES_FILE = "trajectories.parquet"
+POLICIES: tuple[str, ...] = ("osl", "pcp", "vrp", "tarp", "perp")
+
+
+def eval_config(run: Run, delta: int, policies: list[str]) -> dict:
+    section = stage_config(run.cfg, "scenario", "eval")
+    # How many processes ran it and how the report bootstraps do not change a rollout.
+    for key in ("jobs", "bootstrap_resamples", "confidence", "deltas"):
+        section["eval"].pop(key)
+    ordered = [p for p in POLICIES if p in policies]
+    return {"delta": delta, "seed": run.cfg.seed, "policies": ordered, **section}
+
+
+def run(run: Run, deltas: list[int] | None, policies: list[str], quick: bool = False) -> list:
+    from perp_cli.stages import report
+
+    deltas = deltas or list(run.cfg.eval.deltas or []) or _deltas_in_store(run)
+    if not deltas:
+        raise UserError(
+            f"no PCP in {run.store.root} to evaluate: train one with `perp train-pcp --delta 20`, "
+            f"pass --delta with --build-missing, or try `perp eval --quick`."
+        )
+    evals = [evaluate_delta(run, delta, policies) for delta in deltas]
+    report.run(run, [a.id for a in evals], fmt="rich", compare_paper=True, source=evals)
+    return evals
+
+
+def _deltas_in_store(run: Run) -> list[int]:
+    wanted = train_pcp.pcp_config(run, 0)
+    found = set()
+    for manifest in run.store.manifests("pcp"):
+        config = dict(manifest.config)
+        delta = config.pop("delta", None)
+        if {**config, "delta": 0} == wanted:
+            found.add(int(delta))
+    return sorted(found)
+
+
+def policy_specs(run: Run, delta: int, policies: list[str]) -> tuple[list[PolicySpec], list]:
+    """The specs of the policies at ``delta`` and the artifacts they come from."""
+    from perp_cli.policies import pcp as pcp_policy
+    from perp_cli.policies import residual as residual_policy
+    from perp_cli.policies.osl import equilibrium_speed
+
+    specs, inputs = [], []
+    scenario = {"scenario": run.cfg.scenario}
+    for name in (p for p in POLICIES if p in policies):
+        if name == "osl":
+            specs.append(
+                PolicySpec("osl", "constant", scenario, advice=equilibrium_speed(run.cfg.scenario))
+            )
+        elif name == "pcp":
+            pcp = require(
+                run,
+                train_pcp.find(run, delta),
+                f"PCP for hold length {delta}",
+                f"perp train-pcp --delta {delta}",
+                lambda: train_pcp.run(run, delta),
+            )
+            inputs.append(pcp)
+            specs.append(PolicySpec("pcp", "pcp", scenario, advisor=pcp_policy.load(pcp)))
+        else:
+            residual = require(
+                run,
+                train_perp.find(run, delta, name),
+                f"{name} residual for hold length {delta}",
+                f"perp train-perp --delta {delta} --variant {name}",
+                lambda name=name: train_perp.run(run, delta, name),
+            )
+            upstream = [run.store.open(i.kind, i.id) for i in residual.manifest.inputs]
+            kwargs = train_perp.env_kwargs(run, delta, name, upstream)
+            inputs.append(residual)
+            specs.append(
+                PolicySpec(name, "residual", kwargs, advisor=residual_policy.load(residual))
+            )
+    return specs, inputs
+
+
+def evaluate_delta(run: Run, delta: int, policies: list[str]) -> Artifact:
+    specs, inputs = policy_specs(run, delta, policies)
+    config = eval_config(run, delta, policies)
+    aid = artifact_id("eval", config, inputs, f"eval-d{delta}")
+    artifact, cached = run.store.build(
+        "eval",
+        aid,
+        config=config,
+        seed=run.cfg.seed,
+        inputs=inputs,
+        make=lambda directory: _evaluate(run, delta, specs, directory, aid),
+        force=run.force,
+        command=run.command,
+    )
+    run.log(f"{'cached' if cached else 'evaluated'}: eval {aid}")
+    return artifact
+
+
+def _evaluate(run: Run, delta: int, specs: list[PolicySpec], directory: Path, aid: str) -> dict:
+    import time
+
+    import numpy as np
+    import pandas as pd
+
+    e = run.cfg.eval
+    seeds = episode_seeds(run.cfg.seed, f"eval-d{delta}", e.rollouts)
+    tasks = [
+        RolloutTask(
+            policy=spec,
+            delta=delta,
+            rollout=i,
+            seed=seed,
+            trait_mu=TRAITS[i % len(TRAITS)],
+            warmup_steps=e.warmup_steps,
+            horizon=e.horizon,
+            trajectory=i == e.trajectory_rollout,
+        )
+        for spec in specs
+        for i, seed in enumerate(seeds)
+    ]
+    started = time.perf_counter()
+    with progress_bar(run.progress, f"eval δ={delta}", len(tasks)) as advance:
+        results = run_rollouts(tasks, e.jobs, on_done=advance)
+    wall = time.perf_counter() - started
+    rows = pd.DataFrame([row for row, _ in results])
+    rows["collided"] = rows["collided"].astype(bool)
+    rows["collision_step"] = rows["collision_step"].astype("int64")
+    _write_parquet(rows, directory / ROLLOUTS_FILE, aid)
+    frames = [
+        _trajectory_frame(task, trajectory)
+        for task, (_, trajectory) in zip(tasks, results, strict=True)
+        if trajectory is not None
+    ]
+    if frames:
+        _write_parquet(pd.concat(frames, ignore_index=True), directory / TRAJECTORIES_FILE, aid)
+    per_policy = {
+        name: {
+            "avg_speed_mean": float(group.loc[~group.collided, "avg_speed"].mean())
+            if (~group.collided).any()
+            else None,
+            "collisions": int(group.collided.sum()),
+        }
+        for name, group in rows.groupby("policy", sort=False)
+    }
+    sim_steps = len(tasks) * (e.warmup_steps + e.horizon)
+    return {
+        "rollouts": e.rollouts,
+        "policies": per_policy,
+        "seed_min": int(np.min(seeds)),
+        "seed_max": int(np.max(seeds)),
+        "wall_seconds": wall,
+        "sim_steps": sim_steps,
+        "sim_steps_per_second": sim_steps / wall if wall > 0 else None,
+    }
+
+
+def _trajectory_frame(task: RolloutTask, trajectory: dict):
+    import numpy as np
+    import pandas as pd
+
+    position = np.asarray(trajectory["position"], dtype=np.float32)
+    speed = np.asarray(trajectory["speed"], dtype=np.float32)
+    steps, vehicles = position.shape
+    return pd.DataFrame(
+        {
+            "policy": task.policy.name,
+            "delta": np.int32(task.delta),
+            "step": np.repeat(np.arange(steps, dtype=np.int32), vehicles),
+            "vehicle": np.tile(np.arange(vehicles, dtype=np.int16), steps),
+            "position": position.reshape(-1),
+            "speed": speed.reshape(-1),
+            "is_ego": np.tile(np.arange(vehicles) == trajectory["ego_index"], steps),
+        }
+    )
+
+
+def _write_parquet(frame, path: Path, artifact_id_: str) -> None:
+    """Same rows → same bytes: no pandas index, fixed compression, the id in the metadata."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = pa.Table.from_pandas(frame, preserve_index=False)
+    table = table.replace_schema_metadata({b"perp.artifact_id": artifact_id_.encode()})
+    pq.write_table(table, path, compression="zstd", compression_level=3)

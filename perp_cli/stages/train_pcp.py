@@ -1,0 +1,174 @@
+"""``perp train-pcp``: the piecewise-constant policy of one hold length, trained with TRPO.
+
+With ``pcp.trials = N`` it trains N seeds, scores each by the mean ego speed of a few seeded
+rollouts with the five traits, and keeps the best (the paper kept its best PCP per δ);
+every trial's seed and score goes into the manifest.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from perp_cli.config import TRAITS, stage_config
+from perp_cli.policies.trpo import decisions_per_episode
+from perp_cli.progress import progress_bar
+from perp_cli.runtime import Run
+from perp_cli.seeding import derive_seed, episode_seeds
+from perp_cli.store import Artifact, artifact_id
+
+CURVE_FILE = "training_curve.parquet"
+
+
+def pcp_config(run: Run, delta: int) -> dict:
+    """What the PCP artifact depends on: its id is a hash of this."""
+    return {"delta": delta, "seed": run.cfg.seed, **stage_config(run.cfg, "scenario", "pcp")}
+
+
+def pcp_id(run: Run, delta: int) -> str:
+    return artifact_id("pcp", pcp_config(run, delta), [], f"pcp-d{delta}")
+
+
+def find(run: Run, delta: int) -> Artifact | None:
+    """The PCP for ``delta`` under the current config, if it has been trained."""
+    aid = pcp_id(run, delta)
+    return run.store.open("pcp", aid) if run.store.exists("pcp", aid) else None
+
+
+def run(run: Run, delta: int) -> Artifact:
+    config = pcp_config(run, delta)
+    aid = pcp_id(run, delta)
+    artifact, cached = run.store.build(
+        "pcp",
+        aid,
+        config=config,
+        seed=run.cfg.seed,
+        inputs=[],
+        make=lambda directory: _train(run, delta, directory),
+        force=run.force,
+        command=run.command,
+    )
+    if cached:
+        run.log(f"cached: pcp {aid}")
+    else:
+        m = artifact.manifest.metrics
+        run.log(
+            f"trained pcp {aid}: mean ego speed {m['final_mean_ego_speed']:.3f} m/s, "
+            f"{m['sim_steps']:,} sim steps in {m['wall_seconds']:.1f} s "
+            f"({m['sim_steps_per_second']:,.0f} steps/s)"
+        )
+    return artifact
+
+
+def _train(run: Run, delta: int, directory: Path) -> dict:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from perp_cli.policies.trpo import make_training_env, train_trpo
+
+    cfg = run.cfg
+    pcp = cfg.pcp
+    n_steps = decisions_per_episode(pcp.horizon, delta)
+    trials, rows, best = [], [], None
+    for trial in range(pcp.trials):
+        seed = derive_seed(cfg.seed, "pcp", delta, "trial", trial)
+        venv = make_training_env(
+            pcp.n_envs,
+            seed,
+            hold_length=delta,
+            warmup_steps=pcp.warmup_steps,
+            horizon=pcp.horizon,
+            driver=pcp.driver,
+            action="pcp",
+            record="ego",
+            scenario=cfg.scenario,
+        )
+        label = f"pcp δ={delta}" + (f" trial {trial + 1}/{pcp.trials}" if pcp.trials > 1 else "")
+        try:
+            with progress_bar(
+                run.progress, label, pcp.iterations, fields="ego {mean_ego_speed:.2f} m/s"
+            ) as advance:
+                trained = train_trpo(
+                    venv,
+                    iterations=pcp.iterations,
+                    n_steps=n_steps,
+                    hold_length=delta,
+                    warmup_steps=pcp.warmup_steps,
+                    gamma=pcp.gamma,
+                    learning_rate=pcp.learning_rate,
+                    net_arch=pcp.net_arch,
+                    activation=pcp.activation,
+                    target_kl=pcp.target_kl,
+                    seed=seed,
+                    tensorboard_dir=directory / "tensorboard" / f"trial-{trial}",
+                    on_iteration=lambda row: advance(mean_ego_speed=row["mean_ego_speed"]),
+                    # The PCP's reward is v_ego/35 averaged over the hold: its mean ego speed.
+                    speed_of_reward=lambda rewards: np.asarray(rewards) * 35.0,
+                )
+        finally:
+            venv.close()
+        score = _score(run, delta, trained.model) if pcp.trials > 1 else None
+        trials.append(
+            {
+                "trial": trial,
+                "seed": seed,
+                "score_mean_ego_speed": score,
+                "final_mean_ego_speed": trained.final_mean_ego_speed,
+                "wall_seconds": trained.wall_seconds,
+            }
+        )
+        rows += [{"trial": trial, **row} for row in trained.curve]
+        if best is None or (score is not None and score > trials[best[0]]["score_mean_ego_speed"]):
+            best = (trial, trained)
+        run.debug(f"trial {trial}: seed {seed}, score {score}")
+    assert best is not None
+    best_trial, trained = best
+    trained.model.save(directory / "model.zip")
+    pq.write_table(pa.Table.from_pylist(rows), directory / CURVE_FILE)
+    wall = sum(t["wall_seconds"] for t in trials)
+    sim_steps = trained.sim_steps * pcp.trials
+    return {
+        "final_mean_ego_speed": trained.final_mean_ego_speed,
+        "iterations": pcp.iterations,
+        "sim_steps": sim_steps,
+        "wall_seconds": wall,
+        "sim_steps_per_second": sim_steps / wall if wall > 0 else None,
+        "decisions_per_iteration": n_steps * pcp.n_envs,
+        "best_trial": best_trial,
+        "trials": trials,
+    }
+
+
+def _score(run: Run, delta: int, model) -> float:
+    """Mean ego speed of ``pcp.trial_rollouts`` seeded rollouts with the five traits."""
+    from perp_cli.policies.pcp import advisor_from_model
+    from perp_cli.sim import RingEnv
+
+    cfg = run.cfg
+    advisor = advisor_from_model(model)
+    speeds = []
+    env = RingEnv(
+        hold_length=delta,
+        warmup_steps=cfg.pcp.warmup_steps,
+        horizon=cfg.pcp.horizon,
+        driver="trait",
+        action="pcp",
+        record="ego",
+        scenario=cfg.scenario,
+    )
+    try:
+        for i, seed in enumerate(
+            episode_seeds(cfg.seed, f"pcp-trial-score-{delta}", cfg.pcp.trial_rollouts)
+        ):
+            env.trait_mu = TRAITS[i % len(TRAITS)]
+            obs, _ = env.reset(seed=seed)
+            done, rewards = False, []
+            while not done:
+                obs, reward, terminated, truncated, _ = env.step(advisor.action(obs))
+                rewards.append(reward)
+                done = terminated or truncated
+            speeds.append(float(np.mean(rewards)) * 35.0)
+    finally:
+        env.close()
+    return float(np.mean(speeds))

@@ -1,0 +1,184 @@
+"""``perp train-perp``: a residual policy on the frozen PCP of one hold length (SPEC §4).
+
+PeRP observes the DTI latent of the last T sim-step states (z = mu), TA-RP the true trait,
+V-RP neither. Traits are drawn per episode from the five. The artifact's inputs are the PCP
+(and for PeRP the DTI) with their manifest hashes, so a new PCP means a new residual id.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+from perp_cli.config import stage_config
+from perp_cli.errors import UserError
+from perp_cli.policies.residual import OBSERVE, VARIANTS
+from perp_cli.policies.trpo import decisions_per_episode
+from perp_cli.progress import progress_bar
+from perp_cli.runtime import Run
+from perp_cli.seeding import derive_seed
+from perp_cli.stages import collect, train_dti, train_pcp
+from perp_cli.stages.common import require
+from perp_cli.store import Artifact, artifact_id
+
+CURVE_FILE = "training_curve.parquet"
+
+
+def residual_config(run: Run, delta: int, variant: str) -> dict:
+    return {
+        "delta": delta,
+        "variant": variant,
+        "seed": run.cfg.seed,
+        **stage_config(run.cfg, "scenario", "residual"),
+    }
+
+
+def inputs_for(run: Run, delta: int, variant: str) -> list[Artifact]:
+    """The PCP (and for PeRP the DTI) this residual stands on; built under --build-missing."""
+    pcp = require(
+        run,
+        train_pcp.find(run, delta),
+        f"PCP for hold length {delta}",
+        f"perp train-pcp --delta {delta}",
+        lambda: train_pcp.run(run, delta),
+    )
+    if variant != "perp":
+        return [pcp]
+    dataset = require(
+        run,
+        collect.find(run, delta),
+        f"DTI dataset for hold length {delta}",
+        f"perp collect --delta {delta}",
+        lambda: collect.run(run, delta),
+    )
+    dti = require(
+        run,
+        train_dti.find_for(run, dataset),
+        f"DTI trained on dataset {dataset.id}",
+        f"perp train-dti --datasets {dataset.id}",
+        lambda: train_dti.run(run, [dataset.id]),
+    )
+    return [pcp, dti]
+
+
+def find(run: Run, delta: int, variant: str) -> Artifact | None:
+    try:
+        inputs = inputs_for(dataclasses.replace(run, build_missing=False), delta, variant)
+    except UserError:
+        return None
+    aid = residual_id(run, delta, variant, inputs)
+    return run.store.open("residual", aid) if run.store.exists("residual", aid) else None
+
+
+def residual_id(run: Run, delta: int, variant: str, inputs: list[Artifact]) -> str:
+    return artifact_id(
+        "residual", residual_config(run, delta, variant), inputs, f"{variant}-d{delta}"
+    )
+
+
+def run(run: Run, delta: int, variant: str) -> Artifact:
+    if variant not in VARIANTS:
+        raise UserError(f"--variant {variant!r} is not one of: {', '.join(VARIANTS)}.")
+    inputs = inputs_for(run, delta, variant)
+    aid = residual_id(run, delta, variant, inputs)
+    artifact, cached = run.store.build(
+        "residual",
+        aid,
+        config=residual_config(run, delta, variant),
+        seed=run.cfg.seed,
+        inputs=inputs,
+        make=lambda directory: _train(run, delta, variant, inputs, directory),
+        force=run.force,
+        command=run.command,
+    )
+    if cached:
+        run.log(f"cached: residual {aid}")
+    else:
+        m = artifact.manifest.metrics
+        run.log(
+            f"trained residual {aid}: mean ego speed {m['final_mean_ego_speed']:.3f} m/s in "
+            f"{m['wall_seconds']:.1f} s ({m['sim_steps_per_second']:,.0f} sim steps/s)"
+        )
+    return artifact
+
+
+def env_kwargs(run: Run, delta: int, variant: str, inputs: list[Artifact]) -> dict:
+    """The RingEnv a residual of this variant trains and is evaluated on (less the horizon)."""
+    from perp_cli.dti import load as load_dti
+    from perp_cli.policies import pcp as pcp_policy
+
+    r = run.cfg.residual
+    by_kind = {a.kind: a for a in inputs}
+    kwargs = {
+        "hold_length": delta,
+        "driver": "trait",
+        "action": "residual",
+        "base_policy": pcp_policy.load(
+            by_kind["pcp"],
+            sample=r.pcp_action == "sample",
+            seed=derive_seed(run.cfg.seed, "residual-pcp", delta, variant),
+        ),
+        "observe": OBSERVE[variant],
+        "reward": r.reward,
+        "record": "ego",
+        "scenario": run.cfg.scenario,
+    }
+    if variant == "perp":
+        encoder = load_dti(by_kind["dti"])
+        kwargs["trait_encoder"] = encoder
+        kwargs["latent_dim"] = encoder.latent_dim
+        kwargs["window_length"] = encoder.window
+    return kwargs
+
+
+def _train(run: Run, delta: int, variant: str, inputs: list[Artifact], directory: Path) -> dict:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from perp_cli.policies.trpo import make_training_env, train_trpo
+
+    r = run.cfg.residual
+    seed = derive_seed(run.cfg.seed, "residual", delta, variant)
+    n_steps = decisions_per_episode(r.horizon, delta)
+    venv = make_training_env(
+        r.n_envs,
+        seed,
+        warmup_steps=r.warmup_steps,
+        horizon=r.horizon,
+        **env_kwargs(run, delta, variant, inputs),
+    )
+    try:
+        with progress_bar(
+            run.progress,
+            f"{variant} δ={delta}",
+            r.iterations,
+            fields="ego {mean_ego_speed:.2f} m/s",
+        ) as advance:
+            trained = train_trpo(
+                venv,
+                iterations=r.iterations,
+                n_steps=n_steps,
+                hold_length=delta,
+                warmup_steps=r.warmup_steps,
+                gamma=r.gamma,
+                learning_rate=r.learning_rate,
+                net_arch=r.net_arch,
+                activation=r.activation,
+                target_kl=r.target_kl,
+                seed=seed,
+                tensorboard_dir=directory / "tensorboard",
+                on_iteration=lambda row: advance(mean_ego_speed=row["mean_ego_speed"]),
+            )
+    finally:
+        venv.close()
+    trained.model.save(directory / "model.zip")
+    pq.write_table(pa.Table.from_pylist(trained.curve), directory / CURVE_FILE)
+    return {
+        "final_mean_ego_speed": trained.final_mean_ego_speed,
+        "final_mean_episode_reward": trained.curve[-1]["mean_episode_reward"],
+        "iterations": r.iterations,
+        "sim_steps": trained.sim_steps,
+        "wall_seconds": trained.wall_seconds,
+        "sim_steps_per_second": trained.sim_steps / trained.wall_seconds,
+        "seed": seed,
+    }
