@@ -1,0 +1,182 @@
+"""The report's figures as PNG files: average speed against δ, and time–space diagrams.
+
+Figures are drawn on a bare ``matplotlib.figure.Figure`` (the Agg canvas, no pyplot), so
+nothing here touches matplotlib's global backend or keeps figures alive. PNGs are written
+without the "Software" metadata entry, which carries the matplotlib version: the same inputs
+give the same bytes.
+
+Inputs are the summary from ``tables.summarize`` and the trajectories table of the eval stage
+(policy, delta, step, vehicle, position, speed, is_ego). Nothing here simulates.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from matplotlib.figure import Figure
+from matplotlib.ticker import NullLocator
+
+from perp_cli.report.tables import display_name, policy_rank
+
+POLICY_COLORS: dict[str, str] = {
+    "osl": "tab:gray",
+    "pcp": "tab:blue",
+    "vrp": "tab:orange",
+    "tarp": "tab:green",
+    "perp": "tab:red",
+}
+
+SPEED_COLORMAP = "RdYlGn"
+"""Red for stopped, green for free flow: the convention of traffic time–space diagrams."""
+
+_PNG_METADATA = {"Software": None}
+
+
+def _save(figure: Figure, path: Path) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(path, format="png", metadata=_PNG_METADATA)
+
+
+def speed_vs_delta(
+    summary: pd.DataFrame,
+    path: Path,
+    optimal_speed: float | None = None,
+    step_length: float = 0.1,
+) -> None:
+    """Average speed against hold length, one line per learned policy with its CI as error bars.
+
+    OSL does not depend on δ, so it is drawn as one level (the mean of its per-δ means), as is
+    the Optimal speed v_eq when given.
+    """
+    if summary.empty:
+        raise ValueError("speed_vs_delta needs a summary with at least one (policy, δ) row")
+    figure = Figure(figsize=(6.4, 4.2), dpi=150, layout="constrained")
+    axes = figure.add_subplot()
+    policies = sorted(set(summary["policy"]), key=policy_rank)
+    learned = [policy for policy in policies if policy != "osl"]
+    deltas = sorted(int(delta) for delta in set(summary["delta"]))
+    for index, policy in enumerate(learned):
+        rows = summary.loc[summary["policy"] == policy].sort_values("delta")
+        # Dodge the policies a little along the (log) δ axis so error bars do not overlap.
+        dodge = 1.0 + 0.035 * (index - (len(learned) - 1) / 2)
+        mean = rows["avg_speed_mean"].to_numpy(dtype=float)
+        below = np.nan_to_num(mean - rows["avg_speed_ci_low"].to_numpy(dtype=float))
+        above = np.nan_to_num(rows["avg_speed_ci_high"].to_numpy(dtype=float) - mean)
+        axes.errorbar(
+            rows["delta"].to_numpy(dtype=float) * dodge,
+            mean,
+            yerr=np.vstack([np.clip(below, 0, None), np.clip(above, 0, None)]),
+            marker="o",
+            markersize=4,
+            capsize=3,
+            linewidth=1.2,
+            color=POLICY_COLORS.get(policy),
+            label=display_name(policy),
+        )
+    if "osl" in policies:
+        osl = summary.loc[summary["policy"] == "osl", "avg_speed_mean"].astype(float)
+        osl = osl[np.isfinite(osl)]
+        if not osl.empty:
+            level = float(osl.mean())
+            axes.axhline(
+                level, color=POLICY_COLORS["osl"], linestyle="--", label=f"OSL ({level:.3f})"
+            )
+    if optimal_speed is not None:
+        axes.axhline(
+            optimal_speed, color="black", linestyle=":", label=f"Optimal ({optimal_speed:.3f})"
+        )
+    axes.set_xscale("log")
+    axes.xaxis.set_minor_locator(NullLocator())
+    axes.set_xticks(deltas, [str(delta) for delta in deltas])
+    if len(deltas) == 1:
+        axes.set_xlim(deltas[0] / 1.5, deltas[0] * 1.5)
+    axes.set_xlabel(f"hold length δ (steps of {step_length:g} s)")
+    axes.set_ylabel("average speed (m/s)")
+    confidence = float(summary["confidence"].iloc[0]) if "confidence" in summary else 0.95
+    axes.set_title(f"Average speed by hold length ({confidence * 100:g}% CI)")
+    axes.grid(True, alpha=0.3)
+    axes.legend(fontsize="small")
+    _save(figure, path)
+
+
+def _break_at_wraps(
+    time: np.ndarray, position: np.ndarray, circumference: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Insert NaN where a vehicle passes the ring's origin so its line does not jump across."""
+    wraps = np.flatnonzero(np.diff(position) < -circumference / 2) + 1
+    return (
+        np.insert(time.astype(float), wraps, np.nan),
+        np.insert(position.astype(float), wraps, np.nan),
+    )
+
+
+def time_space(
+    trajectories: pd.DataFrame,
+    path: Path,
+    circumference: float,
+    title: str,
+    step_length: float = 0.1,
+    delta: int | None = None,
+    max_points_per_panel: int = 60_000,
+) -> None:
+    """Time–space diagram, one panel per policy: ring position against time, coloured by speed.
+
+    Stop-and-go waves show as red bands moving backwards (down the position axis) over time.
+    The ego's trace is drawn in black at full resolution; the other vehicles are sampled every
+    k-th step so a panel holds at most ``max_points_per_panel`` points. ``delta`` picks the
+    hold length when the table holds several.
+    """
+    frame = trajectories
+    if delta is None:
+        deltas = sorted(set(frame["delta"]))
+        if len(deltas) > 1:
+            raise ValueError(f"trajectories hold several hold lengths {deltas}: pass delta")
+    else:
+        frame = frame.loc[frame["delta"] == delta]
+    if frame.empty:
+        raise ValueError("time_space needs at least one trajectory row")
+    policies = sorted(set(frame["policy"]), key=policy_rank)
+    max_speed = float(frame["speed"].max())
+    vmax = max_speed if math.isfinite(max_speed) and max_speed > 0 else 1.0
+
+    figure = Figure(figsize=(10, 1.2 + 2.4 * len(policies)), dpi=120, layout="constrained")
+    panels = figure.subplots(len(policies), 1, sharex=True, squeeze=False)[:, 0]
+    scatter = None
+    for axes, policy in zip(panels, policies, strict=True):
+        part = frame.loc[frame["policy"] == policy]
+        ego_mask = part["is_ego"].astype(bool).to_numpy()
+        others = part.loc[~ego_mask]
+        steps = others["step"].to_numpy()
+        stride = max(1, math.ceil(len(others) / max_points_per_panel))
+        if stride > 1:
+            others = others.loc[(steps - steps.min()) % stride == 0]
+        scatter = axes.scatter(
+            others["step"].to_numpy(dtype=float) * step_length,
+            others["position"].to_numpy(dtype=float),
+            c=others["speed"].to_numpy(dtype=float),
+            cmap=SPEED_COLORMAP,
+            vmin=0.0,
+            vmax=vmax,
+            s=1.5,
+            linewidths=0,
+            rasterized=True,
+        )
+        ego = part.loc[ego_mask].sort_values("step")
+        if not ego.empty:
+            time, position = _break_at_wraps(
+                ego["step"].to_numpy() * step_length, ego["position"].to_numpy(), circumference
+            )
+            axes.plot(time, position, color="black", linewidth=1.1, label="ego")
+            axes.legend(loc="upper right", fontsize="small", framealpha=0.8)
+        axes.set_ylim(0.0, circumference)
+        axes.set_ylabel("position (m)")
+        axes.set_title(display_name(policy), loc="left", fontsize="medium")
+    panels[-1].set_xlabel("time after warm-up (s)")
+    if scatter is not None:
+        figure.colorbar(scatter, ax=list(panels), label="speed (m/s)", shrink=0.9)
+    figure.suptitle(title)
+    _save(figure, path)

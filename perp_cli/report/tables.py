@@ -1,0 +1,333 @@
+"""Aggregates of the per-rollout evaluation table: means, stds, bootstrap CIs, paired differences.
+
+Input is the rollouts table the eval stage writes, one row per (policy, delta, rollout) with
+the columns in ``ROLLOUT_COLUMNS`` (SPEC §6). Every policy is evaluated on the same episode
+seeds at a δ (common random numbers), so rows pair by (delta, rollout, seed).
+
+As in the paper, a rollout that collides is counted and left out of every metric. The std
+over rollouts uses ddof=1 (the sample std, what pandas and spreadsheets report; the paper does
+not say which it used, and with 100 rollouts the two differ by 0.5 %). Confidence intervals are
+bootstrap intervals of the mean (``scipy.stats.bootstrap``), seeded per cell from one root
+seed so that a cell's interval does not depend on which other cells are in the table.
+
+This module only aggregates numbers; it never simulates and never formats text.
+"""
+
+from __future__ import annotations
+
+import zlib
+from typing import Literal
+
+import numpy as np
+import pandas as pd
+from scipy import stats
+
+from perp_cli.errors import ArtifactError
+
+POLICY_ORDER: tuple[str, ...] = ("osl", "pcp", "vrp", "tarp", "perp")
+"""Row order of every table, as in the paper."""
+
+DISPLAY_NAMES: dict[str, str] = {
+    "osl": "OSL",
+    "pcp": "PCP",
+    "vrp": "V-RP",
+    "tarp": "TA-RP",
+    "perp": "PeRP",
+}
+
+LEARNED_POLICIES: tuple[str, ...] = ("pcp", "vrp", "tarp", "perp")
+"""The candidates for the bold "best" mark; the paper never bolds OSL or Optimal."""
+
+RESIDUAL_POLICIES: tuple[str, ...] = ("vrp", "tarp", "perp")
+"""Policies that add a residual to PCP: the ones compared to PCP pair by pair."""
+
+METRICS: tuple[str, ...] = (
+    "avg_speed",
+    "speed_std",
+    "fleet_speed_std",
+    "co2_g",
+    "co2_paper",
+    "fuel",
+)
+
+HIGHER_IS_BETTER: dict[str, bool] = {
+    "avg_speed": True,
+    "speed_std": False,
+    "fleet_speed_std": False,
+    "co2_g": False,
+    "co2_paper": False,
+    "fuel": False,
+    "collisions": False,
+}
+
+ROLLOUT_COLUMNS: tuple[str, ...] = (
+    "policy",
+    "delta",
+    "rollout",
+    "seed",
+    "collided",
+    *METRICS,
+)
+
+VERDICT_BETTER = "better"
+VERDICT_WORSE = "worse"
+VERDICT_NONE = "no significant difference"
+VERDICT_TOO_FEW = "too few pairs"
+
+CIMethod = Literal["BCa", "percentile", "basic"]
+
+
+def display_name(policy: str) -> str:
+    """The paper's name for a policy (the short name itself for one perp does not know)."""
+    return DISPLAY_NAMES.get(policy, policy)
+
+
+def policy_rank(policy: str) -> tuple[int, str]:
+    """Sort key putting policies in the paper's order, unknown ones after, alphabetically."""
+    if policy in POLICY_ORDER:
+        return (POLICY_ORDER.index(policy), "")
+    return (len(POLICY_ORDER), policy)
+
+
+def _check_columns(rollouts: pd.DataFrame, needed: tuple[str, ...]) -> None:
+    missing = [column for column in needed if column not in rollouts.columns]
+    if missing:
+        raise ArtifactError(
+            f"the rollouts table lacks the column(s) {', '.join(missing)}: it was not written "
+            "by this version of `perp eval`; rerun `perp eval`."
+        )
+
+
+def _cell_rng(seed: int, *key: object) -> np.random.Generator:
+    # crc32 of the cell's key rather than a running generator: the interval of one cell must
+    # not change when another policy or δ is added to the table.
+    digest = zlib.crc32("/".join(str(part) for part in key).encode())
+    return np.random.default_rng([seed, digest])
+
+
+def bootstrap_mean_ci(
+    values: np.ndarray | pd.Series,
+    confidence: float = 0.95,
+    resamples: int = 2000,
+    rng: np.random.Generator | None = None,
+    method: CIMethod = "BCa",
+) -> tuple[float, float]:
+    """Bootstrap confidence interval of the mean; (nan, nan) with fewer than two values.
+
+    Constant values give the degenerate interval (v, v) rather than scipy's NaN and warning.
+    Should BCa fail (it needs a non-constant jackknife), the percentile interval is used.
+    """
+    data = np.asarray(values, dtype=float)
+    if data.size < 2 or not np.all(np.isfinite(data)):
+        return (float("nan"), float("nan"))
+    if np.ptp(data) == 0.0:
+        return (float(data[0]), float(data[0]))
+    rng = rng if rng is not None else np.random.default_rng(0)
+    result = stats.bootstrap(
+        (data,),
+        np.mean,
+        n_resamples=resamples,
+        confidence_level=confidence,
+        method=method,
+        vectorized=True,
+        rng=rng,
+    )
+    low, high = result.confidence_interval
+    if not (np.isfinite(low) and np.isfinite(high)) and method != "percentile":
+        return bootstrap_mean_ci(data, confidence, resamples, rng, method="percentile")
+    return (float(low), float(high))
+
+
+def _order_rows(frame: pd.DataFrame) -> pd.DataFrame:
+    if frame.empty:
+        return frame.reset_index(drop=True)
+    ranks = frame["policy"].map(policy_rank)
+    order = sorted(range(len(frame)), key=lambda i: (ranks.iloc[i], frame["delta"].iloc[i]))
+    return frame.iloc[order].reset_index(drop=True)
+
+
+def summary_columns() -> list[str]:
+    """The columns ``summarize`` returns, in order."""
+    columns = [
+        "policy",
+        "delta",
+        "n_rollouts",
+        "n_kept",
+        "collisions",
+        "seed_min",
+        "seed_max",
+        "confidence",
+    ]
+    for metric in METRICS:
+        columns += [f"{metric}_{stat}" for stat in ("mean", "std", "ci_low", "ci_high")]
+    return columns
+
+
+def summarize(
+    rollouts: pd.DataFrame,
+    confidence: float = 0.95,
+    resamples: int = 2000,
+    seed: int = 0,
+    method: CIMethod = "BCa",
+) -> pd.DataFrame:
+    """One row per (policy, delta): counts, seed range and every metric's mean, std and CI.
+
+    ``n_kept`` counts the rollouts without a collision; each metric's ``_mean``, ``_std``
+    (ddof=1) and ``_ci_low``/``_ci_high`` (bootstrap CI of the mean at ``confidence``) are
+    taken over those only. Fewer than two kept rollouts give a NaN std and CI.
+    """
+    _check_columns(rollouts, ROLLOUT_COLUMNS)
+    records: list[dict[str, object]] = []
+    for (policy, delta), group in rollouts.groupby(["policy", "delta"], sort=False):
+        collided = group["collided"].astype(bool).to_numpy()
+        kept = group.loc[~collided]
+        record: dict[str, object] = {
+            "policy": str(policy),
+            "delta": int(delta),
+            "n_rollouts": len(group),
+            "n_kept": len(kept),
+            "collisions": int(collided.sum()),
+            "seed_min": int(group["seed"].min()),
+            "seed_max": int(group["seed"].max()),
+            "confidence": float(confidence),
+        }
+        for metric in METRICS:
+            values = kept[metric].to_numpy(dtype=float)
+            low, high = bootstrap_mean_ci(
+                values, confidence, resamples, _cell_rng(seed, policy, delta, metric), method
+            )
+            record[f"{metric}_mean"] = float(values.mean()) if values.size else float("nan")
+            record[f"{metric}_std"] = (
+                float(values.std(ddof=1)) if values.size >= 2 else float("nan")
+            )
+            record[f"{metric}_ci_low"] = low
+            record[f"{metric}_ci_high"] = high
+        records.append(record)
+    return _order_rows(pd.DataFrame.from_records(records, columns=summary_columns()))
+
+
+def paired_columns() -> list[str]:
+    """The columns ``paired_differences`` returns, in order."""
+    return [
+        "policy",
+        "delta",
+        "baseline",
+        "metric",
+        "n_pairs",
+        "policy_mean",
+        "baseline_mean",
+        "mean_diff",
+        "ci_low",
+        "ci_high",
+        "confidence",
+        "verdict",
+    ]
+
+
+def verdict(ci_low: float, ci_high: float, higher_is_better: bool) -> str:
+    """Whether a paired difference (policy − baseline) is significantly better, worse or neither."""
+    if not (np.isfinite(ci_low) and np.isfinite(ci_high)):
+        return VERDICT_TOO_FEW
+    if ci_low > 0.0:
+        return VERDICT_BETTER if higher_is_better else VERDICT_WORSE
+    if ci_high < 0.0:
+        return VERDICT_WORSE if higher_is_better else VERDICT_BETTER
+    return VERDICT_NONE
+
+
+def paired_differences(
+    rollouts: pd.DataFrame,
+    baseline: str = "pcp",
+    metric: str = "avg_speed",
+    confidence: float = 0.95,
+    resamples: int = 2000,
+    seed: int = 0,
+    method: CIMethod = "BCa",
+) -> pd.DataFrame:
+    """Paired difference (policy − baseline) of one metric per (policy, delta), with its CI.
+
+    A pair is the two rollouts with the same (delta, rollout, seed); pairs where either side
+    collided are dropped, as the paper drops colliding rollouts. A (policy, δ) without a single
+    seed-matched rollout (another eval's seeds, or no baseline at that δ) is left out. The
+    verdict reads the CI: it excludes 0 on the good side ("better"), on the bad side
+    ("worse"), or not ("no significant difference"); the good side is per metric
+    (``HIGHER_IS_BETTER``).
+    """
+    if metric not in METRICS:
+        raise ValueError(f"unknown metric {metric!r}; expected one of {', '.join(METRICS)}")
+    _check_columns(rollouts, ("policy", "delta", "rollout", "seed", "collided", metric))
+    higher_is_better = HIGHER_IS_BETTER[metric]
+    keys = ["delta", "rollout", "seed"]
+    base = rollouts.loc[rollouts["policy"] == baseline, [*keys, "collided", metric]]
+    records: list[dict[str, object]] = []
+    others = rollouts.loc[rollouts["policy"] != baseline]
+    for (policy, delta), group in others.groupby(["policy", "delta"], sort=False):
+        pairs = group[[*keys, "collided", metric]].merge(base, on=keys, suffixes=("", "_base"))
+        if pairs.empty:
+            continue
+        clean = pairs.loc[~pairs["collided"].astype(bool) & ~pairs["collided_base"].astype(bool)]
+        policy_values = clean[metric].to_numpy(dtype=float)
+        base_values = clean[f"{metric}_base"].to_numpy(dtype=float)
+        diff = policy_values - base_values
+        low, high = bootstrap_mean_ci(
+            diff,
+            confidence,
+            resamples,
+            _cell_rng(seed, "paired", baseline, policy, delta, metric),
+            method,
+        )
+        empty = diff.size == 0
+        records.append(
+            {
+                "policy": str(policy),
+                "delta": int(delta),
+                "baseline": baseline,
+                "metric": metric,
+                "n_pairs": int(diff.size),
+                "policy_mean": float("nan") if empty else float(policy_values.mean()),
+                "baseline_mean": float("nan") if empty else float(base_values.mean()),
+                "mean_diff": float("nan") if empty else float(diff.mean()),
+                "ci_low": low,
+                "ci_high": high,
+                "confidence": float(confidence),
+                "verdict": verdict(low, high, higher_is_better),
+            }
+        )
+    return _order_rows(pd.DataFrame.from_records(records, columns=paired_columns()))
+
+
+def best_per_column(
+    summary: pd.DataFrame,
+    column: str,
+    policies: tuple[str, ...] = LEARNED_POLICIES,
+    decimals: int | None = None,
+) -> dict[int, frozenset[str]]:
+    """The best policies per δ for one summary column, as the paper's bold marks them.
+
+    ``column`` is ``"collisions"`` (fewest) or ``"<metric>_mean"`` (highest avg speed, lowest
+    of the others). Only ``policies`` compete (the learned ones by default: the paper never
+    bolds OSL). Ties all count as best, as the paper bolds every 0 in its collisions table;
+    with ``decimals`` values are compared as printed. A δ where no candidate has a finite value
+    maps to an empty set.
+    """
+    if column == "collisions":
+        higher_is_better = False
+    elif column.endswith("_mean") and column[: -len("_mean")] in METRICS:
+        higher_is_better = HIGHER_IS_BETTER[column[: -len("_mean")]]
+    else:
+        raise ValueError(f"no 'best' direction for column {column!r}")
+    best: dict[int, frozenset[str]] = {}
+    candidates = summary.loc[summary["policy"].isin(policies)]
+    for delta, group in candidates.groupby("delta", sort=True):
+        values = group[column].astype(float)
+        if decimals is not None:
+            values = values.round(decimals)
+        finite = values[np.isfinite(values)]
+        if finite.empty:
+            best[int(delta)] = frozenset()
+            continue
+        target = finite.max() if higher_is_better else finite.min()
+        best[int(delta)] = frozenset(
+            group.loc[finite.index[(finite == target).to_numpy()], "policy"]
+        )
+    return best

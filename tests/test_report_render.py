@@ -1,0 +1,340 @@
+"""The report's tables in every format, the paper's numbers beside ours, and the PNG figures.
+
+Inputs are synthetic stand-ins for the eval stage's rollouts and trajectories tables (same
+columns, made-up numbers): pure logic and drawing, no simulator involved.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import re
+
+import numpy as np
+import pandas as pd
+import pytest
+from matplotlib import image as mpimg
+from pyarrow import csv as pa_csv
+from rich.console import Console
+
+from perp_cli.errors import UserError
+from perp_cli.report import figures
+from perp_cli.report.render import (
+    CSV_COLUMNS,
+    FORMATS,
+    Table,
+    build_tables,
+    render,
+    render_rich,
+)
+from perp_cli.report.tables import paired_differences, summarize
+
+RESAMPLES = 300
+OPTIMAL = 8.64
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+ROW_NAMES = ("OSL", "PCP", "V-RP", "TA-RP", "PeRP")
+
+
+def stand_in_rollouts(deltas: tuple[int, ...], rollouts: int = 12) -> pd.DataFrame:
+    """A stand-in for the eval stage's rollouts table. Speeds sit near 7 m/s, far from every
+    number the paper prints, so a paper value found in the output can only come from the paper.
+    """
+    shifts = {"osl": -1.0, "pcp": 0.0, "vrp": 0.04, "tarp": 0.08, "perp": 0.3}
+    rng = np.random.default_rng(5)
+    rows = []
+    for delta in deltas:
+        episode_speed = rng.normal(7.0, 0.1, rollouts)
+        for policy, shift in shifts.items():
+            for rollout in range(rollouts):
+                collided = policy == "pcp" and rollout == 0
+                rows.append(
+                    {
+                        "policy": policy,
+                        "delta": delta,
+                        "rollout": rollout,
+                        "seed": 500 + rollout,
+                        "trait_mu": 0.0,
+                        "avg_speed": episode_speed[rollout] + shift + rng.normal(0, 0.01),
+                        "speed_std": 1.2 + rng.normal(0, 0.05),
+                        "fleet_speed_std": 2.0 + rng.normal(0, 0.1),
+                        "co2_g": 20_000 + rng.normal(0, 200),
+                        "co2_paper": 2.0e8 + rng.normal(0, 2e6),
+                        "fuel": 9_000 + rng.normal(0, 90),
+                        "collided": collided,
+                        "collision_step": 40 if collided else -1,
+                    }
+                )
+    return pd.DataFrame(rows)
+
+
+def make_tables(deltas: tuple[int, ...], compare_paper: bool = False) -> list[Table]:
+    rollouts = stand_in_rollouts(deltas)
+    summary = summarize(rollouts, resamples=RESAMPLES)
+    diffs = pd.concat(
+        [
+            paired_differences(rollouts, metric=metric, resamples=RESAMPLES)
+            for metric in ("avg_speed", "speed_std")
+        ]
+    )
+    return build_tables(summary, diffs, OPTIMAL, compare_paper)
+
+
+@pytest.fixture(scope="module")
+def full_tables() -> list[Table]:
+    return make_tables((1, 10, 20, 50, 100))
+
+
+@pytest.fixture(scope="module")
+def paper_tables() -> list[Table]:
+    return make_tables((20,), compare_paper=True)
+
+
+def test_the_report_has_every_table_for_every_delta(full_tables):
+    keys = [table.key for table in full_tables]
+    assert keys == [
+        "table_i",
+        "table_delta1",
+        "emissions",
+        "collisions",
+        "rollouts",
+        "paired_avg_speed",
+        "paired_speed_std",
+    ]
+    table_i = full_tables[0]
+    assert len(table_i.columns) == 1 + 2 * 4  # δ = 10, 20, 50, 100, speed and std each
+    assert [row.label for row in table_i.rows] == ["Optimal", *ROW_NAMES]
+    for table in full_tables:
+        for row in table.rows:
+            assert len(row.cells) == len(table.columns) - 1, (table.key, row.label)
+
+
+def test_only_the_deltas_present_appear():
+    tables = make_tables((20,))
+    keys = [table.key for table in tables]
+    assert "table_delta1" not in keys
+    table_i = tables[0]
+    assert table_i.key == "table_i" and len(table_i.columns) == 3
+    assert all("δ=20" in column for column in table_i.columns[1:])
+    text = render(tables, "markdown")
+    assert "δ=10" not in text and "δ=50" not in text
+
+
+def test_cells_show_the_mean_with_its_ci_and_the_best_in_bold(full_tables):
+    table_i = full_tables[0]
+    perp = next(row for row in table_i.rows if row.label == "PeRP")
+    speed = perp.cells[0]
+    assert re.fullmatch(r"\d\.\d{3} \[\d\.\d{3}, \d\.\d{3}\]", speed.text)
+    assert speed.ci_low <= speed.value <= speed.ci_high
+    assert speed.bold  # PeRP is 0.3 m/s ahead of every learned policy
+    osl = next(row for row in table_i.rows if row.label == "OSL")
+    assert not any(cell.bold for cell in osl.cells)
+    optimal = table_i.rows[0]
+    assert optimal.cells[0].text == "8.640" and optimal.cells[1].text == "–"
+
+
+def test_collisions_and_kept_rollouts_are_reported(full_tables):
+    by_key = {table.key: table for table in full_tables}
+    pcp_collisions = next(r for r in by_key["collisions"].rows if r.label == "PCP")
+    assert [cell.text for cell in pcp_collisions.cells] == ["1"] * 5
+    pcp_kept = next(r for r in by_key["rollouts"].rows if r.label == "PCP")
+    assert pcp_kept.cells[0].text == "11/12"
+    assert pcp_kept.cells[1].text == "500–511"
+
+
+def test_emissions_are_in_grams_and_in_the_papers_unit(full_tables):
+    emissions = next(table for table in full_tables if table.key == "emissions")
+    osl = next(row for row in emissions.rows if row.label == "OSL")
+    grams, paper_unit = osl.cells[0], osl.cells[1]
+    assert re.fullmatch(r"\d+\.\d ± \d+\.\d", grams.text)
+    assert re.fullmatch(r"2\.\d{3} ± 0\.\d{3}", paper_unit.text)
+    assert paper_unit.value == pytest.approx(2.0, abs=0.01)
+
+
+def test_paired_table_compares_each_residual_to_pcp(full_tables):
+    paired = next(table for table in full_tables if table.key == "paired_avg_speed")
+    labels = {row.label for row in paired.rows}
+    assert labels == {"V-RP − PCP", "TA-RP − PCP", "PeRP − PCP"}
+    assert len(paired.rows) == 3 * 5
+    perp_rows = [row for row in paired.rows if row.label == "PeRP − PCP"]
+    assert all(row.cells[3].text == "better" for row in perp_rows)
+    assert all(row.cells[1].text == "11" for row in perp_rows)  # PCP's collision drops a pair
+
+
+def test_markdown_has_the_policy_rows_and_bold(full_tables):
+    text = render(full_tables, "markdown")
+    lines = text.splitlines()
+    for name in (*ROW_NAMES, "Optimal"):
+        assert any(line.startswith(f"| {name} |") for line in lines), name
+    assert "**" in text
+    assert "### Table I" in text
+
+
+def test_latex_uses_booktabs_and_textbf(full_tables):
+    text = render(full_tables, "latex")
+    for block in text.split(r"\begin{table}")[1:]:
+        top, mid, bottom = (
+            block.index(rule) for rule in (r"\toprule", r"\midrule", r"\bottomrule")
+        )
+        assert top < mid < bottom
+    assert text.count(r"\toprule") == len(full_tables)
+    assert r"\textbf{" in text
+    assert r"$\delta$" in text and "δ" not in text
+
+
+def test_csv_parses_with_pyarrow(full_tables):
+    text = render(full_tables, "csv")
+    parsed = pa_csv.read_csv(io.BytesIO(text.encode())).to_pandas()
+    assert tuple(parsed.columns) == CSV_COLUMNS
+    assert len(parsed) == sum(len(t.rows) * (len(t.columns) - 1) for t in full_tables)
+    assert set(parsed["table"]) == {table.key for table in full_tables}
+    assert parsed["bold"].dtype == bool and parsed["bold"].any()
+    pcp_speed = parsed[
+        (parsed["table"] == "table_i")
+        & (parsed["row"] == "PCP")
+        & (parsed["column"].str.startswith("Avg. speed"))
+    ]
+    assert len(pcp_speed) == 4
+    assert (pcp_speed["ci_low"] <= pcp_speed["value"]).all()
+
+
+def test_json_parses_and_keeps_the_raw_numbers(full_tables):
+    data = json.loads(render(full_tables, "json"))
+    assert [table["title"] for table in data] == [table.title for table in full_tables]
+    table_i = data[0]
+    assert table_i["columns"][0] == "Policy"
+    perp = next(row for row in table_i["rows"] if row["label"] == "PeRP")
+    cell = perp["cells"][0]
+    assert isinstance(cell["value"], float) and cell["ci_low"] <= cell["value"] <= cell["ci_high"]
+    assert perp["source"] == "ours"
+
+
+def test_rich_output_names_every_policy(full_tables):
+    text = render(full_tables, "rich")
+    for name in ROW_NAMES:
+        assert name in text
+    buffer = io.StringIO()
+    render_rich(full_tables[:1], Console(file=buffer, width=240, color_system=None))
+    assert "Table I" in buffer.getvalue() and "PeRP" in buffer.getvalue()
+
+
+def test_compare_paper_puts_the_papers_numbers_beside_ours_labelled_as_the_papers(paper_tables):
+    table_i = paper_tables[0]
+    labels = [row.label for row in table_i.rows]
+    assert labels == [
+        "Optimal",
+        "Optimal (paper)",
+        "OSL",
+        "OSL (paper)",
+        "PCP",
+        "PCP (paper)",
+        "V-RP",
+        "V-RP (paper)",
+        "TA-RP",
+        "TA-RP (paper)",
+        "PeRP",
+        "PeRP (paper)",
+    ]
+    pcp_paper = table_i.rows[labels.index("PCP (paper)")]
+    assert pcp_paper.source == "paper"
+    assert [cell.text for cell in pcp_paper.cells] == ["8.206", "1.635"]
+    assert not any(cell.bold for row in table_i.rows if row.source == "paper" for cell in row.cells)
+    by_key = {table.key: table for table in paper_tables}
+    emissions_paper = next(r for r in by_key["emissions"].rows if r.label == "PeRP (paper)")
+    assert emissions_paper.cells[1].text == "3.062 ± 0.083"
+    collisions_rows = {row.label for row in by_key["collisions"].rows}
+    assert "TA-RP (paper)" in collisions_rows and "OSL (paper)" not in collisions_rows
+    paired = by_key["paired_avg_speed"]
+    assert paired.columns[-1] == "Δ (paper)"
+    perp_gap = next(row for row in paired.rows if row.label == "PeRP − PCP").cells[-1]
+    assert perp_gap.text == "+0.029"  # 8.235 − 8.206
+    markdown = render(paper_tables, "markdown")
+    assert "| PCP (paper) | 8.206 | 1.635 |" in markdown
+    assert json.loads(render(paper_tables, "json"))[0]["rows"][5]["source"] == "paper"
+
+
+def test_without_compare_paper_no_paper_number_appears():
+    text = render(make_tables((20,)), "markdown")
+    assert "(paper)" not in text
+    assert "8.206" not in text and "8.650" not in text
+
+
+def test_every_format_renders_and_an_unknown_one_is_a_user_error(paper_tables):
+    for fmt in FORMATS:
+        assert render(paper_tables, fmt).strip(), fmt
+    with pytest.raises(UserError, match="markdown"):
+        render(paper_tables, "html")  # type: ignore[arg-type]
+
+
+# --------------------------------------------------------------------------- figures
+
+
+def stand_in_trajectories(steps: int = 300, vehicles: int = 10, circumference: float = 640.0):
+    """A stand-in for the eval stage's trajectories table: a wave moving backwards on the ring."""
+    frames = []
+    for index, policy in enumerate(("osl", "pcp", "perp")):
+        position = np.arange(vehicles) * circumference / vehicles
+        records = []
+        for step in range(steps):
+            phase = 2 * np.pi * (position + 0.4 * step) / circumference
+            speed = np.clip(7.0 + (3.0 - index) * np.sin(phase), 0.0, None)
+            records.append((np.full(vehicles, step), np.arange(vehicles), position, speed))
+            position = (position + speed * 0.1) % circumference
+        step_col, vehicle, pos, spd = (
+            np.concatenate(parts) for parts in zip(*records, strict=True)
+        )
+        frames.append(
+            pd.DataFrame(
+                {
+                    "policy": policy,
+                    "delta": 20,
+                    "step": step_col,
+                    "vehicle": vehicle,
+                    "position": pos,
+                    "speed": spd,
+                    "is_ego": vehicle == 0,
+                }
+            )
+        )
+    return pd.concat(frames, ignore_index=True)
+
+
+def assert_png(path):
+    data = path.read_bytes()
+    assert len(data) > 0 and data.startswith(PNG_SIGNATURE)
+    pixels = mpimg.imread(path)
+    assert pixels.ndim == 3 and pixels.shape[0] > 100 and pixels.shape[1] > 100
+    return data
+
+
+def test_speed_vs_delta_writes_a_deterministic_png(tmp_path):
+    summary = summarize(stand_in_rollouts((1, 20, 100)), resamples=RESAMPLES)
+    first, second = tmp_path / "a" / "speed.png", tmp_path / "b" / "speed.png"
+    figures.speed_vs_delta(summary, first, optimal_speed=OPTIMAL)
+    figures.speed_vs_delta(summary, second, optimal_speed=OPTIMAL)
+    assert assert_png(first) == assert_png(second)
+
+
+def test_speed_vs_delta_with_a_single_delta(tmp_path):
+    summary = summarize(stand_in_rollouts((20,)), resamples=RESAMPLES)
+    figures.speed_vs_delta(summary, tmp_path / "speed.png")
+    assert_png(tmp_path / "speed.png")
+
+
+def test_time_space_writes_a_png_per_delta_and_downsamples(tmp_path):
+    trajectories = stand_in_trajectories()
+    path = tmp_path / "time_space.png"
+    figures.time_space(trajectories, path, 640.0, "δ=20, rollout 0", max_points_per_panel=1000)
+    assert_png(path)
+    other = pd.concat([trajectories, trajectories.assign(delta=50)])
+    with pytest.raises(ValueError, match="pass delta"):
+        figures.time_space(other, tmp_path / "x.png", 640.0, "two deltas")
+    figures.time_space(other, tmp_path / "d50.png", 640.0, "δ=50", delta=50)
+    assert_png(tmp_path / "d50.png")
+
+
+def test_ego_trace_is_broken_where_it_passes_the_origin():
+    time = np.arange(5) * 1.0
+    position = np.array([600.0, 630.0, 20.0, 50.0, 80.0])
+    broken_time, broken_position = figures._break_at_wraps(time, position, 640.0)
+    assert np.isnan(broken_position[2]) and len(broken_position) == 6
+    assert np.isnan(broken_time[2])
