@@ -1,0 +1,140 @@
+"""``perp collect`` and ``perp train-dti`` on real rollouts: windows, splits, determinism."""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+from typer.testing import CliRunner
+
+from perp_cli.cli import app
+from perp_cli.config import TRAITS
+from perp_cli.errors import ArtifactError, UserError
+from perp_cli.policies import pcp as pcp_policy
+from perp_cli.stages import collect, train_dti, train_pcp
+
+pytestmark = [pytest.mark.sumo, pytest.mark.slow]
+
+
+@pytest.fixture(scope="module")
+def dataset_run(tmp_path_factory):
+    from conftest import TINY
+
+    from perp_cli.config import resolve_config
+    from perp_cli.runtime import Run
+    from perp_cli.store import ArtifactStore
+
+    root = tmp_path_factory.mktemp("store")
+    cfg = resolve_config([], TINY)
+    run = Run(cfg=cfg, store=ArtifactStore(root), build_missing=True, command=["pytest"])
+    return run, collect.run(run, 20)
+
+
+def test_missing_pcp_names_the_command(make_run):
+    with pytest.raises(UserError, match=r"perp train-pcp --delta 20"):
+        collect.run(make_run(), 20)
+
+
+def test_dataset_opens_with_plain_pyarrow_and_pandas(dataset_run):
+    _, artifact = dataset_run
+    path = artifact.file(collect.DATASET_FILE)
+    table = pq.read_table(path)
+    frame = pd.read_parquet(path)
+    assert len(frame) == table.num_rows == artifact.manifest.metrics["windows"]
+    assert table.schema.metadata[b"perp.artifact_id"] == artifact.id.encode()
+    assert {
+        "rollout",
+        "trait_mu",
+        "trait_index",
+        "delta",
+        "seed",
+        "start_step",
+        "window",
+        "split",
+    } <= set(frame.columns)
+    assert len(frame["window"].iloc[0]) == 20 * 3
+
+
+def test_traits_balanced_and_no_rollout_in_both_splits(dataset_run):
+    _, artifact = dataset_run
+    frame = pd.read_parquet(artifact.file(collect.DATASET_FILE))
+    per_trait = frame.groupby("trait_mu").size()
+    assert sorted(per_trait.index) == sorted(TRAITS) and per_trait.nunique() == 1
+    splits = frame.groupby("rollout")["split"].nunique()
+    assert (splits == 1).all()
+    assert set(frame["split"]) == {"train", "val"}
+
+
+def test_a_window_is_20_consecutive_ego_states_of_its_rollout(dataset_run):
+    run, artifact = dataset_run
+    frame = pd.read_parquet(artifact.file(collect.DATASET_FILE))
+    row = frame[(frame.rollout == 2)].iloc[7]
+    advisor = pcp_policy.load(train_pcp.find(run, 20))
+    c = run.cfg.collect
+    states = collect.rollout_states(
+        run, 20, advisor, float(row.trait_mu), int(row.seed), c.warmup_steps, c.horizon
+    )
+    expected = states[row.start_step : row.start_step + 20]
+    np.testing.assert_array_equal(np.asarray(row.window, np.float32).reshape(20, 3), expected)
+
+
+def test_same_seed_same_parquet_bytes(dataset_run, make_run, tmp_path):
+    _, artifact = dataset_run
+    again = make_run(build_missing=True, root=tmp_path / "again")
+    other = collect.run(again, 20)
+    digest = lambda a: hashlib.sha256(a.file(collect.DATASET_FILE).read_bytes()).hexdigest()  # noqa: E731
+    assert other.id == artifact.id and digest(other) == digest(artifact)
+
+
+def test_train_dti_quick_writes_figure_and_metrics(dataset_run):
+    run, artifact = dataset_run
+    dti = train_dti.run(run, [artifact.id])
+    metrics = dti.manifest.metrics
+    for key in ("val_recon_mse", "val_kl", "knn_accuracy", "silhouette"):
+        assert key in metrics
+    assert 0.0 <= metrics["knn_accuracy"] <= 1.0
+    png = dti.file("latent.png").read_bytes()
+    assert png.startswith(b"\x89PNG")
+    assert [i.id for i in dti.manifest.inputs] == [artifact.id]
+
+
+@pytest.mark.parametrize("damage", ["missing_column", "window_length", "truncated"])
+def test_damaged_dataset_fails_naming_it(dataset_run, make_run, tmp_path, damage):
+    """A dataset rebuilt with damaged Parquet (manifest re-hashed so only the content is bad)."""
+    import pyarrow as pa
+
+    from perp_cli.store import ArtifactStore
+
+    _, artifact = dataset_run
+    table = pq.read_table(artifact.file(collect.DATASET_FILE))
+    store = ArtifactStore(tmp_path / "damaged")
+
+    def make(directory):
+        path = directory / collect.DATASET_FILE
+        if damage == "missing_column":
+            pq.write_table(table.drop_columns(["trait_mu"]), path)
+        elif damage == "window_length":
+            flat = pa.array(np.zeros(table.num_rows * 30, np.float32))
+            short = pa.FixedSizeListArray.from_arrays(flat, 30)
+            pq.write_table(
+                table.set_column(table.schema.get_field_index("window"), "window", short), path
+            )
+        else:
+            data = artifact.file(collect.DATASET_FILE).read_bytes()
+            path.write_bytes(data[: len(data) // 2])
+        return {"windows": table.num_rows}
+
+    bad, _ = store.build(
+        "dataset", "dataset-d20-bad", config=artifact.config, seed=0, inputs=[], make=make
+    )
+    damaged_run = make_run(root=store.root)
+    with pytest.raises(ArtifactError) as info:
+        train_dti.run(damaged_run, [bad.id])
+    assert bad.id in str(info.value)
+    result = CliRunner().invoke(
+        app, ["train-dti", "--datasets", bad.id, "--artifacts", str(store.root), "--no-progress"]
+    )
+    assert result.exit_code != 0 and bad.id in result.output and "Traceback" not in result.output

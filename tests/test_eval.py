@@ -1,0 +1,145 @@
+"""``perp eval`` and ``perp report`` end to end on the real pipeline at a tiny scale."""
+
+from __future__ import annotations
+
+import io
+import json
+
+import numpy as np
+import pyarrow.csv as pacsv
+import pytest
+from typer.testing import CliRunner
+
+from perp_cli.cli import app
+from perp_cli.config import ScenarioConfig
+from perp_cli.errors import UserError
+from perp_cli.evaluation import PolicySpec, RolloutTask, run_rollouts
+from perp_cli.policies.osl import equilibrium_speed
+from perp_cli.report.tables import summarize
+from perp_cli.stages import evaluate
+
+pytestmark = [pytest.mark.sumo, pytest.mark.slow]
+runner = CliRunner()
+
+
+def _sets():
+    from conftest import TINY
+
+    return [arg for item in TINY for arg in ("--set", item)]
+
+
+@pytest.fixture(scope="module")
+def evaluated(tmp_path_factory):
+    root = tmp_path_factory.mktemp("store")
+    argv = ["eval", "--delta", "20", "--build-missing", "--no-progress", "--artifacts", str(root)]
+    result = runner.invoke(app, [*argv, *_sets()])
+    assert result.exit_code == 0, result.output
+    return root, result.output
+
+
+def test_eval_prints_every_policy_row(evaluated):
+    _, output = evaluated
+    for name in ("OSL", "PCP", "V-RP", "TA-RP", "PeRP", "Optimal"):
+        assert name in output
+    assert "(paper)" in output
+
+
+def test_same_eval_twice_same_parquet_bytes(evaluated, tmp_path):
+    root, _ = evaluated
+    from perp_cli.store import ArtifactStore
+
+    (first,) = ArtifactStore(root).manifests("eval")
+    argv = ["eval", "--delta", "20", "--no-progress", "--artifacts", str(root), "--force"]
+    result = runner.invoke(app, [*argv, *_sets()])
+    assert result.exit_code == 0, result.output
+    (second,) = ArtifactStore(root).manifests("eval")
+    digest = lambda m: next(f.sha256 for f in m.files if f.path == "rollouts.parquet")  # noqa: E731
+    assert second.id == first.id and second.created_utc >= first.created_utc
+    assert digest(second) == digest(first)
+
+
+@pytest.mark.parametrize("fmt", ["csv", "json", "latex", "markdown"])
+def test_every_report_format_parses(evaluated, fmt):
+    root, _ = evaluated
+    result = runner.invoke(app, ["report", "--latest", "--format", fmt, "--artifacts", str(root)])
+    assert result.exit_code == 0, result.output
+    text = result.stdout
+    if fmt == "csv":
+        table = pacsv.read_csv(io.BytesIO(text.encode()))
+        assert table.num_rows > 0
+    elif fmt == "json":
+        assert isinstance(json.loads(text), list)
+    elif fmt == "latex":
+        assert "\\toprule" in text and "\\bottomrule" in text
+    else:
+        assert "PeRP" in text and "|" in text
+
+
+def test_report_writes_figures(evaluated, tmp_path):
+    root, _ = evaluated
+    out = tmp_path / "out"
+    result = runner.invoke(app, ["report", "--latest", "--out", str(out), "--artifacts", str(root)])
+    assert result.exit_code == 0, result.output
+    for name in ("speed_vs_delta.png", "time_space_d20.png", "dti_latent.png", "tables.tex"):
+        assert (out / name).is_file(), name
+        if name.endswith(".png"):
+            assert (out / name).read_bytes().startswith(b"\x89PNG")
+
+
+def test_missing_input_without_build_missing_names_the_command(make_run):
+    with pytest.raises(UserError, match=r"perp train-pcp --delta 20"):
+        evaluate.run(make_run(), [20], ["pcp"])
+
+
+def test_no_pcp_in_store_says_what_to_do(store_root):
+    result = runner.invoke(app, ["eval", "--no-progress"])
+    assert result.exit_code == 2 and "perp train-pcp" in result.output
+
+
+def test_colliding_rollouts_are_counted_and_left_out():
+    """Three rollouts of a reckless 35 m/s advice with SUMO's safety off (they collide) and
+    three of the OSL advice (they do not), put under one label: the summary must drop exactly
+    the colliding ones from the speed and count them."""
+    reckless = ScenarioConfig(ego_safety="off")
+    tasks = [
+        RolloutTask(
+            PolicySpec("osl", "constant", {"scenario": scenario}, advice=advice),
+            20,
+            i,
+            seed=100 + i,
+            trait_mu=0.0,
+            warmup_steps=150,
+            horizon=600,
+            trajectory=False,
+        )
+        for i, (scenario, advice) in enumerate(
+            [(reckless, 35.0)] * 3 + [(ScenarioConfig(), equilibrium_speed())] * 3
+        )
+    ]
+    import pandas as pd
+
+    rows = pd.DataFrame([row for row, _ in run_rollouts(tasks, jobs=1)])
+    assert rows.collided.tolist() == [True] * 3 + [False] * 3
+    assert (rows.collision_step[:3] >= 0).all() and (rows.collision_step[3:] == -1).all()
+    summary = summarize(rows, resamples=200).iloc[0]
+    assert summary.n_rollouts == 6 and summary.collisions == 3 and summary.n_kept == 3
+    assert summary.avg_speed_mean == pytest.approx(rows.avg_speed[3:].mean())
+    assert np.isfinite(summary.avg_speed_std)
+
+
+def test_report_needs_evals(store_root):
+    result = runner.invoke(app, ["report", "--latest"])
+    assert result.exit_code == 2 and "perp eval" in result.output
+
+
+def test_jobs_do_not_change_results():
+    osl = PolicySpec("osl", "constant", {"scenario": ScenarioConfig()}, advice=8.0)
+    tasks = [
+        RolloutTask(
+            osl, 20, i, seed=i, trait_mu=2.5, warmup_steps=150, horizon=100, trajectory=False
+        )
+        for i in range(3)
+    ]
+    serial = [row for row, _ in run_rollouts(tasks, jobs=1)]
+    parallel = [row for row, _ in run_rollouts(tasks, jobs=2)]
+    assert serial == parallel
