@@ -61,9 +61,10 @@ def run(run: Run, dataset_ids: list[str] | None = None) -> Artifact:
         command=run.command,
     )
     m = artifact.manifest.metrics
+    silhouette = "n/a" if m.get("silhouette") is None else f"{m['silhouette']:.3f}"
     run.log(
         f"{'cached' if cached else 'trained'}: dti {aid} (val recon MSE {m['val_recon_mse']:.5f}, "
-        f"k-NN accuracy {m['knn_accuracy']:.3f}, silhouette {m['silhouette']:.3f})"
+        f"k-NN accuracy {m['knn_accuracy']:.3f}, silhouette {silhouette})"
     )
     return artifact
 
