@@ -220,8 +220,11 @@ def _fsync_dir(directory: Path) -> None:
 class ArtifactStore:
     """A directory of artifacts; see the module docstring."""
 
-    def __init__(self, root: Path | str) -> None:
+    def __init__(self, root: Path | str, read_only: Sequence[Path | str] = ()) -> None:
+        """``read_only`` stores are searched after ``root`` when reading (a shipped store of
+        trained policies, say); everything built is written to ``root`` alone."""
         self.root = Path(root).expanduser()
+        self.read_only = [Path(p) for p in read_only if Path(p).resolve() != self.root.resolve()]
         if self.root.exists() and not self.root.is_dir():
             raise UserError(
                 f"artifact store {self.root} is a file, not a directory: pass another path "
@@ -231,6 +234,13 @@ class ArtifactStore:
     # ----------------------------------------------------------------- reading
 
     def _dir(self, kind: str, artifact_id: str) -> Path:
+        """Where an artifact is read from: the first store that has it (else under root)."""
+        for root in self.read_only:
+            if (
+                not (self.root / kind / artifact_id).is_dir()
+                and (root / kind / artifact_id).is_dir()
+            ):
+                return root / kind / artifact_id
         return self.root / kind / artifact_id
 
     def exists(self, kind: str, artifact_id: str) -> bool:
@@ -307,10 +317,16 @@ class ArtifactStore:
         return [self.open(kind, m.id) for m in self.manifests(kind) if where is None or where(m)]
 
     def _artifact_dirs(self, kind: str | None) -> Iterator[Path]:
-        for k in (kind,) if kind else KINDS:
-            base = self.root / k
-            if base.is_dir():
-                yield from sorted(p for p in base.iterdir() if p.is_dir())
+        seen: set[tuple[str, str]] = set()
+        for root in (self.root, *self.read_only):
+            for k in (kind,) if kind else KINDS:
+                base = root / k
+                if not base.is_dir():
+                    continue
+                for path in sorted(p for p in base.iterdir() if p.is_dir()):
+                    if (k, path.name) not in seen:
+                        seen.add((k, path.name))
+                        yield path
 
     def verify(self, artifact_id: str | None = None) -> tuple[int, list[str]]:
         """(artifacts checked, problems): every problem names the artifact and the file."""
@@ -453,7 +469,7 @@ class ArtifactStore:
         (staging / MANIFEST).write_text(manifest.model_dump_json(indent=2) + "\n")
 
     def _publish(self, staging: Path, kind: str, artifact_id: str) -> None:
-        target = self._dir(kind, artifact_id)
+        target = self.root / kind / artifact_id
         target.parent.mkdir(parents=True, exist_ok=True)
         if target.exists():
             # --force: move the old one aside first so the swap never leaves no artifact

@@ -180,3 +180,17 @@ def test_artifacts_list_and_show(tmp_path):
         app, ["artifacts", "verify", artifact.id, "--artifacts", str(tmp_path)]
     )
     assert verified.exit_code == 0 and "1 artifact" in verified.output
+
+
+def test_read_only_store_is_read_through_and_never_written(tmp_path):
+    shipped = ArtifactStore(tmp_path / "shipped")
+    artifact, _ = _build(shipped)
+    user = ArtifactStore(tmp_path / "user", read_only=[tmp_path / "shipped"])
+    assert user.exists("pcp", artifact.id)
+    assert user.open("pcp", artifact.id).path == artifact.path
+    assert [m.id for m in user.manifests()] == [artifact.id]
+    again, cached = _build(user)
+    assert cached and again.path == artifact.path
+    other, cached = _build(user, config={"pcp": {"iterations": 2}})
+    assert not cached and other.path.parent.parent == tmp_path / "user"
+    assert [m.id for m in shipped.manifests()] == [artifact.id]
