@@ -86,7 +86,9 @@ class CollectConfig(_Model):
     warmup_steps: int = Field(600, ge=0)
     horizon: int = Field(1000, ge=1)
     window: int = Field(20, ge=2, description="window length T (sim steps)")
-    window_stride: int = Field(1, ge=1, description="sim steps between window starts")
+    # The paper reports 36,750 windows for its five PCPs: 147 per rollout of 1000 steps, so
+    # its windows overlapped little. A stride of 7 gives 141 per rollout (35,250 in all).
+    window_stride: int = Field(7, ge=1, description="sim steps between window starts")
     val_fraction: float = Field(0.2, gt=0, lt=1, description="rollouts held out for validation")
     pcp_action: Literal["argmax", "sample"] = "argmax"
 

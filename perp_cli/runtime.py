@@ -15,6 +15,8 @@ from perp_cli.store import ArtifactStore
 
 #: Where the presets live: ``experiments/`` at the top of the source tree.
 EXPERIMENTS_DIR = Path(__file__).resolve().parent.parent / "experiments"
+#: The trained artifacts of the paper-scale run, shipped with the repository.
+SHIPPED_STORE = EXPERIMENTS_DIR / "results" / "paper"
 
 
 @dataclass

@@ -71,7 +71,7 @@ def test_traits_balanced_and_no_rollout_in_both_splits(dataset_run):
 def test_a_window_is_20_consecutive_ego_states_of_its_rollout(dataset_run):
     run, artifact = dataset_run
     frame = pd.read_parquet(artifact.file(collect.DATASET_FILE))
-    row = frame[(frame.rollout == 2)].iloc[7]
+    row = frame[(frame.rollout == 2)].iloc[3]
     advisor = pcp_policy.load(train_pcp.find(run, 20))
     c = run.cfg.collect
     states = collect.rollout_states(

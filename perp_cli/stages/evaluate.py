@@ -37,6 +37,8 @@ def eval_config(run: Run, delta: int, policies: list[str]) -> dict:
 def run(run: Run, deltas: list[int] | None, policies: list[str], quick: bool = False) -> list:
     from perp_cli.stages import report
 
+    if not quick:
+        run = _with_shipped_policies(run)
     deltas = deltas or list(run.cfg.eval.deltas or []) or _deltas_in_store(run)
     if not deltas:
         raise UserError(
@@ -46,6 +48,25 @@ def run(run: Run, deltas: list[int] | None, policies: list[str], quick: bool = F
     evals = [evaluate_delta(run, delta, policies) for delta in deltas]
     report.run(run, [a.id for a in evals], fmt="rich", compare_paper=True, source=evals)
     return evals
+
+
+def _with_shipped_policies(run: Run) -> Run:
+    """Read the shipped paper-scale policies when the user's store has none of its own."""
+    import dataclasses
+
+    from perp_cli.runtime import SHIPPED_STORE
+    from perp_cli.store import ArtifactStore
+
+    if run.store.read_only or not (SHIPPED_STORE / "pcp").is_dir():
+        return run
+    if any(True for _ in run.store.manifests("pcp")):
+        return run
+    run.log(
+        f"{run.store.root} has no trained policies: using the ones shipped in {SHIPPED_STORE} "
+        f"(read-only; results are written to {run.store.root})."
+    )
+    store = ArtifactStore(run.store.root, read_only=[SHIPPED_STORE])
+    return dataclasses.replace(run, store=store)
 
 
 def _deltas_in_store(run: Run) -> list[int]:
