@@ -48,7 +48,8 @@ class ScenarioConfig(_Model):
         0.1, ge=0, description="ego minGap after warm-up (0 makes SUMO report stops as crashes)"
     )
     ego_safety: Literal["sumo", "off"] = Field(
-        "sumo", description="'sumo': speed mode 31, SUMO may cap unsafe speeds; 'off': mode 32"
+        "sumo",
+        description="'sumo': speed mode 27, SUMO caps unsafe speeds; 'off': mode 32, exact speed",
     )
     collision_penalty: float = Field(0.0, description="reward of a decision that collides")
     initial_gaps: Literal["random", "uniform"] = Field(
@@ -57,7 +58,11 @@ class ScenarioConfig(_Model):
     perturbation_step: int | None = Field(
         100, ge=0, description="warm-up step at which one car brakes briefly (None: never)"
     )
-    perturbation_duration: float = Field(3.0, gt=0, description="that braking's duration (s)")
+    # 5 s, not 3: a 3 s stop left 6 of 150 seeds with a fleet speed spread below 1 m/s at
+    # step 600; braking to a stop over 5 s (≈1.6 m/s²) gives ≥ 2.2 m/s on all 150.
+    perturbation_duration: float = Field(
+        5.0, gt=0, description="that car slows to a stop over this many seconds"
+    )
 
 
 class PCPConfig(_Model):
@@ -139,6 +144,9 @@ class EvalConfig(_Model):
     bootstrap_resamples: int = Field(2000, ge=100)
     confidence: float = Field(0.95, gt=0, lt=1)
     trajectory_rollout: int = Field(0, ge=0, description="rollout whose trajectories are kept")
+    trajectory_stride: int = Field(
+        5, ge=1, description="sim steps between kept trajectory samples (5 = every 0.5 s)"
+    )
 
 
 class PerpConfig(_Model):

@@ -1,0 +1,125 @@
+"""Sim steps per second of the ring env against bare libsumo (issue 3's figures).
+
+Prints, measured in one run on the same scenario after the same 600-step warm-up:
+(a) bare ``libsumo.simulationStep()`` in a Python loop, (b) ``RingEnv`` with
+``record="ego"``, (c) ``record="all"``, (d) two processes through ``make_vec_env``
+(total sim steps/s of both), and the ratios b/a, c/a, d/b (goals 0.85, 0.6, 1.7).
+Each round measures all four in turn; a ratio is the median over rounds of that round's
+ratio, so background load on a shared machine drifting between rounds cancels. Usage:
+
+    python bench/sim_throughput.py [--steps 10000] [--hold-length 20] [--rounds 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+
+import numpy as np
+
+from perp_cli.config import ScenarioConfig
+from perp_cli.sim import RingEnv, make_vec_env, network
+from perp_cli.sim.ring_env import libsumo
+
+WARMUP = 600
+#: PCP action 4 = 8.24 m/s, near the equilibrium speed: a typical advice.
+ACTION = 4
+
+
+def bare(steps: int, seed: int) -> float:
+    scenario = ScenarioConfig()
+    files = network.build_ring(scenario)
+    positions = network.initial_positions(scenario, np.random.default_rng(seed))
+    libsumo.start(network.sumo_command(files, scenario, seed))
+    try:
+        network.populate(
+            libsumo, files, scenario, positions, network.route_laps(scenario, WARMUP + steps)
+        )
+        libsumo.simulationStep(WARMUP * scenario.step_length)
+        sim_step = libsumo.simulationStep
+        start = time.perf_counter()
+        for _ in range(steps):
+            sim_step()
+        return steps / (time.perf_counter() - start)
+    finally:
+        libsumo.close()
+
+
+def env(steps: int, hold_length: int, record: str, seed: int) -> float:
+    ring = RingEnv(hold_length=hold_length, warmup_steps=WARMUP, horizon=steps, record=record)
+    try:
+        ring.reset(seed=seed)
+        done, n = False, 0
+        start = time.perf_counter()
+        while not done:
+            _, _, terminated, truncated, info = ring.step(ACTION)
+            done = terminated or truncated
+        elapsed = time.perf_counter() - start
+        n = info["sim_step"]
+    finally:
+        ring.close()
+    return n / elapsed
+
+
+def vec(processes: int, steps: int, hold_length: int, seed: int) -> float:
+    # The horizon outlasts the timed decisions, so no auto-reset falls inside the timing.
+    venv = make_vec_env(
+        processes, seed=seed, hold_length=hold_length, warmup_steps=WARMUP,
+        horizon=steps + hold_length, record="ego",
+    )  # fmt: skip
+    try:
+        venv.reset()
+        actions = np.full(processes, ACTION)
+        decisions = steps // hold_length
+        start = time.perf_counter()
+        for _ in range(decisions):
+            venv.step(actions)
+        elapsed = time.perf_counter() - start
+    finally:
+        venv.close()
+    return processes * decisions * hold_length / elapsed
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=10000, help="sim steps per measurement")
+    parser.add_argument("--hold-length", type=int, default=20, help="δ of the env figures")
+    parser.add_argument("--rounds", type=int, default=5)
+    args = parser.parse_args()
+
+    figures: dict[str, list[float]] = {key: [] for key in "abcd"}
+    for r in range(args.rounds):
+        figures["a"].append(bare(args.steps, seed=r))
+        figures["b"].append(env(args.steps, args.hold_length, "ego", seed=r))
+        figures["c"].append(env(args.steps, args.hold_length, "all", seed=r))
+        figures["d"].append(vec(2, args.steps, args.hold_length, seed=r))
+    med = {key: statistics.median(values) for key, values in figures.items()}
+    # Ratios within each round, then their median: background load drifts between rounds.
+    ratios = {
+        name: statistics.median(x / y for x, y in zip(figures[top], figures[bottom], strict=True))
+        for name, top, bottom in (("b/a", "b", "a"), ("c/a", "c", "a"), ("d/b", "d", "b"))
+    }
+
+    print(
+        f"ring: 640 m, 40 vehicles, warm-up {WARMUP}, δ = {args.hold_length}, "
+        f"{args.steps:,} sim steps per figure, {args.rounds} rounds; "
+        f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores"
+    )
+    labels = {
+        "a": "(a) bare libsumo.simulationStep()",
+        "b": "(b) RingEnv record='ego'",
+        "c": "(c) RingEnv record='all'",
+        "d": "(d) make_vec_env(2), both processes",
+    }
+    for key, label in labels.items():
+        spread = ", ".join(f"{v:,.0f}" for v in figures[key])
+        print(f"{label:38s} median {med[key]:>7,.0f} sim steps/s  (rounds: {spread})")
+    goals = {"b/a": 0.85, "c/a": 0.6, "d/b": 1.7}
+    for name, value in ratios.items():
+        print(f"{name} = {value:.3f}  (median of per-round ratios; goal ≥ {goals[name]})")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""Advisory policies: PCP, residual policies and the OSL constant advice."""

@@ -1,0 +1,104 @@
+"""Per-rollout metrics of SPEC §6, accumulated per sim step and reduced with numpy.
+
+The env's per-step cost is what matters (about 40 million sim steps in the paper's
+protocol), so each sim step only appends the readings it needs to Python lists; the
+statistics are computed once, vectorised, at the episode's end. This module never starts
+SUMO: the getters are handed in.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+#: The keys of ``info["metrics"]`` (SPEC §6).
+METRIC_KEYS: tuple[str, ...] = (
+    "avg_speed",
+    "speed_std",
+    "fleet_speed_std",
+    "co2_g",
+    "co2_paper",
+    "fuel",
+    "collided",
+    "collision_step",
+)
+
+
+class FleetRecorder:
+    """Every vehicle's speed, the fleet's CO2 (and optionally positions) at each sim step.
+
+    Fuel is not read per step: SUMO's HBEFA4 fuel rate is its CO2 rate times a carbon
+    factor that barely moves (0.32418–0.32423 for PC_petrol_Euro-4 over 3,000 steps of
+    stop-and-go here), so the env calibrates that factor from SUMO's own rates once per
+    episode (``rollout_metrics``'s ``fuel_per_co2``) instead of paying 40 more calls per
+    sim step; tests hold it to SUMO's summed fuel within 0.1 %.
+    """
+
+    def __init__(
+        self,
+        vehicle_ids: Sequence[str],
+        get_speed: Callable[[str], float],
+        get_co2: Callable[[str], float],
+        get_distance: Callable[[str], float] | None = None,
+    ) -> None:
+        self._ids = list(vehicle_ids)
+        self._get_speed = get_speed
+        self._get_co2 = get_co2
+        self._get_distance = get_distance
+        self.speeds: list[list[float]] = []
+        self.co2: list[float] = []
+        self.distances: list[list[float]] = []
+
+    def record(self) -> None:
+        """Read the state after one sim step (call right after ``simulationStep``)."""
+        ids = self._ids
+        self.speeds.append(list(map(self._get_speed, ids)))
+        self.co2.append(sum(map(self._get_co2, ids)))
+        if self._get_distance is not None:
+            self.distances.append(list(map(self._get_distance, ids)))
+
+    def __len__(self) -> int:
+        return len(self.co2)
+
+
+def rollout_metrics(
+    speeds: np.ndarray,
+    co2_rate: np.ndarray,
+    *,
+    step_length: float,
+    fuel_per_co2: float,
+    ego_index: int = 0,
+    collided: bool = False,
+    collision_step: int = -1,
+) -> dict[str, Any]:
+    """SPEC §6's metrics of one rollout over the H recorded sim steps after warm-up.
+
+    ``speeds`` is (H, N) in m/s, ``co2_rate`` (H,) the fleet's CO2 rate in mg/s at each
+    step. Units: ``avg_speed``, ``speed_std``, ``fleet_speed_std`` in m/s; ``co2_g`` and
+    ``fuel`` in grams (rate × step length, summed over vehicles and steps); ``co2_paper``
+    the paper's unit, mg/s summed over vehicles and steps with no dt factor;
+    ``collision_step`` the post-warm-up sim step of the collision, -1 when none.
+    """
+    speeds = np.asarray(speeds, dtype=np.float64)
+    co2_rate = np.asarray(co2_rate, dtype=np.float64)
+    if speeds.ndim != 2 or len(speeds) != len(co2_rate):
+        raise ValueError("speeds must be (H, N) and co2_rate (H,) over the same sim steps")
+    if len(speeds) == 0:
+        nan = float("nan")
+        return dict.fromkeys(METRIC_KEYS[:6], nan) | {
+            "collided": bool(collided),
+            "collision_step": int(collision_step),
+        }
+    co2_mg = float(co2_rate.sum()) * step_length
+    return {
+        "avg_speed": float(speeds.mean()),
+        "speed_std": float(speeds[:, ego_index].std()),
+        "fleet_speed_std": float(speeds.std(axis=1).mean()),
+        "co2_g": co2_mg / 1000.0,
+        "co2_paper": float(co2_rate.sum()),
+        "fuel": co2_mg * fuel_per_co2 / 1000.0,
+        "collided": bool(collided),
+        "collision_step": int(collision_step),
+    }
