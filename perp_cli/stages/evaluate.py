@@ -169,7 +169,7 @@ def _evaluate(run: Run, delta: int, specs: list[PolicySpec], directory: Path, ai
     rows["collision_step"] = rows["collision_step"].astype("int64")
     _write_parquet(rows, directory / ROLLOUTS_FILE, aid)
     frames = [
-        _trajectory_frame(task, trajectory)
+        _trajectory_frame(task, trajectory, e.trajectory_stride)
         for task, (_, trajectory) in zip(tasks, results, strict=True)
         if trajectory is not None
     ]
@@ -196,18 +196,20 @@ def _evaluate(run: Run, delta: int, specs: list[PolicySpec], directory: Path, ai
     }
 
 
-def _trajectory_frame(task: RolloutTask, trajectory: dict):
+def _trajectory_frame(task: RolloutTask, trajectory: dict, stride: int):
+    """Every vehicle's position and speed every ``stride`` sim steps: waves last tens of
+    seconds, so 0.5 s samples draw the same diagram at a fifth of the bytes."""
     import numpy as np
     import pandas as pd
 
-    position = np.asarray(trajectory["position"], dtype=np.float32)
-    speed = np.asarray(trajectory["speed"], dtype=np.float32)
+    position = np.asarray(trajectory["position"], dtype=np.float32)[::stride]
+    speed = np.asarray(trajectory["speed"], dtype=np.float32)[::stride]
     steps, vehicles = position.shape
     return pd.DataFrame(
         {
             "policy": task.policy.name,
             "delta": np.int32(task.delta),
-            "step": np.repeat(np.arange(steps, dtype=np.int32), vehicles),
+            "step": np.repeat(np.arange(steps, dtype=np.int32) * stride, vehicles),
             "vehicle": np.tile(np.arange(vehicles, dtype=np.int16), steps),
             "position": position.reshape(-1),
             "speed": speed.reshape(-1),

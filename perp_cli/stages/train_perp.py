@@ -7,7 +7,6 @@ V-RP neither. Traits are drawn per episode from the five. The artifact's inputs 
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 from perp_cli.config import stage_config
@@ -62,12 +61,21 @@ def inputs_for(run: Run, delta: int, variant: str) -> list[Artifact]:
 
 
 def find(run: Run, delta: int, variant: str) -> Artifact | None:
-    try:
-        inputs = inputs_for(dataclasses.replace(run, build_missing=False), delta, variant)
-    except UserError:
+    """The newest residual of this config trained on the current PCP of ``delta``.
+
+    Matched on the PCP input rather than recomputed from the whole chain, so a store that
+    ships residuals without the DTI's training data (experiments/results/paper) still
+    finds PeRP.
+    """
+    pcp = train_pcp.find(run, delta)
+    if pcp is None:
         return None
-    aid = residual_id(run, delta, variant, inputs)
-    return run.store.open("residual", aid) if run.store.exists("residual", aid) else None
+    wanted = residual_config(run, delta, variant)
+    found = run.store.find(
+        "residual",
+        lambda m: m.config == wanted and any(i.id == pcp.id for i in m.inputs),
+    )
+    return found[-1] if found else None
 
 
 def residual_id(run: Run, delta: int, variant: str, inputs: list[Artifact]) -> str:
