@@ -7,6 +7,7 @@ warm-up is recorded and cut into windows of T steps; rollouts (never windows) ar
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -100,6 +101,7 @@ def _collect(run: Run, delta: int, pcp: Artifact, aid: str, directory: Path) -> 
     )
     seeds = episode_seeds(run.cfg.seed, f"collect-d{delta}", c.rollouts)
     rollouts = []
+    started = time.perf_counter()
     with progress_bar(run.progress, f"collect δ={delta}", c.rollouts) as advance:
         for i, seed in enumerate(seeds):
             trait_index = i % len(TRAITS)
@@ -108,6 +110,7 @@ def _collect(run: Run, delta: int, pcp: Artifact, aid: str, directory: Path) -> 
             )
             rollouts.append(RolloutStates(i, TRAITS[trait_index], trait_index, delta, seed, states))
             advance()
+    wall = time.perf_counter() - started
     table = windows_table(
         rollouts,
         c.window,
@@ -125,4 +128,5 @@ def _collect(run: Run, delta: int, pcp: Artifact, aid: str, directory: Path) -> 
         "windows_per_trait": {f"{t:+.1f}": int(np.sum(traits == t)) for t in TRAITS},
         "windows_per_split": {s: int(np.sum(splits == s)) for s in ("train", "val")},
         "short_rollouts": sum(len(r.states) < c.horizon for r in rollouts),
+        "wall_seconds": wall,
     }

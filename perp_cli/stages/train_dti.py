@@ -7,6 +7,7 @@ accuracy and the silhouette score, numbers the paper shows only as a picture.
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -97,6 +98,7 @@ def _train(run: Run, datasets: list[Artifact], directory: Path) -> dict:
     train_x, train_y = arrays(table, "train")
     val_x, val_y = arrays(table, "val")
     cfg = run.cfg.dti
+    started = time.perf_counter()
     with progress_bar(
         run.progress, "train-dti", cfg.epochs, fields="val {val_loss:.5f}"
     ) as advance:
@@ -109,6 +111,7 @@ def _train(run: Run, datasets: list[Artifact], directory: Path) -> dict:
             derive_seed(run.cfg.seed, "dti"),
             on_epoch=lambda epoch, row: advance(val_loss=row["val_loss"]),
         )
+    wall = time.perf_counter() - started
     save_model(result, directory)
     pq.write_table(
         pa.Table.from_pandas(result.curves, preserve_index=False), directory / CURVES_FILE
@@ -123,6 +126,7 @@ def _train(run: Run, datasets: list[Artifact], directory: Path) -> dict:
     return {
         **{k: (float(v) if isinstance(v, np.floating) else v) for k, v in result.metrics.items()},
         "train_windows": len(train_y),
+        "wall_seconds": wall,
         "val_windows": len(val_y),
         "datasets": [a.id for a in datasets],
     }
