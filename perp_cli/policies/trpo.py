@@ -106,6 +106,10 @@ def train_trpo(
             if on_iteration is not None:
                 on_iteration(row)
 
+    # A (64, 64) MLP gains nothing from intra-op threads, which only oversubscribe the cores
+    # that SUMO needs; one thread also makes the float reductions, and so the trained
+    # weights, the same on a machine with any number of cores.
+    torch.set_num_threads(1)
     activation_fn = torch.nn.Tanh if activation == "tanh" else torch.nn.ReLU
     model = TRPO(
         "MlpPolicy",
