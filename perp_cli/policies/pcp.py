@@ -5,12 +5,11 @@ Loaded from a ``pcp`` artifact's SB3 zip; the actor runs in numpy (``MLPActor``)
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from perp_cli.errors import ArtifactError
+from perp_cli.policies import trpo
 from perp_cli.policies.mlp import MLPActor
 
 if TYPE_CHECKING:
@@ -20,7 +19,7 @@ N_SPEEDS = 18
 MAX_ADVICE = 35.0
 #: The PCP's action i advises speed i·35/17 m/s (SPEC §4).
 PCP_SPEEDS = np.arange(N_SPEEDS, dtype=np.float64) * MAX_ADVICE / (N_SPEEDS - 1)
-MODEL_FILE = "model.zip"
+MODEL_FILE = trpo.MODEL_FILE
 
 
 class PCPAdvisor:
@@ -48,16 +47,7 @@ def advisor_from_model(model, sample: bool = False, seed: int | None = None) -> 
 
 def load_model(artifact: Artifact):
     """The artifact's SB3 TRPO model; an unreadable zip is an error naming the file."""
-    from sb3_contrib import TRPO
-
-    path: Path = artifact.file(MODEL_FILE)
-    try:
-        return TRPO.load(path, device="cpu")
-    except Exception as exc:  # SB3 raises zipfile, pickle or torch errors for a bad zip
-        raise ArtifactError(
-            f"pcp artifact {artifact.id}: {MODEL_FILE} cannot be loaded ({type(exc).__name__}): "
-            f"rebuild it with `perp train-pcp --delta {artifact.config.get('delta')} --force`."
-        ) from None
+    return trpo.load_model(artifact, f"perp train-pcp --delta {artifact.config.get('delta')}")
 
 
 def load(artifact: Artifact, sample: bool = False, seed: int | None = None) -> PCPAdvisor:

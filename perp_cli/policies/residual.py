@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from perp_cli.errors import ArtifactError
+from perp_cli.policies import trpo
 from perp_cli.policies.mlp import MLPActor
 
 if TYPE_CHECKING:
@@ -23,7 +23,7 @@ OBSERVE: dict[str, tuple[str, ...]] = {
     "tarp": ("base_speed", "trait"),
     "perp": ("base_speed", "latent"),
 }
-MODEL_FILE = "model.zip"
+MODEL_FILE = trpo.MODEL_FILE
 MAX_ADVICE = 35.0
 
 
@@ -46,16 +46,10 @@ class ResidualAdvisor:
 
 
 def load_model(artifact: Artifact):
-    from sb3_contrib import TRPO
-
-    path = artifact.file(MODEL_FILE)
-    try:
-        return TRPO.load(path, device="cpu")
-    except Exception as exc:  # SB3 raises zipfile, pickle or torch errors for a bad zip
-        raise ArtifactError(
-            f"residual artifact {artifact.id}: {MODEL_FILE} cannot be loaded "
-            f"({type(exc).__name__}): rebuild it with `perp train-perp --force`."
-        ) from None
+    config = artifact.config
+    return trpo.load_model(
+        artifact, f"perp train-perp --delta {config.get('delta')} --variant {config.get('variant')}"
+    )
 
 
 def load(artifact: Artifact) -> ResidualAdvisor:

@@ -18,6 +18,8 @@ import numpy as np
 
 #: The state's speed normaliser v_max (SPEC §3).
 MAX_SPEED = 35.0
+#: Every TRPO artifact keeps its SB3 checkpoint under this name.
+MODEL_FILE = "model.zip"
 
 
 @dataclass
@@ -30,6 +32,23 @@ class TrainingRun:
     @property
     def final_mean_ego_speed(self) -> float:
         return self.curve[-1]["mean_ego_speed"] if self.curve else float("nan")
+
+
+def load_model(artifact, rebuild: str):
+    """An artifact's SB3 TRPO ``model.zip``; one that cannot be loaded is an error naming the
+    artifact, the file and the command that rebuilds it (``rebuild``)."""
+    from sb3_contrib import TRPO
+
+    from perp_cli.errors import ArtifactError
+
+    path = artifact.file(MODEL_FILE)
+    try:
+        return TRPO.load(path, device="cpu")
+    except Exception as exc:  # SB3 raises zipfile, pickle or torch errors for a bad zip
+        raise ArtifactError(
+            f"{artifact.kind} artifact {artifact.id}: {MODEL_FILE} cannot be loaded "
+            f"({type(exc).__name__}): rebuild it with `{rebuild} --force`."
+        ) from None
 
 
 def decisions_per_episode(horizon: int, hold_length: int) -> int:
