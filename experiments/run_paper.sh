@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The paper's whole protocol on this machine, into the shipped store, resumable: every
 # stage is an artifact, so rerunning skips what is done. Two lanes use the two cores;
-# lane A does δ = 20 (the paper's best) then δ = 1 (the costliest), lane B 50, 10, 100.
+# lane A does δ = 20 (the paper's best), 100, then 1 (the costliest); lane B 50 then 10.
 #
 #   bash experiments/run_paper.sh            # logs in experiments/results/paper/logs/
 set -u
@@ -19,6 +19,6 @@ lane() {
     done
 }
 
-lane 20 1 &
-lane 50 10 100 &
+lane 20 100 1 &
+lane 50 10 &
 wait

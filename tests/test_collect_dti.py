@@ -138,3 +138,34 @@ def test_damaged_dataset_fails_naming_it(dataset_run, make_run, tmp_path, damage
         app, ["train-dti", "--datasets", bad.id, "--artifacts", str(store.root), "--no-progress"]
     )
     assert result.exit_code != 0 and bad.id in result.output and "Traceback" not in result.output
+
+
+def test_latent_separates_traits_on_a_small_real_dataset(tmp_path):
+    """10 rollouts per trait under a briefly trained PCP (the quick preset's), a VAE trained
+    for 30 epochs: k-NN trait accuracy on the validation latents must beat chance (0.2)
+    clearly. Under this PCP, k-NN on the raw standardised windows reaches 0.47, so the bound
+    is what the data allows; under the paper-scale PCPs the raw windows carry far less of the
+    trait (see experiments/results/paper/README.md)."""
+    from perp_cli.config import resolve_config
+    from perp_cli.runtime import EXPERIMENTS_DIR, Run
+    from perp_cli.store import ArtifactStore
+
+    cfg = resolve_config(
+        [EXPERIMENTS_DIR / "quick.toml"],
+        [
+            "collect.rollouts=50",
+            "collect.horizon=400",
+            "collect.warmup_steps=600",
+            "dti.epochs=30",
+            "dti.learning_rate=1e-3",
+            "dti.batch_size=32",
+            "dti.patience=5",
+        ],
+    )
+    run = Run(cfg=cfg, store=ArtifactStore(tmp_path), build_missing=True, command=["pytest"])
+    dataset = collect.run(run, 20)
+    assert dataset.manifest.metrics["windows_per_trait"] == {
+        f"{t:+.1f}": dataset.manifest.metrics["windows"] // 5 for t in TRAITS
+    }
+    metrics = train_dti.run(run, [dataset.id]).manifest.metrics
+    assert metrics["knn_accuracy"] > 0.4
