@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -144,6 +145,9 @@ def train_trpo(
         device="cpu",
         verbose=0,
     )
+    # SB3 warns when the critic's minibatch (128) does not divide the rollout; the last
+    # minibatch is then smaller, which is what the paper's setup did too.
+    warnings.filterwarnings("ignore", message="You have specified a mini-batch size")
     model.learn(
         total_timesteps=iterations * n_steps * n_envs,
         callback=_Curve(),
