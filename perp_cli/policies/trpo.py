@@ -131,6 +131,9 @@ def train_trpo(
     # weights, the same on a machine with any number of cores.
     torch.set_num_threads(1)
     activation_fn = torch.nn.Tanh if activation == "tanh" else torch.nn.ReLU
+    # SB3 warns when the critic's minibatch (128) does not divide the rollout; the last
+    # minibatch is then smaller, which is what the paper's setup did too.
+    warnings.filterwarnings("ignore", message="You have specified a mini-batch size")
     model = TRPO(
         "MlpPolicy",
         venv,
@@ -145,9 +148,6 @@ def train_trpo(
         device="cpu",
         verbose=0,
     )
-    # SB3 warns when the critic's minibatch (128) does not divide the rollout; the last
-    # minibatch is then smaller, which is what the paper's setup did too.
-    warnings.filterwarnings("ignore", message="You have specified a mini-batch size")
     model.learn(
         total_timesteps=iterations * n_steps * n_envs,
         callback=_Curve(),
