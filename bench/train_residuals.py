@@ -39,6 +39,7 @@ def main() -> None:
             f"pcp.iterations={args.pcp_iterations}",
             f"residual.iterations={args.iterations}",
             "collect.rollouts=25",
+            "dti.epochs=20",
         ],
     )
     run = Run(cfg=cfg, store=ArtifactStore(root), build_missing=True, command=["bench"])

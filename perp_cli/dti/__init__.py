@@ -110,6 +110,10 @@ class TraitEncoder:
                 f"{MODEL_CONFIG_FILE}: rebuild it with `perp train-dti --force`."
             ) from None
         model.eval()
+        # The encoder runs one 20-step window per decision inside the simulator loop: extra
+        # intra-op threads only add wake-up latency, and beside a busy SUMO on every core
+        # they made each call ~100x slower (measured in the paper run).
+        torch.set_num_threads(1)
         self._model = model
         return model
 
