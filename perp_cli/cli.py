@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import signal
 import sys
 from collections.abc import Iterator
 from pathlib import Path
@@ -90,6 +91,12 @@ def main(
 ) -> None:
     """Options given before the command name apply to it as if given after."""
     ctx.obj = {"artifacts": artifacts, "config": config or [], "set": set_ or []}
+    # `kill` (SIGTERM) then unwinds like Ctrl-C, so a build in progress removes its staging.
+    signal.signal(signal.SIGTERM, _interrupt)
+
+
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
 
 
 @contextlib.contextmanager

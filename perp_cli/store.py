@@ -412,6 +412,7 @@ class ArtifactStore:
         if kind not in KINDS:
             raise ValueError(f"unknown artifact kind {kind!r}")
         self._ensure_writable()
+        self.clean_stale()
         if not force and self.exists(kind, artifact_id):
             return self.open(kind, artifact_id), True
         with self._lock(artifact_id):
@@ -474,7 +475,8 @@ class ArtifactStore:
         if target.exists():
             # --force: move the old one aside first so the swap never leaves no artifact
             # for longer than two renames, and never a mixed one.
-            trash = Path(tempfile.mkdtemp(prefix=f"old-{artifact_id}-", dir=self.root / _TMP))
+            # Named like a staging directory so that clean_stale sees it under this id's lock.
+            trash = Path(tempfile.mkdtemp(prefix=f"{artifact_id}-", dir=self.root / _TMP))
             target.rename(trash / "old")
             staging.rename(target)
             shutil.rmtree(trash, ignore_errors=True)

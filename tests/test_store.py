@@ -194,3 +194,14 @@ def test_read_only_store_is_read_through_and_never_written(tmp_path):
     other, cached = _build(user, config={"pcp": {"iterations": 2}})
     assert not cached and other.path.parent.parent == tmp_path / "user"
     assert [m.id for m in shipped.manifests()] == [artifact.id]
+
+
+def test_staging_left_by_a_killed_build_is_cleaned_by_the_next(tmp_path):
+    """SIGKILL skips every finally: the next build removes what it left, not live builds."""
+    store = ArtifactStore(tmp_path)
+    _build(store)
+    stale = tmp_path / ".tmp" / "pcp-d20-dead-abc123"
+    stale.mkdir()
+    (stale / "model.zip").write_text("half")
+    _build(store, config={"pcp": {"iterations": 3}})
+    assert not stale.exists()
