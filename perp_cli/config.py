@@ -47,9 +47,13 @@ class ScenarioConfig(_Model):
     ego_min_gap: float = Field(
         0.1, ge=0, description="ego minGap after warm-up (0 makes SUMO report stops as crashes)"
     )
-    ego_safety: Literal["sumo", "off"] = Field(
+    ego_safety: Literal["sumo", "reference", "off"] = Field(
         "sumo",
-        description="'sumo': speed mode 27, SUMO caps unsafe speeds; 'off': mode 32, exact speed",
+        description=(
+            "'sumo': speed mode 27, SUMO caps unsafe speeds and brakes as hard as it must; "
+            "'reference': mode 31, the reference code's (the ego cannot brake harder than its "
+            "decel, so it can rear-end its leader); 'off': mode 32, the exact speed"
+        ),
     )
     collision_penalty: float = Field(0.0, description="reward of a decision that collides")
     initial_gaps: Literal["random", "uniform"] = Field(

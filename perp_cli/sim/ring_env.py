@@ -51,8 +51,10 @@ libsumo = _import_libsumo()
 #: decel (1.5 m/s²) even when the safe speed demands it, and mode 31 then rear-ends the
 #: leader in 10 of 10 runs at 35 m/s advice and in 35 of 100 OSL rollouts (δ = 20, the five
 #: traits); mode 27 in none of either. With 27, SUMO caps an unsafe speed and may brake as
-#: hard as it must. "off" (32) applies the commanded speed exactly.
-SPEED_MODES: dict[str, int] = {"sumo": 27, "off": 32}
+#: hard as it must. "reference" is mode 31 as the reference code ran it: there the policy
+#: itself must keep the ego from rear-ending (the paper: "the policy is required to learn to
+#: avoid collisions"). "off" (32) applies the commanded speed exactly.
+SPEED_MODES: dict[str, int] = {"sumo": 27, "reference": 31, "off": 32}
 #: PCP's discrete advice: speed i · v_max / 17 for i in 0..17 (SPEC §4).
 PCP_LEVELS = 18
 #: The residual action's bound (m/s, SPEC §4).
@@ -118,7 +120,7 @@ class RingEnv(gymnasium.Env):
         driver: Literal["trait", "perfect"] = "trait",
         trait_mu: float | None = None,
         traits: Sequence[float] = TRAITS,
-        ego_safety: Literal["sumo", "off"] | None = None,
+        ego_safety: Literal["sumo", "reference", "off"] | None = None,
         action: Literal["pcp", "speed", "residual"] = "pcp",
         base_policy: Callable[[np.ndarray], float] | None = None,
         observe: Sequence[str] = (),
@@ -679,7 +681,10 @@ def check_env_kwargs(**kwargs: Any) -> None:
     )
     need(k["trait_mu"] is None or math.isfinite(float(k["trait_mu"])), "trait_mu must be finite")
     need(len(tuple(k["traits"])) > 0, "traits must list at least one trait_mu")
-    need(k["ego_safety"] in (None, "sumo", "off"), "ego_safety must be 'sumo', 'off' or None")
+    need(
+        k["ego_safety"] in (None, *SPEED_MODES),
+        "ego_safety must be 'sumo', 'reference', 'off' or None",
+    )
     need(k["action"] in ("pcp", "speed", "residual"), "action must be 'pcp', 'speed' or 'residual'")
     observe = _names(k["observe"])
     bad = [name for name in observe if name not in EXTRAS]
