@@ -3,7 +3,8 @@ that PCP over the same 10 seeded rollouts with the five traits.
 
     python bench/train_residuals.py [--pcp-iterations 50] [--iterations 20] [--rollouts 10]
 
-Trains the PCP (δ = 20) first, or reuses it from --store. Prints each variant's training
+Trains the PCP (δ = 20) first, or reuses it from --store; the DTI (25 rollouts) for 20
+epochs. Prints each variant's training
 wall time and sim steps/s, and every policy's mean speed over the same rollouts (paired).
 """
 
