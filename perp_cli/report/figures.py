@@ -36,9 +36,21 @@ _PNG_METADATA = {"Software": None}
 
 
 def _save(figure: Figure, path: Path) -> None:
+    """PNG with a 256-colour palette: a time–space diagram of 40 cars is a few hundred KB
+    instead of ~3 MB in RGBA, which matters for the results shipped in the repository."""
+    import io
+
+    from PIL import Image
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path, format="png", metadata=_PNG_METADATA)
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", metadata=_PNG_METADATA)
+    buffer.seek(0)
+    with Image.open(buffer) as image:
+        image.convert("RGB").quantize(colors=256, dither=Image.Dither.NONE).save(
+            path, format="PNG", optimize=True
+        )
 
 
 def speed_vs_delta(
