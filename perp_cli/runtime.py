@@ -6,6 +6,7 @@ notebooks, benchmarks) exactly as the CLI calls them.
 
 from __future__ import annotations
 
+import os
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,6 +18,14 @@ from perp_cli.store import ArtifactStore
 EXPERIMENTS_DIR = Path(__file__).resolve().parent.parent / "experiments"
 #: The trained artifacts of the paper-scale run, shipped with the repository.
 SHIPPED_STORE = EXPERIMENTS_DIR / "results" / "paper"
+
+
+def shipped_store() -> Path | None:
+    """The shipped store, or another from ``PERP_SHIPPED_STORE`` (empty: none at all)."""
+    override = os.environ.get("PERP_SHIPPED_STORE")
+    if override is not None:
+        return Path(override) if override else None
+    return SHIPPED_STORE
 
 
 @dataclass

@@ -91,9 +91,25 @@ def test_missing_input_without_build_missing_names_the_command(make_run):
         evaluate.run(make_run(), [20], ["pcp"])
 
 
-def test_no_pcp_in_store_says_what_to_do(store_root):
+def test_no_pcp_in_store_says_what_to_do(store_root, monkeypatch):
+    monkeypatch.setenv("PERP_SHIPPED_STORE", "")
     result = runner.invoke(app, ["eval", "--no-progress"])
     assert result.exit_code == 2 and "perp train-pcp" in result.output
+
+
+def test_an_empty_store_evaluates_the_shipped_policies(evaluated, tmp_path, monkeypatch):
+    """A store with no policies reads them from the shipped one, says so, writes only its own."""
+    shipped, _ = evaluated
+    monkeypatch.setenv("PERP_SHIPPED_STORE", str(shipped))
+    before = sorted(p.name for p in (shipped / "eval").iterdir())
+    mine = tmp_path / "mine"
+    result = runner.invoke(
+        app, ["eval", "--delta", "20", "--no-progress", "--artifacts", str(mine), *_sets()]
+    )
+    assert result.exit_code == 0, result.output
+    assert "using the ones shipped in" in result.output and "PeRP" in result.output
+    assert sorted(p.name for p in (shipped / "eval").iterdir()) == before
+    assert not (mine / "pcp").exists()
 
 
 def test_colliding_rollouts_are_counted_and_left_out():

@@ -54,18 +54,19 @@ def _with_shipped_policies(run: Run) -> Run:
     """Read the shipped paper-scale policies when the user's store has none of its own."""
     import dataclasses
 
-    from perp_cli.runtime import SHIPPED_STORE
+    from perp_cli.runtime import shipped_store
     from perp_cli.store import ArtifactStore
 
-    if run.store.read_only or not (SHIPPED_STORE / "pcp").is_dir():
+    shipped = shipped_store()
+    if run.store.read_only or shipped is None or not (shipped / "pcp").is_dir():
         return run
     if any(True for _ in run.store.manifests("pcp")):
         return run
     run.log(
-        f"{run.store.root} has no trained policies: using the ones shipped in {SHIPPED_STORE} "
+        f"{run.store.root} has no trained policies: using the ones shipped in {shipped} "
         f"(read-only; results are written to {run.store.root})."
     )
-    store = ArtifactStore(run.store.root, read_only=[SHIPPED_STORE])
+    store = ArtifactStore(run.store.root, read_only=[shipped])
     return dataclasses.replace(run, store=store)
 
 
