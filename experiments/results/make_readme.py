@@ -22,29 +22,34 @@ STORE = Path(__file__).resolve().parent / "paper"
 
 
 def _stage_times(store: ArtifactStore) -> str:
+    """One row per shipped artifact (datasets and reports are not shipped)."""
     lines = [
-        "| stage | artifact | δ | wall time (min) | sim steps/s | key metric |",
-        "|---|---|---|---|---|---|",
+        "| stage | artifact | δ | ego safety | wall time (min) | sim steps/s | key metric |",
+        "|---|---|---|---|---|---|---|",
     ]
     for manifest in store.manifests():
-        m = manifest.metrics
-        if manifest.kind == "report":
+        if manifest.kind in ("dataset", "report"):
             continue
-        delta = manifest.config.get("delta", "–")
-        wall = m.get("wall_seconds")
-        rate = m.get("sim_steps_per_second")
+        m, config = manifest.metrics, manifest.config
+        delta = config.get("delta", "–")
+        safety = config.get("scenario", {}).get("ego_safety", "(its dataset's)")
         if manifest.kind in ("pcp", "residual"):
             key = f"final mean ego speed {m['final_mean_ego_speed']:.3f} m/s"
         elif manifest.kind == "dti":
-            key = f"k-NN accuracy {m['knn_accuracy']:.3f}, silhouette {m.get('silhouette')}"
-        elif manifest.kind == "dataset":
-            key = f"{m['windows']:,} windows"
+            silhouette = m.get("silhouette")
+            silhouette = "–" if silhouette is None else f"{silhouette:.3f}"
+            key = (
+                f"k-NN accuracy {m['knn_accuracy']:.3f}, silhouette {silhouette}, "
+                f"{m['train_windows'] + m['val_windows']:,} windows of {m['datasets'][0]}"
+            )
         else:
             key = f"{m.get('rollouts')} rollouts per policy"
+        wall, rate = m.get("wall_seconds"), m.get("sim_steps_per_second")
         wall_text = f"{wall / 60:.1f}" if wall is not None else "–"
         rate_text = f"{rate:,.0f}" if rate else "–"
         lines.append(
-            f"| {manifest.kind} | `{manifest.id}` | {delta} | {wall_text} | {rate_text} | {key} |"
+            f"| {manifest.kind} | `{manifest.id}` | {delta} | {safety} | {wall_text} | "
+            f"{rate_text} | {key} |"
         )
     return "\n".join(lines)
 
@@ -105,7 +110,10 @@ def main() -> None:
             *sections,
             "## Wall time of each stage on this machine",
             "",
-            "Two stages ran at a time on the 2 cores, so each figure is under that load.",
+            "Two stages ran at a time on the 2 cores, so each figure is under that load. The",
+            "first δ = 20 and δ = 50 stages ran before TRPO and the trait encoder were set to",
+            "one torch thread; `perp-d50-e221269a8999` took 25 min for that reason (the same",
+            "stage took 1.5–1.8 min afterwards).",
             "",
             _stage_times(store),
             "",
