@@ -155,7 +155,7 @@ def time_space(
     max_speed = float(frame["speed"].max())
     vmax = max_speed if math.isfinite(max_speed) and max_speed > 0 else 1.0
 
-    figure = Figure(figsize=(10, 1.2 + 2.4 * len(policies)), dpi=120, layout="constrained")
+    figure = Figure(figsize=(10, 1.2 + 2.4 * len(policies)), dpi=90, layout="constrained")
     panels = figure.subplots(len(policies), 1, sharex=True, squeeze=False)[:, 0]
     scatter = None
     for axes, policy in zip(panels, policies, strict=True):
