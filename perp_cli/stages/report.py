@@ -23,9 +23,13 @@ FORMATS = {
 
 
 def latest_evals(run: Run) -> list[Artifact]:
-    """The newest eval artifact of each δ in the store."""
+    """The newest eval of each δ run on this config's scenario (any scenario if none was),
+    so that one table never mixes, say, two ego safety modes."""
+    scenario = run.cfg.scenario.model_dump(mode="json")
+    manifests = run.store.manifests("eval")
+    same = [m for m in manifests if m.config.get("scenario") == scenario] or manifests
     newest: dict[int, str] = {}
-    for manifest in run.store.manifests("eval"):
+    for manifest in same:
         newest[int(manifest.config["delta"])] = manifest.id
     return [run.store.open("eval", aid) for _, aid in sorted(newest.items())]
 
