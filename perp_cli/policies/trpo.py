@@ -13,7 +13,7 @@ import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -70,24 +70,30 @@ def make_training_env(n_envs: int, seed: int, **env_kwargs: Any):
     return VecMonitor(venv)
 
 
+class TRPOSettings(Protocol):
+    """What ``PCPConfig`` and ``ResidualConfig`` share: one TRPO run's settings."""
+
+    iterations: int
+    warmup_steps: int
+    horizon: int
+    gamma: float
+    learning_rate: float
+    net_arch: tuple[int, ...]
+    activation: str
+    target_kl: float
+
+
 def train_trpo(
     venv,
+    settings: TRPOSettings,
     *,
-    iterations: int,
-    n_steps: int,
     hold_length: int,
-    warmup_steps: int,
-    gamma: float,
-    learning_rate: float,
-    net_arch: tuple[int, ...],
-    activation: str,
-    target_kl: float,
     seed: int,
     tensorboard_dir: Path | None,
     on_iteration: Callable[[dict[str, float]], None] | None = None,
     speed_of_reward: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> TrainingRun:
-    """Train TRPO for ``iterations`` episodes per env and return the model and its curve.
+    """Train TRPO for ``settings.iterations`` episodes per env; the model and its curve.
 
     ``speed_of_reward`` turns a decision's rewards into the ego's mean speed over the hold
     (for the PCP the reward *is* v_ego/35); without it the ego's speed at the end of each
@@ -98,6 +104,8 @@ def train_trpo(
     from stable_baselines3.common.callbacks import BaseCallback
 
     n_envs = venv.num_envs
+    n_steps = decisions_per_episode(settings.horizon, hold_length)
+    iterations, warmup_steps = settings.iterations, settings.warmup_steps
     run = TrainingRun(model=None)
     started = time.perf_counter()
 
@@ -130,19 +138,19 @@ def train_trpo(
     # that SUMO needs; one thread also makes the float reductions, and so the trained
     # weights, the same on a machine with any number of cores.
     torch.set_num_threads(1)
-    activation_fn = torch.nn.Tanh if activation == "tanh" else torch.nn.ReLU
+    activation_fn = torch.nn.Tanh if settings.activation == "tanh" else torch.nn.ReLU
     # SB3 warns when the critic's minibatch (128) does not divide the rollout; the last
     # minibatch is then smaller, which is what the paper's setup did too.
     warnings.filterwarnings("ignore", message="You have specified a mini-batch size")
     model = TRPO(
         "MlpPolicy",
         venv,
-        learning_rate=learning_rate,
+        learning_rate=settings.learning_rate,
         n_steps=n_steps,
         batch_size=min(128, n_steps * n_envs),
-        gamma=gamma,
-        target_kl=target_kl,
-        policy_kwargs={"net_arch": list(net_arch), "activation_fn": activation_fn},
+        gamma=settings.gamma,
+        target_kl=settings.target_kl,
+        policy_kwargs={"net_arch": list(settings.net_arch), "activation_fn": activation_fn},
         tensorboard_log=str(tensorboard_dir) if tensorboard_dir is not None else None,
         seed=seed,
         device="cpu",

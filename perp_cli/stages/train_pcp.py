@@ -91,15 +91,8 @@ def _train(run: Run, delta: int, directory: Path) -> dict:
             ) as advance:
                 trained = train_trpo(
                     venv,
-                    iterations=pcp.iterations,
-                    n_steps=n_steps,
+                    pcp,
                     hold_length=delta,
-                    warmup_steps=pcp.warmup_steps,
-                    gamma=pcp.gamma,
-                    learning_rate=pcp.learning_rate,
-                    net_arch=pcp.net_arch,
-                    activation=pcp.activation,
-                    target_kl=pcp.target_kl,
                     seed=seed,
                     tensorboard_dir=directory / "tensorboard" / f"trial-{trial}",
                     on_iteration=lambda row: advance(mean_ego_speed=row["mean_ego_speed"]),

@@ -12,7 +12,6 @@ from pathlib import Path
 from perp_cli.config import stage_config
 from perp_cli.errors import UserError
 from perp_cli.policies.residual import OBSERVE, VARIANTS
-from perp_cli.policies.trpo import decisions_per_episode
 from perp_cli.progress import progress_bar
 from perp_cli.runtime import Run
 from perp_cli.seeding import derive_seed
@@ -147,7 +146,6 @@ def _train(run: Run, delta: int, variant: str, inputs: list[Artifact], directory
 
     r = run.cfg.residual
     seed = derive_seed(run.cfg.seed, "residual", delta, variant)
-    n_steps = decisions_per_episode(r.horizon, delta)
     venv = make_training_env(
         r.n_envs,
         seed,
@@ -164,15 +162,8 @@ def _train(run: Run, delta: int, variant: str, inputs: list[Artifact], directory
         ) as advance:
             trained = train_trpo(
                 venv,
-                iterations=r.iterations,
-                n_steps=n_steps,
+                r,
                 hold_length=delta,
-                warmup_steps=r.warmup_steps,
-                gamma=r.gamma,
-                learning_rate=r.learning_rate,
-                net_arch=r.net_arch,
-                activation=r.activation,
-                target_kl=r.target_kl,
                 seed=seed,
                 tensorboard_dir=directory / "tensorboard",
                 on_iteration=lambda row: advance(mean_ego_speed=row["mean_ego_speed"]),
