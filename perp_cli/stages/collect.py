@@ -17,7 +17,7 @@ from perp_cli.progress import progress_bar
 from perp_cli.runtime import Run
 from perp_cli.seeding import derive_seed, episode_seeds
 from perp_cli.stages import train_pcp
-from perp_cli.stages.common import require
+from perp_cli.stages.common import build, existing, require
 from perp_cli.store import Artifact, artifact_id
 
 DATASET_FILE = "windows.parquet"
@@ -36,7 +36,7 @@ def find(run: Run, delta: int) -> Artifact | None:
     if pcp is None:
         return None
     aid = dataset_id(run, delta, pcp)
-    return run.store.open("dataset", aid) if run.store.exists("dataset", aid) else None
+    return existing(run, "dataset", aid)
 
 
 def run(run: Run, delta: int) -> Artifact:
@@ -48,15 +48,13 @@ def run(run: Run, delta: int) -> Artifact:
         lambda: train_pcp.run(run, delta),
     )
     aid = dataset_id(run, delta, pcp)
-    artifact, cached = run.store.build(
+    artifact, cached = build(
+        run,
         "dataset",
         aid,
-        config=dataset_config(run, delta),
-        seed=run.cfg.seed,
-        inputs=[pcp],
-        make=lambda directory: _collect(run, delta, pcp, aid, directory),
-        force=run.force,
-        command=run.command,
+        dataset_config(run, delta),
+        [pcp],
+        lambda directory: _collect(run, delta, pcp, aid, directory),
     )
     m = artifact.manifest.metrics
     run.log(f"{'cached' if cached else 'collected'}: dataset {aid} ({m['windows']:,} windows)")

@@ -17,7 +17,7 @@ from perp_cli.progress import progress_bar
 from perp_cli.runtime import Run
 from perp_cli.seeding import episode_seeds
 from perp_cli.stages import train_pcp, train_perp
-from perp_cli.stages.common import require
+from perp_cli.stages.common import build, require
 from perp_cli.store import Artifact, artifact_id
 
 ROLLOUTS_FILE = "rollouts.parquet"
@@ -125,15 +125,13 @@ def evaluate_delta(run: Run, delta: int, policies: list[str]) -> Artifact:
     specs, inputs = policy_specs(run, delta, policies)
     config = eval_config(run, delta, policies)
     aid = artifact_id("eval", config, inputs, f"eval-d{delta}")
-    artifact, cached = run.store.build(
+    artifact, cached = build(
+        run,
         "eval",
         aid,
-        config=config,
-        seed=run.cfg.seed,
-        inputs=inputs,
-        make=lambda directory: _evaluate(run, delta, specs, directory, aid),
-        force=run.force,
-        command=run.command,
+        config,
+        inputs,
+        lambda directory: _evaluate(run, delta, specs, directory, aid),
     )
     run.log(f"{'cached' if cached else 'evaluated'}: eval {aid}")
     return artifact

@@ -11,6 +11,7 @@ from pathlib import Path
 
 from perp_cli.errors import ArtifactError, UserError
 from perp_cli.runtime import Run
+from perp_cli.stages.common import build
 from perp_cli.store import Artifact, artifact_id
 
 FORMATS = {
@@ -64,15 +65,13 @@ def run(
         "seed": run.cfg.seed,
     }
     aid = artifact_id("report", config, evals, "report")
-    artifact, _ = run.store.build(
+    artifact, _ = build(
+        run,
         "report",
         aid,
-        config=config,
-        seed=run.cfg.seed,
-        inputs=evals,
-        make=lambda directory: _render(run, evals, compare_paper, directory),
-        force=run.force,
-        command=run.command,
+        config,
+        evals,
+        lambda directory: _render(run, evals, compare_paper, directory),
     )
     _print(artifact, fmt)
     if out is not None:

@@ -18,6 +18,7 @@ from perp_cli.progress import progress_bar
 from perp_cli.runtime import Run
 from perp_cli.seeding import derive_seed
 from perp_cli.stages.collect import DATASET_FILE
+from perp_cli.stages.common import build
 from perp_cli.store import Artifact, artifact_id
 
 CURVES_FILE = "loss_curves.parquet"
@@ -51,15 +52,13 @@ def run(run: Run, dataset_ids: list[str] | None = None) -> Artifact:
             raise UserError(f"no dataset in {run.store.root}: run `perp collect --delta 20` first.")
     datasets = sorted(datasets, key=lambda a: a.id)
     aid = dti_id(run, datasets)
-    artifact, cached = run.store.build(
+    artifact, cached = build(
+        run,
         "dti",
         aid,
-        config=dti_config(run),
-        seed=run.cfg.seed,
-        inputs=datasets,
-        make=lambda directory: _train(run, datasets, directory),
-        force=run.force,
-        command=run.command,
+        dti_config(run),
+        datasets,
+        lambda directory: _train(run, datasets, directory),
     )
     m = artifact.manifest.metrics
     silhouette = "n/a" if m.get("silhouette") is None else f"{m['silhouette']:.3f}"

@@ -16,6 +16,7 @@ from perp_cli.policies.trpo import decisions_per_episode
 from perp_cli.progress import progress_bar
 from perp_cli.runtime import Run
 from perp_cli.seeding import derive_seed, episode_seeds
+from perp_cli.stages.common import build, existing
 from perp_cli.store import Artifact, artifact_id
 
 CURVE_FILE = "training_curve.parquet"
@@ -33,21 +34,14 @@ def pcp_id(run: Run, delta: int) -> str:
 def find(run: Run, delta: int) -> Artifact | None:
     """The PCP for ``delta`` under the current config, if it has been trained."""
     aid = pcp_id(run, delta)
-    return run.store.open("pcp", aid) if run.store.exists("pcp", aid) else None
+    return existing(run, "pcp", aid)
 
 
 def run(run: Run, delta: int) -> Artifact:
     config = pcp_config(run, delta)
     aid = pcp_id(run, delta)
-    artifact, cached = run.store.build(
-        "pcp",
-        aid,
-        config=config,
-        seed=run.cfg.seed,
-        inputs=[],
-        make=lambda directory: _train(run, delta, directory),
-        force=run.force,
-        command=run.command,
+    artifact, cached = build(
+        run, "pcp", aid, config, [], lambda directory: _train(run, delta, directory)
     )
     if cached:
         run.log(f"cached: pcp {aid}")

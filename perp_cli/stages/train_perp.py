@@ -16,7 +16,7 @@ from perp_cli.progress import progress_bar
 from perp_cli.runtime import Run
 from perp_cli.seeding import derive_seed
 from perp_cli.stages import collect, train_dti, train_pcp
-from perp_cli.stages.common import require
+from perp_cli.stages.common import build, require
 from perp_cli.store import Artifact, artifact_id
 
 CURVE_FILE = "training_curve.parquet"
@@ -88,15 +88,13 @@ def run(run: Run, delta: int, variant: str) -> Artifact:
         raise UserError(f"--variant {variant!r} is not one of: {', '.join(VARIANTS)}.")
     inputs = inputs_for(run, delta, variant)
     aid = residual_id(run, delta, variant, inputs)
-    artifact, cached = run.store.build(
+    artifact, cached = build(
+        run,
         "residual",
         aid,
-        config=residual_config(run, delta, variant),
-        seed=run.cfg.seed,
-        inputs=inputs,
-        make=lambda directory: _train(run, delta, variant, inputs, directory),
-        force=run.force,
-        command=run.command,
+        residual_config(run, delta, variant),
+        inputs,
+        lambda directory: _train(run, delta, variant, inputs, directory),
     )
     if cached:
         run.log(f"cached: residual {aid}")
