@@ -47,8 +47,12 @@ class ScenarioConfig(_Model):
     ego_min_gap: float = Field(
         0.1, ge=0, description="ego minGap after warm-up (0 makes SUMO report stops as crashes)"
     )
+    # "reference" by default: under "sumo" no advice can cause a crash, so the paper-scale
+    # PCPs learned to advise 18–23 m/s everywhere and let SUMO drive, the residuals had
+    # nothing to correct and the driver's offset never showed (experiments/results/paper/
+    # NOTES.md). Mode 31 is what the reference code ran and what SPEC §1 means.
     ego_safety: Literal["sumo", "reference", "off"] = Field(
-        "sumo",
+        "reference",
         description=(
             "'sumo': speed mode 27, SUMO caps unsafe speeds and brakes as hard as it must; "
             "'reference': mode 31, the reference code's (the ego cannot brake harder than its "
@@ -149,7 +153,7 @@ class EvalConfig(_Model):
     confidence: float = Field(0.95, gt=0, lt=1)
     trajectory_rollout: int = Field(0, ge=0, description="rollout whose trajectories are kept")
     trajectory_stride: int = Field(
-        5, ge=1, description="sim steps between kept trajectory samples (5 = every 0.5 s)"
+        10, ge=1, description="sim steps between kept trajectory samples (10 = every 1 s)"
     )
 
 

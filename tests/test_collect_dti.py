@@ -145,7 +145,9 @@ def test_latent_separates_traits_on_a_small_real_dataset(tmp_path):
     for 30 epochs: k-NN trait accuracy on the validation latents must beat chance (0.2)
     clearly. Under this PCP, k-NN on the raw standardised windows reaches 0.47, so the bound
     is what the data allows; under the paper-scale PCPs the raw windows carry far less of the
-    trait (see experiments/results/paper/README.md)."""
+    trait (see experiments/results/paper/README.md). Pinned to ego_safety="sumo", where the
+    bound was measured and no collision cuts a rollout short (so the traits' windows are
+    equal); under the default mode 31 this small setting reaches 0.32."""
     from perp_cli.config import resolve_config
     from perp_cli.runtime import EXPERIMENTS_DIR, Run
     from perp_cli.store import ArtifactStore
@@ -153,6 +155,7 @@ def test_latent_separates_traits_on_a_small_real_dataset(tmp_path):
     cfg = resolve_config(
         [EXPERIMENTS_DIR / "quick.toml"],
         [
+            "scenario.ego_safety=sumo",
             "collect.rollouts=50",
             "collect.horizon=400",
             "collect.warmup_steps=600",

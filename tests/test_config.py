@@ -30,7 +30,10 @@ def test_file_then_set_then_seed_order(tmp_path):
 def test_presets_parse():
     paper = resolve_config([EXPERIMENTS_DIR / "paper.toml"])
     quick = resolve_config([EXPERIMENTS_DIR / "quick.toml"])
-    assert paper.pcp == PerpConfig().pcp
+    # paper.toml spells out the defaults; the shipped store's ids depend on their matching.
+    # Only the hold lengths differ: the defaults evaluate every δ in the store.
+    assert paper.model_copy(update={"eval": PerpConfig().eval}) == PerpConfig()
+    assert paper.eval.model_copy(update={"deltas": None}) == PerpConfig().eval
     assert quick.pcp.iterations < paper.pcp.iterations
 
 

@@ -21,11 +21,11 @@ def _eval(store, delta: int, safety: str) -> str:
 
 
 def test_latest_never_mixes_scenarios(make_run):
-    run = make_run()
+    run = make_run("scenario.ego_safety=sumo")
     sumo_20 = _eval(run.store, 20, "sumo")
     _eval(run.store, 20, "reference")  # newer, but another scenario
     sumo_50 = _eval(run.store, 50, "sumo")
     assert [a.id for a in latest_evals(run)] == [sumo_20, sumo_50]
-    reference_run = make_run("scenario.ego_safety=reference", root=run.store.root)
-    assert [a.id for a in latest_evals(reference_run)] == ["eval-d20-reference"]
-    assert PerpConfig().scenario.ego_safety == "sumo"
+    default_run = make_run(root=run.store.root)
+    assert PerpConfig().scenario.ego_safety == "reference"
+    assert [a.id for a in latest_evals(default_run)] == ["eval-d20-reference"]

@@ -88,10 +88,12 @@ def main() -> None:
         by_safety.setdefault(safety, []).append(manifest.id)
     sections: list[str] = []
     reports: list[str] = []
-    for safety, title in (
-        ("sumo", 'ego_safety = "sumo" (speed mode 27), perp\'s default'),
-        ("reference", 'ego_safety = "reference" (speed mode 31, the reference code\'s)'),
-    ):
+    titles = {
+        "reference": 'ego_safety = "reference" (speed mode 31, the reference code\'s, the default)',
+        "sumo": 'ego_safety = "sumo" (speed mode 27)',
+        "off": 'ego_safety = "off" (speed mode 32)',
+    }
+    for safety, title in titles.items():
         if safety not in by_safety:
             continue
         tables, report_id = _report(by_safety[safety])
@@ -110,10 +112,9 @@ def main() -> None:
             *sections,
             "## Wall time of each stage on this machine",
             "",
-            "Two stages ran at a time on the 2 cores, so each figure is under that load. The",
-            "first δ = 20 and δ = 50 stages ran before TRPO and the trait encoder were set to",
-            "one torch thread; `perp-d50-e221269a8999` took 25 min for that reason (the same",
-            "stage took 1.5–1.8 min afterwards).",
+            "Two stages ran at a time on the 2 cores (`experiments/run_paper.sh` runs two",
+            "lanes), so each figure is under that load. The δ = 20 stages ran in an earlier",
+            "session than the others, also two at a time; its eval was rerun in this one.",
             "",
             _stage_times(store),
             "",
