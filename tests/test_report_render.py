@@ -27,7 +27,7 @@ from perp_cli.report.render import (
     render,
     render_rich,
 )
-from perp_cli.report.tables import paired_differences, summarize
+from perp_cli.report.tables import by_trait, paired_differences, summarize
 
 RESAMPLES = 300
 OPTIMAL = 8.64
@@ -53,7 +53,7 @@ def stand_in_rollouts(deltas: tuple[int, ...], rollouts: int = 12) -> pd.DataFra
                         "delta": delta,
                         "rollout": rollout,
                         "seed": 500 + rollout,
-                        "trait_mu": 0.0,
+                        "trait_mu": (-5.0, 0.0, 5.0)[rollout % 3],
                         "avg_speed": episode_speed[rollout] + shift + rng.normal(0, 0.01),
                         "speed_std": 1.2 + rng.normal(0, 0.05),
                         "fleet_speed_std": 2.0 + rng.normal(0, 0.1),
@@ -76,7 +76,7 @@ def make_tables(deltas: tuple[int, ...], compare_paper: bool = False) -> list[Ta
             for metric in ("avg_speed", "speed_std")
         ]
     )
-    return build_tables(summary, diffs, OPTIMAL, compare_paper)
+    return build_tables(summary, diffs, OPTIMAL, compare_paper, traits=by_trait(rollouts))
 
 
 @pytest.fixture(scope="module")
@@ -96,6 +96,7 @@ def test_the_report_has_every_table_for_every_delta(full_tables):
         "table_delta1",
         "emissions",
         "collisions",
+        "by_trait",
         "rollouts",
         "paired_avg_speed",
         "paired_speed_std",
@@ -139,6 +140,15 @@ def test_collisions_and_kept_rollouts_are_reported(full_tables):
     pcp_kept = next(r for r in by_key["rollouts"].rows if r.label == "PCP")
     assert pcp_kept.cells[0].text == "11/12"
     assert pcp_kept.cells[1].text == "500–511"
+
+
+def test_the_trait_table_splits_speed_and_collisions_by_driver(full_tables):
+    table = next(t for t in full_tables if t.key == "by_trait")
+    assert table.columns[2:] == ("trait -5.0", "trait +0.0", "trait +5.0")
+    pcp_20 = next(r for r in table.rows if r.label == "PCP" and r.cells[0].value == 20)
+    # PCP's one collision is rollout 0, a trait −5 driver: 1 of its 4 rollouts at δ = 20
+    assert pcp_20.cells[1].text.endswith("(1/4)") and pcp_20.cells[2].text.endswith("(0/4)")
+    assert [r.cells[0].value for r in table.rows] == sorted(r.cells[0].value for r in table.rows)
 
 
 def test_emissions_are_in_grams_and_in_the_papers_unit(full_tables):

@@ -25,6 +25,7 @@ from perp_cli.report.tables import (
     VERDICT_WORSE,
     best_per_column,
     bootstrap_mean_ci,
+    by_trait,
     paired_differences,
     summarize,
 )
@@ -258,3 +259,23 @@ def test_the_papers_numbers_are_complete_and_labelled_by_policy_and_delta():
     assert paper.collisions("tarp", 100) == 6
     assert paper.speed("pcp", 30) is None and paper.emissions("osl", 20) is None
     assert paper.OPTIMAL_SPEED == 8.650
+
+
+def test_by_trait_counts_collisions_and_averages_only_the_kept_rollouts():
+    table = pd.concat(
+        [
+            tiny_rollouts([6.0, 7.0, 9.0, 5.0], [False, False, True, False]),
+            tiny_rollouts([4.0, 4.0, 4.0, 4.0], [True] * 4, policy="osl"),
+        ],
+        ignore_index=True,
+    )
+    table["trait_mu"] = [-5.0, -5.0, 5.0, 5.0] * 2
+    rows = by_trait(table)
+    assert rows["policy"].tolist() == ["osl", "osl", "pcp", "pcp"]
+    assert rows["trait_mu"].tolist() == [-5.0, 5.0, -5.0, 5.0]
+    pcp = rows.loc[rows.policy == "pcp"].set_index("trait_mu")
+    assert pcp.loc[-5.0, "avg_speed_mean"] == pytest.approx(6.5)
+    assert pcp.loc[5.0, "avg_speed_mean"] == pytest.approx(5.0)  # the colliding 9.0 is out
+    assert pcp["collisions"].tolist() == [0, 1] and pcp["n_rollouts"].tolist() == [2, 2]
+    osl = rows.loc[rows.policy == "osl"]
+    assert osl["collisions"].tolist() == [2, 2] and osl["avg_speed_mean"].isna().all()

@@ -342,6 +342,38 @@ def _collisions_table(
     return Table("collisions", "Collisions", tuple(columns), tuple(rows), footnote)
 
 
+def _trait_table(traits: pd.DataFrame, step_length: float) -> Table:
+    mus = sorted({float(mu) for mu in traits["trait_mu"]})
+    columns = ["Policy", "δ", *(f"trait {mu:+.1f}" for mu in mus)]
+    lookup = {
+        (str(r["policy"]), int(r["delta"]), float(r["trait_mu"])): r
+        for r in traits.to_dict("records")
+    }
+    keys = sorted(
+        {(policy, delta) for policy, delta, _ in lookup}, key=lambda k: (k[1], policy_rank(k[0]))
+    )
+    rows: list[Row] = []
+    for policy, delta in keys:
+        cells = [Cell(delta_label(delta, step_length), delta)]
+        for mu in mus:
+            record = lookup.get((policy, delta, mu))
+            if record is None:
+                cells.append(Cell(MISSING))
+                continue
+            speed = record["avg_speed_mean"]
+            counts = f"({int(record['collisions'])}/{int(record['n_rollouts'])})"
+            cells.append(Cell(f"{_number(speed, SPEED_DECIMALS)} {counts}", _clean(speed)))
+        rows.append(Row(display_name(policy), tuple(cells)))
+    footnote = (
+        "Per driver trait (the offset's mean, m/s): the average speed over the rollouts "
+        "without a collision, then (collisions/rollouts). The pooled tables average over "
+        "whichever drivers did not collide, so where collisions cluster in some traits this "
+        "is the like-for-like view."
+    )
+    title = "By driver trait: average speed (m/s) and collisions"
+    return Table("by_trait", title, tuple(columns), tuple(rows), footnote)
+
+
 def _kept_table(
     deltas: Sequence[int],
     policies: Sequence[str],
@@ -440,6 +472,7 @@ def build_tables(
     *,
     step_length: float = 0.1,
     paired_policies: Sequence[str] = RESIDUAL_POLICIES,
+    traits: pd.DataFrame | None = None,
 ) -> list[Table]:
     """The report's tables for the policies and δs present in ``summary``.
 
@@ -448,6 +481,7 @@ def build_tables(
     paired-difference table per metric in ``diffs`` (rows for ``paired_policies``). With
     ``compare_paper`` each of our rows is followed by the paper's, labelled "(paper)".
     ``optimal_speed`` is our equilibrium speed v_eq (the Optimal row; None leaves it out).
+    ``traits`` (the output of ``tables.by_trait``) adds the per-trait table after collisions.
     """
     records = summary.to_dict("records")
     lookup = {(str(r["policy"]), int(r["delta"])): r for r in records}
@@ -466,6 +500,8 @@ def build_tables(
         args = (deltas, policies, lookup, summary, compare_paper, step_length)
         tables.append(_emissions_table(*args))
         tables.append(_collisions_table(*args))
+        if traits is not None and not traits.empty:
+            tables.append(_trait_table(traits, step_length))
         tables.append(_kept_table(deltas, policies, lookup, step_length))
     if diffs is not None and not diffs.empty:
         present = [metric for metric in METRICS if metric in set(diffs["metric"])]

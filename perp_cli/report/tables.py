@@ -206,6 +206,27 @@ def summarize(
     return _order_rows(pd.DataFrame.from_records(records, columns=summary_columns()))
 
 
+def by_trait(rollouts: pd.DataFrame) -> pd.DataFrame:
+    """One row per (policy, delta, trait_mu): rollouts, collisions and the kept mean speed.
+
+    The pooled tables average over the rollouts that did not collide, so when collisions
+    cluster in some traits (the aggressive drivers, under speed mode 31) two policies'
+    means cover different drivers. This breakdown shows what each policy does per driver.
+    """
+    _check_columns(rollouts, ("policy", "delta", "trait_mu", "collided", "avg_speed"))
+    collided = rollouts["collided"].astype(bool)
+    frame = rollouts.assign(collided=collided, kept_speed=rollouts["avg_speed"].where(~collided))
+    grouped = frame.groupby(["policy", "delta", "trait_mu"], sort=False)
+    result = grouped.agg(
+        n_rollouts=("collided", "size"),
+        collisions=("collided", "sum"),
+        avg_speed_mean=("kept_speed", "mean"),
+    ).reset_index()
+    result["collisions"] = result["collisions"].astype(int)
+    result = result.sort_values("trait_mu", kind="stable")
+    return _order_rows(result)
+
+
 def paired_columns() -> list[str]:
     """The columns ``paired_differences`` returns, in order."""
     return [

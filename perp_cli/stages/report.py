@@ -109,7 +109,7 @@ def _render(run: Run, evals: list[Artifact], compare_paper: bool, directory: Pat
     from perp_cli.policies.osl import equilibrium_speed
     from perp_cli.report import figures
     from perp_cli.report.render import build_tables, render
-    from perp_cli.report.tables import paired_differences, summarize
+    from perp_cli.report.tables import by_trait, paired_differences, summarize
     from perp_cli.stages.evaluate import TRAJECTORIES_FILE
 
     e = run.cfg.eval
@@ -122,7 +122,14 @@ def _render(run: Run, evals: list[Artifact], compare_paper: bool, directory: Pat
         [paired_differences(rollouts, metric=m, **stats) for m in ("avg_speed", "speed_std")],
         ignore_index=True,
     )
-    tables = build_tables(summary, diffs, optimal, compare_paper, step_length=scenario.step_length)
+    tables = build_tables(
+        summary,
+        diffs,
+        optimal,
+        compare_paper,
+        step_length=scenario.step_length,
+        traits=by_trait(rollouts),
+    )
     for fmt, name in FORMATS.items():
         (directory / name).write_text(render(tables, fmt))
     summary.to_csv(directory / "summary.csv", index=False)
