@@ -1,12 +1,15 @@
-"""Write experiments/results/paper/README.md from the shipped store: nothing in it is typed.
+"""Write the results READMEs from the shipped stores: no number in them is typed.
 
     python experiments/results/make_readme.py
 
-Runs ``perp report EVAL_ID... --compare-paper --format markdown`` on the shipped store, once
-per ego safety mode evaluated (each writes a ``report`` artifact there, whose figures the
-README shows; the script prints their paths to ``git add -f``), reads every
-artifact's manifest for the wall time of its stage, and puts both around the hand-written
-account in ``NOTES.md`` (where we differ from the paper, and why).
+``paper/README.md``: ``perp report EVAL_ID... --compare-paper --format markdown`` on the
+shipped store, once per ego safety mode evaluated. The report of the default mode writes a
+``report`` artifact whose figures the README shows (the script prints its path, to
+``git add -f``); the others are tables only. Then the wall time of every stage from the
+artifacts' manifests, and the hand-written account in ``paper/NOTES.md``.
+
+``variants/README.md``: the same for each store under ``variants/`` (one per config in
+``experiments/variants/``), around ``variants/NOTES.md``.
 """
 
 from __future__ import annotations
@@ -18,7 +21,16 @@ from pathlib import Path
 
 from perp_cli.store import ArtifactStore
 
-STORE = Path(__file__).resolve().parent / "paper"
+RESULTS = Path(__file__).resolve().parent
+PAPER = RESULTS / "paper"
+VARIANTS = RESULTS / "variants"
+VARIANT_CONFIGS = RESULTS.parent / "variants"
+
+SAFETY_TITLES = {
+    "reference": 'ego_safety = "reference" (speed mode 31, the reference code\'s, the default)',
+    "sumo": 'ego_safety = "sumo" (speed mode 27)',
+    "off": 'ego_safety = "off" (speed mode 32)',
+}
 
 
 def _stage_times(store: ArtifactStore) -> str:
@@ -54,8 +66,8 @@ def _stage_times(store: ArtifactStore) -> str:
     return "\n".join(lines)
 
 
-def _report(eval_ids: list[str]) -> tuple[str, str]:
-    """(markdown tables, report id) of ``perp report`` over ``eval_ids`` in the store."""
+def _report(store: Path, eval_ids: list[str]) -> tuple[str, str]:
+    """(markdown tables, report id) of ``perp report`` over ``eval_ids`` in ``store``."""
     done = subprocess.run(
         [
             "perp",
@@ -65,7 +77,7 @@ def _report(eval_ids: list[str]) -> tuple[str, str]:
             "--format",
             "markdown",
             "--artifacts",
-            str(STORE),
+            str(store),
         ],
         check=True,
         capture_output=True,
@@ -75,32 +87,40 @@ def _report(eval_ids: list[str]) -> tuple[str, str]:
     return done.stdout, report_id
 
 
-def _figures(report_id: str) -> list[str]:
-    directory = STORE / "report" / report_id
-    return [f"![{p.name}](report/{report_id}/{p.name})" for p in sorted(directory.glob("*.png"))]
+def _figures(store: Path, report_id: str, relative_to: Path) -> list[str]:
+    directory = store / "report" / report_id
+    return [
+        f"![{p.name}]({p.relative_to(relative_to).as_posix()})"
+        for p in sorted(directory.glob("*.png"))
+    ]
 
 
-def main() -> None:
-    store = ArtifactStore(STORE)
+def _evals_by_safety(store: ArtifactStore) -> dict[str, list[str]]:
     by_safety: dict[str, list[str]] = {}
     for manifest in store.manifests("eval"):
-        safety = manifest.config["scenario"]["ego_safety"]
-        by_safety.setdefault(safety, []).append(manifest.id)
+        by_safety.setdefault(manifest.config["scenario"]["ego_safety"], []).append(manifest.id)
+    return by_safety
+
+
+def _notes(directory: Path) -> str:
+    path = directory / "NOTES.md"
+    return path.read_text() if path.exists() else ""
+
+
+def paper_readme() -> list[str]:
+    """Write paper/README.md; return the report directories it shows figures from."""
+    store = ArtifactStore(PAPER)
     sections: list[str] = []
-    reports: list[str] = []
-    titles = {
-        "reference": 'ego_safety = "reference" (speed mode 31, the reference code\'s, the default)',
-        "sumo": 'ego_safety = "sumo" (speed mode 27)',
-        "off": 'ego_safety = "off" (speed mode 32)',
-    }
-    for safety, title in titles.items():
-        if safety not in by_safety:
-            continue
-        tables, report_id = _report(by_safety[safety])
-        reports.append(report_id)
-        sections += [f"## Tables: {title}", "", f"From report `{report_id}`.", "", tables]
-        sections += ["### Figures", "", *_figures(report_id), ""]
-    notes = (STORE / "NOTES.md").read_text() if (STORE / "NOTES.md").exists() else ""
+    shown: list[str] = []
+    for safety, evals in sorted(
+        _evals_by_safety(store).items(), key=lambda item: list(SAFETY_TITLES).index(item[0])
+    ):
+        tables, report_id = _report(PAPER, evals)
+        sections += [f"## Tables: {SAFETY_TITLES[safety]}", "", f"From report `{report_id}`.", ""]
+        sections += [tables]
+        if safety == "reference":
+            sections += ["### Figures", "", *_figures(PAPER, report_id, PAPER), ""]
+            shown.append(f"experiments/results/paper/report/{report_id}")
     text = "\n".join(
         [
             "# The paper's protocol, run by perp on a 2-core machine",
@@ -113,18 +133,76 @@ def main() -> None:
             "## Wall time of each stage on this machine",
             "",
             "Two stages ran at a time on the 2 cores (`experiments/run_paper.sh` runs two",
-            "lanes), so each figure is under that load. The δ = 20 stages ran in an earlier",
-            "session than the others, also two at a time; its eval was rerun in this one.",
+            "lanes), so each figure is under that load.",
             "",
             _stage_times(store),
             "",
-            notes,
+            _notes(PAPER),
         ]
     )
-    (STORE / "README.md").write_text(text)
-    # The report artifacts the README shows are shipped; the store ignores the others.
-    print(" ".join(f"experiments/results/paper/report/{r}" for r in reports))
-    print(f"wrote {STORE / 'README.md'}", file=sys.stderr)
+    (PAPER / "README.md").write_text(text)
+    print(f"wrote {PAPER / 'README.md'}", file=sys.stderr)
+    return shown
+
+
+def _variant_description(name: str) -> str:
+    """The leading comment of experiments/variants/NAME.toml, as a paragraph."""
+    path = VARIANT_CONFIGS / f"{name}.toml"
+    if not path.exists():
+        return ""
+    lines = []
+    for line in path.read_text().splitlines():
+        if not line.startswith("#"):
+            break
+        lines.append(line.lstrip("#").rstrip())
+    return "\n".join(lines).strip()
+
+
+def variants_readme() -> None:
+    """Write variants/README.md when there are variant stores."""
+    stores = sorted(p for p in VARIANTS.glob("*") if (p / "eval").is_dir())
+    if not stores:
+        return
+    sections: list[str] = []
+    for directory in stores:
+        store = ArtifactStore(directory)
+        evals = [m.id for m in store.manifests("eval")]
+        tables, report_id = _report(directory, evals)
+        sections += [
+            f"## Variant `{directory.name}`",
+            "",
+            "```",
+            _variant_description(directory.name),
+            "```",
+            "",
+            f"From report `{report_id}` of the store `{directory.name}/`.",
+            "",
+        ]
+        sections += [tables, "### Wall time of each stage", "", _stage_times(store), ""]
+    text = "\n".join(
+        [
+            "# Variants of the paper's protocol: one thing changed each",
+            "",
+            "Generated by `python experiments/results/make_readme.py` from the artifacts in",
+            "the stores below (one per config in `experiments/variants/`, made by",
+            "`bash experiments/run_variants.sh`). The protocol they change is in",
+            "`../paper/README.md`. Rows marked (paper) are the paper's numbers.",
+            "",
+            _notes(VARIANTS),
+            "",
+            *sections,
+        ]
+    )
+    (VARIANTS / "README.md").write_text(text)
+    print(f"wrote {VARIANTS / 'README.md'}", file=sys.stderr)
+
+
+def main() -> None:
+    shown = paper_readme()
+    variants_readme()
+    # The report artifacts whose figures the README shows are shipped; the stores ignore
+    # the others.
+    print(" ".join(shown))
 
 
 if __name__ == "__main__":
