@@ -76,7 +76,15 @@ def make_tables(deltas: tuple[int, ...], compare_paper: bool = False) -> list[Ta
             for metric in ("avg_speed", "speed_std")
         ]
     )
-    return build_tables(summary, diffs, OPTIMAL, compare_paper, traits=by_trait(rollouts))
+    osl_diffs = paired_differences(rollouts, baseline="osl", resamples=RESAMPLES)
+    return build_tables(
+        summary,
+        diffs,
+        OPTIMAL,
+        compare_paper,
+        traits=by_trait(rollouts),
+        osl_diffs=osl_diffs,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -100,6 +108,7 @@ def test_the_report_has_every_table_for_every_delta(full_tables):
         "rollouts",
         "paired_avg_speed",
         "paired_speed_std",
+        "paired_osl_avg_speed",
     ]
     table_i = full_tables[0]
     assert len(table_i.columns) == 1 + 2 * 4  # δ = 10, 20, 50, 100, speed and std each
@@ -149,6 +158,16 @@ def test_the_trait_table_splits_speed_and_collisions_by_driver(full_tables):
     # PCP's one collision is rollout 0, a trait −5 driver: 1 of its 4 rollouts at δ = 20
     assert pcp_20.cells[1].text.endswith("(1/4)") and pcp_20.cells[2].text.endswith("(0/4)")
     assert [r.cells[0].value for r in table.rows] == sorted(r.cells[0].value for r in table.rows)
+
+
+def test_every_learned_policy_is_compared_to_osl(paper_tables):
+    table = next(t for t in paper_tables if t.key == "paired_osl_avg_speed")
+    assert [row.label for row in table.rows] == [f"{n} − OSL" for n in ROW_NAMES[1:]]
+    # the stand-in puts PCP 1 m/s above OSL; PCP's one colliding rollout drops a pair
+    pcp = table.rows[0]
+    assert pcp.cells[1].text == "11" and 0.9 < pcp.cells[2].value < 1.1
+    assert pcp.cells[3].text == "better"
+    assert pcp.cells[4].value == pytest.approx(8.206 - 6.764)  # the paper's PCP − OSL at δ=20
 
 
 def test_emissions_are_in_grams_and_in_the_papers_unit(full_tables):

@@ -27,6 +27,7 @@ from rich.text import Text
 from perp_cli.errors import UserError
 from perp_cli.report import paper
 from perp_cli.report.tables import (
+    LEARNED_POLICIES,
     METRICS,
     RESIDUAL_POLICIES,
     best_per_column,
@@ -461,7 +462,8 @@ def _paired_table(
             " Δ (paper): the difference of the paper's two means (the paper gives no pairs or CIs)."
         )
     title = f"Paired difference to {display_name(baseline)}: {METRIC_LABELS[metric]}"
-    return Table(f"paired_{metric}", title, tuple(columns), tuple(rows), footnote)
+    key = f"paired_{metric}" if baseline == "pcp" else f"paired_{baseline}_{metric}"
+    return Table(key, title, tuple(columns), tuple(rows), footnote)
 
 
 def build_tables(
@@ -473,6 +475,7 @@ def build_tables(
     step_length: float = 0.1,
     paired_policies: Sequence[str] = RESIDUAL_POLICIES,
     traits: pd.DataFrame | None = None,
+    osl_diffs: pd.DataFrame | None = None,
 ) -> list[Table]:
     """The report's tables for the policies and δs present in ``summary``.
 
@@ -481,7 +484,9 @@ def build_tables(
     paired-difference table per metric in ``diffs`` (rows for ``paired_policies``). With
     ``compare_paper`` each of our rows is followed by the paper's, labelled "(paper)".
     ``optimal_speed`` is our equilibrium speed v_eq (the Optimal row; None leaves it out).
-    ``traits`` (the output of ``tables.by_trait``) adds the per-trait table after collisions.
+    ``traits`` (the output of ``tables.by_trait``) adds the per-trait table after collisions;
+    ``osl_diffs`` (``paired_differences`` with ``baseline="osl"``) a last table, every learned
+    policy against OSL.
     """
     records = summary.to_dict("records")
     lookup = {(str(r["policy"]), int(r["delta"])): r for r in records}
@@ -509,6 +514,10 @@ def build_tables(
             table = _paired_table(metric, diffs, paired_policies, compare_paper, step_length)
             if table is not None:
                 tables.append(table)
+    if osl_diffs is not None and not osl_diffs.empty:
+        table = _paired_table("avg_speed", osl_diffs, LEARNED_POLICIES, compare_paper, step_length)
+        if table is not None:
+            tables.append(table)
     return tables
 
 

@@ -129,6 +129,9 @@ def _render(run: Run, evals: list[Artifact], compare_paper: bool, directory: Pat
         compare_paper,
         step_length=scenario.step_length,
         traits=by_trait(rollouts),
+        osl_diffs=paired_differences(rollouts, baseline="osl", metric="avg_speed", **stats)
+        if (rollouts["policy"] == "osl").any()
+        else None,
     )
     for fmt, name in FORMATS.items():
         (directory / name).write_text(render(tables, fmt))
