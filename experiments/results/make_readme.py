@@ -33,14 +33,16 @@ SAFETY_TITLES = {
 }
 
 
-def _stage_times(store: ArtifactStore) -> str:
-    """One row per shipped artifact (datasets and reports are not shipped)."""
+def _stage_times(
+    store: ArtifactStore, kinds: tuple[str, ...] = ("pcp", "dti", "residual", "eval")
+) -> str:
+    """One row per shipped artifact of ``kinds`` (datasets and reports are never shipped)."""
     lines = [
         "| stage | artifact | δ | ego safety | wall time (min) | sim steps/s | key metric |",
         "|---|---|---|---|---|---|---|",
     ]
     for manifest in store.manifests():
-        if manifest.kind in ("dataset", "report"):
+        if manifest.kind not in kinds:
             continue
         m, config = manifest.metrics, manifest.config
         delta = config.get("delta", "–")
@@ -178,7 +180,12 @@ def variants_readme() -> None:
             f"From report `{report_id}` of the store `{directory.name}/`.",
             "",
         ]
-        sections += [tables, "### Wall time of each stage", "", _stage_times(store), ""]
+        sections += [tables, "### Wall time of the eval", "", _stage_times(store, ("eval",)), ""]
+        sections += [
+            "The policies it evaluated are not shipped (the eval's manifest lists their ids);",
+            f"`logs/eval-d20.err` in `{directory.name}/` has each training stage's wall time.",
+            "",
+        ]
     text = "\n".join(
         [
             "# Variants of the paper's protocol: one thing changed each",
