@@ -151,6 +151,21 @@ def test_collisions_and_kept_rollouts_are_reported(full_tables):
     assert pcp_kept.cells[1].text == "500–511"
 
 
+def test_a_mean_over_few_kept_rollouts_is_marked_and_never_bold():
+    rollouts = stand_in_rollouts((20,))
+    # TA-RP crashes all but 2 of its 12 drivers, and the 2 left are the fastest of all
+    crashed = (rollouts.policy == "tarp") & (rollouts.rollout >= 2)
+    rollouts.loc[crashed, "collided"] = True
+    rollouts.loc[(rollouts.policy == "tarp") & ~crashed, "avg_speed"] = 20.0
+    summary = summarize(rollouts, resamples=RESAMPLES)
+    table = build_tables(summary, None, OPTIMAL)[0]
+    tarp = next(row for row in table.rows if row.label == "TA-RP")
+    assert tarp.cells[0].text.endswith("(n=2)") and not tarp.cells[0].bold
+    perp = next(row for row in table.rows if row.label == "PeRP")
+    assert perp.cells[0].bold and "(n=" not in perp.cells[0].text
+    assert "(n=k)" in table.footnote
+
+
 def test_the_trait_table_splits_speed_and_collisions_by_driver(full_tables):
     table = next(t for t in full_tables if t.key == "by_trait")
     assert table.columns[2:] == ("trait -5.0", "trait +0.0", "trait +5.0")

@@ -44,6 +44,10 @@ MISSING = "–"
 PAPER_SUFFIX = " (paper)"
 
 SPEED_DECIMALS = 3
+
+FEW_KEPT = 10
+"""A mean over fewer kept rollouts is marked with its count and never ranked best: when a
+policy crashes almost every driver, the few left say little about it."""
 EMISSIONS_G_DECIMALS = 1
 EMISSIONS_E8_DECIMALS = 3
 # Emissions are compared for the bold mark as printed at the paper's ×10^8 scale: 3 decimals
@@ -180,8 +184,10 @@ def _speed_table(
     for delta in deltas:
         label = delta_label(delta, step_length)
         columns += [f"Avg. speed (m/s) ↑ {label}", f"Avg. std ↓ {label}"]
-    best_speed = best_per_column(summary, "avg_speed_mean", decimals=SPEED_DECIMALS)
-    best_std = best_per_column(summary, "speed_std_mean", decimals=SPEED_DECIMALS)
+    rankable = summary.loc[summary["n_kept"] >= FEW_KEPT]
+    best_speed = best_per_column(rankable, "avg_speed_mean", decimals=SPEED_DECIMALS)
+    best_std = best_per_column(rankable, "speed_std_mean", decimals=SPEED_DECIMALS)
+    few_kept = False
     rows: list[Row] = []
     if optimal_speed is not None:
         cells = [Cell(_number(optimal_speed, SPEED_DECIMALS), _clean(optimal_speed)), Cell(MISSING)]
@@ -198,11 +204,14 @@ def _speed_table(
             if stats is None:
                 ours += [Cell(MISSING), Cell(MISSING)]
                 continue
+            kept = int(stats["n_kept"])
+            marker = f" (n={kept})" if 0 < kept < FEW_KEPT else ""
+            few_kept = few_kept or bool(marker)
             for metric, best in (("avg_speed", best_speed), ("speed_std", best_std)):
                 mean, low, high = (stats[f"{metric}_{s}"] for s in ("mean", "ci_low", "ci_high"))
                 ours.append(
                     Cell(
-                        _with_ci(mean, low, high, SPEED_DECIMALS),
+                        _with_ci(mean, low, high, SPEED_DECIMALS) + marker,
                         _clean(mean),
                         _clean(low),
                         _clean(high),
@@ -231,6 +240,11 @@ def _speed_table(
         "averaged over rollouts. Optimal: the ring's uniform-flow speed (no std). "
         "Bold: the best learned policy per column (OSL is not a candidate, as in the paper)."
     )
+    if few_kept:
+        footnote += (
+            f" (n=k): only k rollouts were left without a collision, fewer than {FEW_KEPT}; such "
+            "a cell is never bold."
+        )
     if compare_paper:
         footnote += (
             " Rows marked (paper) are the paper's numbers, not ours; the paper prints Optimal "
