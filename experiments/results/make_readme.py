@@ -156,7 +156,7 @@ def _variant_description(name: str) -> str:
     for line in path.read_text().splitlines():
         if not line.startswith("#"):
             break
-        lines.append(line.lstrip("#").rstrip())
+        lines.append(line.removeprefix("#").removeprefix(" ").rstrip())
     return "\n".join(lines).strip()
 
 
@@ -183,7 +183,7 @@ def variants_readme() -> None:
         sections += [tables, "### Wall time of the eval", "", _stage_times(store, ("eval",)), ""]
         sections += [
             "The policies it evaluated are not shipped (the eval's manifest lists their ids);",
-            f"`logs/eval-d20.err` in `{directory.name}/` has each training stage's wall time.",
+            f"`logs/eval-d*.err` in `{directory.name}/` has each training stage's wall time.",
             "",
         ]
     text = "\n".join(
