@@ -122,6 +122,9 @@ def _render(run: Run, evals: list[Artifact], compare_paper: bool, directory: Pat
         [paired_differences(rollouts, metric=m, **stats) for m in ("avg_speed", "speed_std")],
         ignore_index=True,
     )
+    osl_diffs = None
+    if (rollouts["policy"] == "osl").any():
+        osl_diffs = paired_differences(rollouts, baseline="osl", metric="avg_speed", **stats)
     tables = build_tables(
         summary,
         diffs,
@@ -129,9 +132,7 @@ def _render(run: Run, evals: list[Artifact], compare_paper: bool, directory: Pat
         compare_paper,
         step_length=scenario.step_length,
         traits=by_trait(rollouts),
-        osl_diffs=paired_differences(rollouts, baseline="osl", metric="avg_speed", **stats)
-        if (rollouts["policy"] == "osl").any()
-        else None,
+        osl_diffs=osl_diffs,
     )
     for fmt, name in FORMATS.items():
         (directory / name).write_text(render(tables, fmt))
