@@ -89,11 +89,11 @@ def _report(store: Path, eval_ids: list[str]) -> tuple[str, str]:
     return done.stdout, report_id
 
 
-def _figures(store: Path, report_id: str, relative_to: Path) -> list[str]:
+def _figures(store: Path, report_id: str) -> list[str]:
+    """Markdown images of a report's figures, linked relative to the store's README."""
     directory = store / "report" / report_id
     return [
-        f"![{p.name}]({p.relative_to(relative_to).as_posix()})"
-        for p in sorted(directory.glob("*.png"))
+        f"![{p.name}]({p.relative_to(store).as_posix()})" for p in sorted(directory.glob("*.png"))
     ]
 
 
@@ -121,7 +121,7 @@ def paper_readme() -> list[str]:
         sections += [f"## Tables: {SAFETY_TITLES[safety]}", "", f"From report `{report_id}`.", ""]
         sections += [tables]
         if safety == "reference":
-            sections += ["### Figures", "", *_figures(PAPER, report_id, PAPER), ""]
+            sections += ["### Figures", "", *_figures(PAPER, report_id), ""]
             shown.append(f"experiments/results/paper/report/{report_id}")
     text = "\n".join(
         [

@@ -44,15 +44,15 @@ MISSING = "–"
 PAPER_SUFFIX = " (paper)"
 
 SPEED_DECIMALS = 3
-
-FEW_KEPT = 10
-"""A mean over fewer kept rollouts is marked with its count and never ranked best: when a
-policy crashes almost every driver, the few left say little about it."""
 EMISSIONS_G_DECIMALS = 1
 EMISSIONS_E8_DECIMALS = 3
 # Emissions are compared for the bold mark as printed at the paper's ×10^8 scale: 3 decimals
 # of 1e8 are the 1e5 digit.
 _EMISSIONS_BEST_DECIMALS = -5
+
+FEW_KEPT = 10
+"""A mean over fewer kept rollouts is marked with its count and never ranked best: when a
+policy crashes almost every driver, the few left say little about it."""
 
 METRIC_LABELS: dict[str, str] = {
     "avg_speed": "avg. speed (m/s)",
