@@ -19,6 +19,7 @@ import numpy as np
 
 from perp_cli.config import PAPER_DELTAS, TRAITS, resolve_config
 from perp_cli.evaluation import PolicySpec, RolloutTask, run_rollouts
+from perp_cli.names import PCP_LEVELS
 from perp_cli.policies import pcp as pcp_policy
 from perp_cli.policies.osl import equilibrium_speed
 from perp_cli.runtime import Run
@@ -34,7 +35,7 @@ class RandomPCP:
         self.rng = np.random.default_rng(seed)
 
     def action(self, state) -> int:
-        return int(self.rng.integers(pcp_policy.N_SPEEDS))
+        return int(self.rng.integers(PCP_LEVELS))
 
 
 def _mean_speed(spec: PolicySpec, seeds: list[int], jobs: int) -> tuple[float, int]:

@@ -60,16 +60,32 @@ class ScenarioConfig(_Model):
         ),
     )
     collision_penalty: float = Field(0.0, description="reward of a decision that collides")
-    initial_gaps: Literal["random", "uniform"] = Field(
-        "random", description="seeded random gaps make stop-and-go waves; uniform stays uniform"
+    # The authors' start by default (SPEC §1, 'waves / initial state'): two standing packed
+    # platoons, as SUMO 1.14.1 inserted the reference route file. Measured in perp's env, the
+    # authors' released PCPs reproduce the paper's speeds on it with no collision, while
+    # seeded random gaps plus a 5 s stop at step 100 (perp's earlier start, still available)
+    # gave 5.3–6.3 m/s and up to 16 collisions in 20 rollouts. The waves then come from the
+    # warm-up of IDM out of the platoons and SUMO's per-vehicle speed factors (speedDev).
+    initial_state: Literal["platoons", "random", "uniform"] = Field(
+        "platoons",
+        description=(
+            "'platoons': the authors' start, two standing packed platoons on opposite arcs, "
+            "the ego the rearmost car of the first (deterministic); 'random': seeded random "
+            "gaps of at least minGap, the ring rotated at random; 'uniform': equal gaps"
+        ),
     )
     perturbation_step: int | None = Field(
-        100, ge=0, description="warm-up step at which one car brakes briefly (None: never)"
+        None,
+        ge=0,
+        description=(
+            "warm-up step at which one random human brakes to a stop (None: never, as the "
+            "reference code)"
+        ),
     )
-    # 5 s, not 3: a 3 s stop left 6 of 150 seeds with a fleet speed spread below 1 m/s at
-    # step 600; braking to a stop over 5 s (≈1.6 m/s²) gives ≥ 2.2 m/s on all 150.
+    # 5 s, not 3: with random gaps, a 3 s stop left 6 of 150 seeds with a fleet speed spread
+    # below 1 m/s at step 600; braking to a stop over 5 s (≈1.6 m/s²) gives ≥ 2.2 m/s on all.
     perturbation_duration: float = Field(
-        5.0, gt=0, description="that car slows to a stop over this many seconds"
+        5.0, gt=0, description="with perturbation_step, that car slows to a stop over this (s)"
     )
 
 
@@ -90,6 +106,13 @@ class PCPConfig(_Model):
     trials: int = Field(1, ge=1, description="seeds trained; the best by mean ego speed is kept")
     trial_rollouts: int = Field(5, ge=1, description="rollouts (five traits) to score a trial")
     target_kl: float = Field(0.01, gt=0, description="TRPO trust-region size")
+    source: Literal["trained", "authors"] = Field(
+        "trained",
+        description=(
+            "'trained': perp's own TRPO PCP; 'authors': the authors' released PCP, brought in "
+            "with `perp import-pcp` (the other pcp settings then do not apply)"
+        ),
+    )
 
 
 class CollectConfig(_Model):
@@ -109,6 +132,14 @@ class CollectConfig(_Model):
 class DTIConfig(_Model):
     """The LSTM variational autoencoder (SPEC §5)."""
 
+    # One DTI for all hold lengths, as in the paper: trained on the datasets of these δ (each
+    # collected under this config's PCP, collect settings and seed), never on whatever
+    # datasets happen to be in the store.
+    deltas: tuple[int, ...] = Field(
+        PAPER_DELTAS,
+        min_length=1,
+        description="hold lengths whose datasets the DTI is trained on (one dataset each)",
+    )
     latent_dim: int = Field(2, ge=1)
     hidden_size: int = Field(32, ge=1)
     beta_recon: float = Field(1.0, ge=0)
@@ -289,3 +320,21 @@ def stage_config(cfg: PerpConfig, *sections: str) -> dict[str, Any]:
     """
     dumped = cfg.model_dump(mode="json")
     return {name: dumped[name] for name in sections}
+
+
+def describe(cfg: PerpConfig) -> list[tuple[str, Any, str]]:
+    """``(dotted key, value, description)`` for every setting, in the models' order: what
+    ``perp config show`` prints and ``--set`` takes."""
+    rows: list[tuple[str, Any, str]] = []
+
+    def walk(model: BaseModel, prefix: str) -> None:
+        for name, info in type(model).model_fields.items():
+            value = getattr(model, name)
+            if isinstance(value, BaseModel):
+                walk(value, f"{prefix}{name}.")
+            else:
+                shown = json.dumps(value if not isinstance(value, tuple) else list(value))
+                rows.append((f"{prefix}{name}", shown, info.description or ""))
+
+    walk(cfg, "")
+    return rows

@@ -1,12 +1,16 @@
-"""Progress bars for the loops a user waits on (STYLE §7).
+"""Progress for the loops a user waits on: a rich bar at a terminal, plain lines in a log.
 
-Off when stderr is not a terminal or with ``--no-progress``; then the loops run silently
-and only the final summary is printed.
+At a terminal, a bar with labelled elapsed and remaining time. When stderr is not a terminal
+(``perp ... > log 2>&1``, a pipe, a batch job), a plain line every ``LOG_EVERY_S`` seconds
+and at the end, e.g. ``pcp δ=20: 135/1000 (13%), 2m05s elapsed, ~13m20s left, ego 8.12
+m/s``, so a log of a 25-minute stage is never silent. ``--no-progress`` turns both off.
 """
 
 from __future__ import annotations
 
 import contextlib
+import sys
+import time
 from collections.abc import Iterator
 from typing import Any, Protocol
 
@@ -24,6 +28,10 @@ def progress_bar(
     if not enabled:
         yield lambda steps=1, **_: None
         return
+    if not sys.stderr.isatty():
+        with _log_lines(description, total, fields) as advance:
+            yield advance
+        return
     from rich.console import Console
     from rich.progress import (
         BarColumn,
@@ -38,7 +46,9 @@ def progress_bar(
         TextColumn("[bold]{task.description}"),
         BarColumn(),
         MofNCompleteColumn(),
+        TextColumn("elapsed"),
         TimeElapsedColumn(),
+        TextColumn("left"),
         TimeRemainingColumn(),
     ]
     if fields:
@@ -54,3 +64,39 @@ def progress_bar(
                 progress.update(task, advance=steps, status=status)
 
         yield advance
+
+
+#: Seconds between two plain progress lines in a log.
+LOG_EVERY_S = 30.0
+
+
+def _clock(seconds: float) -> str:
+    minutes, secs = divmod(int(seconds), 60)
+    hours, minutes = divmod(minutes, 60)
+    return f"{hours}h{minutes:02d}m{secs:02d}s" if hours else f"{minutes}m{secs:02d}s"
+
+
+@contextlib.contextmanager
+def _log_lines(description: str, total: int, fields: str) -> Iterator[Advance]:
+    started = last = time.monotonic()
+    state = {"done": 0, "status": ""}
+
+    def line() -> str:
+        done, elapsed = state["done"], time.monotonic() - started
+        left = f", ~{_clock(elapsed / done * (total - done))} left" if 0 < done < total else ""
+        status = f", {state['status']}" if state["status"] else ""
+        share = f" ({100 * done // total}%)" if total else ""
+        return f"{description}: {done}/{total}{share}, {_clock(elapsed)} elapsed{left}{status}"
+
+    def advance(steps: int = 1, **values: Any) -> None:
+        nonlocal last
+        state["done"] += steps
+        if fields and values:
+            state["status"] = fields.format(**values)
+        now = time.monotonic()
+        if now - last >= LOG_EVERY_S:
+            last = now
+            print(line(), file=sys.stderr, flush=True)
+
+    yield advance
+    print(line(), file=sys.stderr, flush=True)

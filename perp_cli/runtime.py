@@ -28,6 +28,24 @@ def shipped_store() -> Path | None:
     return SHIPPED_STORE
 
 
+def open_store(root: Path, shipped: bool = True) -> ArtifactStore:
+    """The user's store at ``root`` with the shipped store as a read-only layer under it
+    (unless ``shipped`` is False): every lookup finds a shipped artifact by its id, what is
+    built goes to ``root``, and the first read from the layer is said once on stderr."""
+    layer = shipped_store() if shipped else None
+    layers = [layer] if layer is not None and layer.is_dir() else []
+
+    def said_once(used: Path) -> None:
+        print(
+            f"reading artifacts from the shipped store {used} (read-only; --no-shipped "
+            "leaves it out)",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    return ArtifactStore(root, read_only=layers, on_read_only=said_once)
+
+
 @dataclass
 class Run:
     cfg: PerpConfig

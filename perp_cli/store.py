@@ -34,6 +34,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from perp_cli import __version__
 from perp_cli.config import canonical_json, sha256_of
 from perp_cli.errors import ArtifactError, UserError
+from perp_cli.versions import code_versions
 
 SCHEMA_VERSION = 1
 KINDS: tuple[str, ...] = ("pcp", "dataset", "dti", "residual", "eval", "report")
@@ -95,6 +96,8 @@ class Manifest(BaseModel):
     files: list[FileRecord]
     environment: Environment
     metrics: dict[str, Any]
+    #: The component versions hashed into the id (None in artifacts made before they were).
+    code_versions: dict[str, int] | None = None
 
 
 @dataclass(frozen=True)
@@ -133,13 +136,23 @@ class Artifact:
         return InputRecord(kind=self.kind, id=self.id, manifest_sha256=self.manifest_sha256)
 
 
-def artifact_id(kind: str, config: dict[str, Any], inputs: Sequence[Artifact], prefix: str) -> str:
-    """``<prefix>-<12 hex>``: a hash of the kind, the resolved config and the input ids.
+def artifact_id(
+    kind: str, config: dict[str, Any], inputs: Sequence[Artifact | str], prefix: str
+) -> str:
+    """``<prefix>-<12 hex>``: a hash of the kind, the resolved config, the versions of the
+    code that makes this kind (``perp_cli.versions``) and the input ids.
 
-    Paths, times and machine facts are left out on purpose: they do not change what an
-    artifact holds, and an id that depended on them would never be found again.
+    Inputs may be given as ids, so that every stage can compute the id it would build, and
+    find it, without opening (or even having) its inputs. Paths, times and machine facts are
+    left out on purpose: they do not change what an artifact holds, and an id that depended
+    on them would never be found again.
     """
-    payload = {"kind": kind, "config": config, "inputs": sorted(a.id for a in inputs)}
+    payload = {
+        "kind": kind,
+        "config": config,
+        "code": code_versions(kind),
+        "inputs": sorted(a if isinstance(a, str) else a.id for a in inputs),
+    }
     return f"{prefix}-{sha256_of(payload)[:12]}"
 
 
@@ -220,11 +233,20 @@ def _fsync_dir(directory: Path) -> None:
 class ArtifactStore:
     """A directory of artifacts; see the module docstring."""
 
-    def __init__(self, root: Path | str, read_only: Sequence[Path | str] = ()) -> None:
-        """``read_only`` stores are searched after ``root`` when reading (a shipped store of
-        trained policies, say); everything built is written to ``root`` alone."""
+    def __init__(
+        self,
+        root: Path | str,
+        read_only: Sequence[Path | str] = (),
+        on_read_only: Callable[[Path], None] | None = None,
+    ) -> None:
+        """``read_only`` stores are layers under ``root``: every read looks in ``root`` first,
+        then in each layer (the shipped store of trained policies, say); everything built is
+        written to ``root`` alone. ``on_read_only(layer)`` is called the first time an
+        artifact is read from a layer, so that a command can say once that it used it."""
         self.root = Path(root).expanduser()
         self.read_only = [Path(p) for p in read_only if Path(p).resolve() != self.root.resolve()]
+        self._on_read_only = on_read_only
+        self._layers_used: set[Path] = set()
         if self.root.exists() and not self.root.is_dir():
             raise UserError(
                 f"artifact store {self.root} is a file, not a directory: pass another path "
@@ -234,14 +256,28 @@ class ArtifactStore:
     # ----------------------------------------------------------------- reading
 
     def _dir(self, kind: str, artifact_id: str) -> Path:
-        """Where an artifact is read from: the first store that has it (else under root)."""
+        """Where an artifact is read from: the first layer that has it (else under root)."""
+        own = self.root / kind / artifact_id
+        if own.is_dir():
+            return own
         for root in self.read_only:
-            if (
-                not (self.root / kind / artifact_id).is_dir()
-                and (root / kind / artifact_id).is_dir()
-            ):
+            if (root / kind / artifact_id).is_dir():
                 return root / kind / artifact_id
-        return self.root / kind / artifact_id
+        return own
+
+    def layer_of(self, path: Path) -> Path | None:
+        """The read-only layer an artifact directory lies in, or None for the user's store."""
+        for root in self.read_only:
+            if path.parent.parent == root:
+                return root
+        return None
+
+    def _note_layer(self, path: Path) -> None:
+        layer = self.layer_of(path)
+        if layer is not None and layer not in self._layers_used:
+            self._layers_used.add(layer)
+            if self._on_read_only is not None:
+                self._on_read_only(layer)
 
     def exists(self, kind: str, artifact_id: str) -> bool:
         return (self._dir(kind, artifact_id) / MANIFEST).is_file()
@@ -250,22 +286,44 @@ class ArtifactStore:
         """Open one artifact, checking its manifest and (by default) every file's sha256."""
         directory = self._dir(kind, artifact_id)
         if not directory.is_dir():
-            raise ArtifactError(f"no {kind} artifact {artifact_id} in {self.root}.")
+            raise ArtifactError(f"no {kind} artifact {artifact_id} in {self._where()}.")
         artifact = Artifact(directory, self._read_manifest(directory, kind, artifact_id))
         if verify:
             problems = self._file_problems(artifact)
             if problems:
-                raise ArtifactError(problems[0] + " Rebuild it with --force.")
+                raise ArtifactError(
+                    f"{problems[0]} Rebuild it: rerun the command that made it "
+                    f"(`{' '.join(artifact.manifest.command)}`) with --force."
+                )
+        self._note_layer(directory)
         return artifact
 
     def get(self, artifact_id: str, verify: bool = True) -> Artifact:
-        """Open an artifact by id alone (ids are unique across kinds)."""
+        """Open an artifact by id (ids are unique across kinds) or by a unique id prefix."""
         for kind in KINDS:
             if self._dir(kind, artifact_id).is_dir():
                 return self.open(kind, artifact_id, verify=verify)
+        matches = sorted(
+            {(p.parent.name, p.name) for p in self._artifact_dirs(None)
+             if p.name.startswith(artifact_id)}
+        )  # fmt: skip
+        if len(matches) == 1:
+            return self.open(*matches[0], verify=verify)
+        if matches:
+            shown = ", ".join(name for _, name in matches[:5])
+            raise UserError(
+                f"{artifact_id!r} is the start of {len(matches)} artifact ids ({shown}"
+                f"{', ...' if len(matches) > 5 else ''}): give more of the id."
+            )
         raise ArtifactError(
-            f"no artifact {artifact_id} in {self.root}: `perp artifacts list` shows what is there."
+            f"no artifact {artifact_id} in {self._where()}: `perp artifacts list` shows what "
+            "is there."
         )
+
+    def _where(self) -> str:
+        if not self.read_only:
+            return str(self.root)
+        return f"{self.root} (or the read-only {', '.join(map(str, self.read_only))})"
 
     def _read_manifest(self, directory: Path, kind: str, artifact_id: str) -> Manifest:
         path = directory / MANIFEST
@@ -345,18 +403,43 @@ class ArtifactStore:
                 problems.append(str(exc))
                 continue
             problems.extend(self._file_problems(artifact))
-            problems.extend(self._input_problems(artifact))
+            problems.extend(self.stale_inputs(artifact))
         return len(directories), problems
 
-    def _input_problems(self, artifact: Artifact) -> list[str]:
-        problems = []
-        for record in artifact.manifest.inputs:
-            manifest = self._dir(record.kind, record.id) / MANIFEST
-            if manifest.is_file() and _sha256_file(manifest) != record.manifest_sha256:
+    def stale_inputs(self, artifact: Artifact) -> list[str]:
+        """Why ``artifact`` is stale: one line per input, direct or further upstream, that was
+        rebuilt (``--force``) after what stands on it was made from it. A stale artifact is
+        never served. An input that is absent (the shipped store leaves out the DTI's
+        datasets) cannot be checked and is not counted."""
+        return self._stale(artifact.manifest, {})
+
+    def _stale(self, manifest: Manifest, seen: dict[str, list[str]]) -> list[str]:
+        if manifest.id in seen:
+            return seen[manifest.id]
+        seen[manifest.id] = []
+        problems: list[str] = []
+        for record in manifest.inputs:
+            directory = self._dir(record.kind, record.id)
+            path = directory / MANIFEST
+            if not path.is_file():
+                continue
+            if _sha256_file(path) != record.manifest_sha256:
                 problems.append(
-                    f"{artifact.kind} artifact {artifact.id}: input {record.kind} {record.id} "
-                    f"has changed since it was used (manifest sha256 differs)."
+                    f"{manifest.kind} artifact {manifest.id}: input {record.kind} {record.id} "
+                    f"was rebuilt after it was used (manifest sha256 differs)."
                 )
+                continue
+            try:
+                upstream = self._read_manifest(directory, record.kind, record.id)
+            except ArtifactError as exc:
+                problems.append(str(exc))
+                continue
+            if self._stale(upstream, seen):
+                problems.append(
+                    f"{manifest.kind} artifact {manifest.id}: its input {record.kind} "
+                    f"{record.id} is stale ({seen[upstream.id][0]})"
+                )
+        seen[manifest.id] = problems
         return problems
 
     def size_bytes(self, manifest: Manifest) -> int:
@@ -376,10 +459,10 @@ class ArtifactStore:
                 f"artifact store {self.root} is not a directory (a file is in its path): pass "
                 f"another path with --artifacts or PERP_ARTIFACTS."
             ) from None
-        except PermissionError:
+        except OSError as exc:  # permissions, a read-only filesystem, a full disk
             raise UserError(
-                f"artifact store {self.root} is not writable: fix its permissions or pass another "
-                f"path with --artifacts or PERP_ARTIFACTS."
+                f"artifact store {self.root} is not writable ({exc.strerror or exc}): fix it "
+                f"or pass another path with --artifacts or PERP_ARTIFACTS."
             ) from None
 
     @contextlib.contextmanager
@@ -403,7 +486,8 @@ class ArtifactStore:
         force: bool = False,
         command: Sequence[str] | None = None,
     ) -> tuple[Artifact, bool]:
-        """The artifact ``artifact_id``, built by ``make(tmpdir) -> metrics`` unless it exists.
+        """The artifact ``artifact_id``, built by ``make(tmpdir) -> metrics`` unless it exists
+        and is not stale (an input rebuilt since it was made: then it is rebuilt).
 
         Returns ``(artifact, cached)``. ``make`` writes the artifact's files into the
         directory it is given. Whatever happens inside ``make`` (an exception, a
@@ -413,12 +497,12 @@ class ArtifactStore:
             raise ValueError(f"unknown artifact kind {kind!r}")
         self._ensure_writable()
         self.clean_stale()
-        if not force and self.exists(kind, artifact_id):
-            return self.open(kind, artifact_id), True
+        if not force and (cached := self._servable(kind, artifact_id)) is not None:
+            return cached, True
         with self._lock(artifact_id):
             # Another process may have finished the same build while we waited.
-            if not force and self.exists(kind, artifact_id):
-                return self.open(kind, artifact_id), True
+            if not force and (cached := self._servable(kind, artifact_id)) is not None:
+                return cached, True
             staging = Path(tempfile.mkdtemp(prefix=f"{artifact_id}-", dir=self.root / _TMP))
             try:
                 metrics = make(staging)
@@ -431,6 +515,13 @@ class ArtifactStore:
                 shutil.rmtree(staging, ignore_errors=True)
                 raise
         return self.open(kind, artifact_id), False
+
+    def _servable(self, kind: str, artifact_id: str) -> Artifact | None:
+        """The stored artifact if it exists and none of its inputs was rebuilt since."""
+        if not self.exists(kind, artifact_id):
+            return None
+        artifact = self.open(kind, artifact_id)
+        return None if self.stale_inputs(artifact) else artifact
 
     def _write_manifest(
         self,
@@ -466,6 +557,7 @@ class ArtifactStore:
             files=files,
             environment=environment(),
             metrics=json.loads(canonical_json(metrics)),
+            code_versions=code_versions(kind),
         )
         (staging / MANIFEST).write_text(manifest.model_dump_json(indent=2) + "\n")
 

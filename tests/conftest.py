@@ -21,6 +21,7 @@ TINY = [
     "collect.warmup_steps=150",
     "collect.horizon=60",
     "dti.epochs=2",
+    "dti.deltas=[20]",
     "dti.batch_size=64",
     "residual.iterations=2",
     "residual.warmup_steps=150",

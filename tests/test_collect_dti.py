@@ -91,7 +91,7 @@ def test_same_seed_same_parquet_bytes(dataset_run, make_run, tmp_path):
 
 def test_train_dti_quick_writes_figure_and_metrics(dataset_run):
     run, artifact = dataset_run
-    dti = train_dti.run(run, [artifact.id])
+    dti = train_dti.run(run)
     metrics = dti.manifest.metrics
     for key in ("val_recon_mse", "val_kl", "knn_accuracy", "silhouette"):
         assert key in metrics
@@ -127,15 +127,19 @@ def test_damaged_dataset_fails_naming_it(dataset_run, make_run, tmp_path, damage
             path.write_bytes(data[: len(data) // 2])
         return {"windows": table.num_rows}
 
+    # Under the id the config names, so that train-dti takes it as its dataset.
     bad, _ = store.build(
-        "dataset", "dataset-d20-bad", config=artifact.config, seed=0, inputs=[], make=make
+        "dataset", artifact.id, config=artifact.config, seed=0, inputs=[], make=make
     )
     damaged_run = make_run(root=store.root)
     with pytest.raises(ArtifactError) as info:
-        train_dti.run(damaged_run, [bad.id])
+        train_dti.run(damaged_run)
     assert bad.id in str(info.value)
+    from conftest import TINY
+
+    sets = [arg for item in TINY for arg in ("--set", item)]
     result = CliRunner().invoke(
-        app, ["train-dti", "--datasets", bad.id, "--artifacts", str(store.root), "--no-progress"]
+        app, ["train-dti", "--artifacts", str(store.root), "--no-progress", "--no-shipped", *sets]
     )
     assert result.exit_code != 0 and bad.id in result.output and "Traceback" not in result.output
 
@@ -147,7 +151,9 @@ def test_latent_separates_traits_on_a_small_real_dataset(tmp_path):
     is what the data allows; under the paper-scale PCPs the raw windows carry far less of the
     trait (see experiments/results/paper/README.md). Pinned to ego_safety="sumo", where the
     bound was measured and no collision cuts a rollout short (so the traits' windows are
-    equal); under the default mode 31 this small setting reaches 0.32."""
+    equal); under the default mode 31 this small setting reaches 0.32. Pinned to the random
+    start with the early stop, too, where the bound was measured: on the platoon start this
+    small setting reached 0.37 (more of the rollout is free flow, where traits hide)."""
     from perp_cli.config import resolve_config
     from perp_cli.runtime import EXPERIMENTS_DIR, Run
     from perp_cli.store import ArtifactStore
@@ -156,6 +162,8 @@ def test_latent_separates_traits_on_a_small_real_dataset(tmp_path):
         [EXPERIMENTS_DIR / "quick.toml"],
         [
             "scenario.ego_safety=sumo",
+            "scenario.initial_state=random",
+            "scenario.perturbation_step=100",
             "collect.rollouts=50",
             "collect.horizon=400",
             "collect.warmup_steps=600",
@@ -170,5 +178,5 @@ def test_latent_separates_traits_on_a_small_real_dataset(tmp_path):
     assert dataset.manifest.metrics["windows_per_trait"] == {
         f"{t:+.1f}": dataset.manifest.metrics["windows"] // 5 for t in TRAITS
     }
-    metrics = train_dti.run(run, [dataset.id]).manifest.metrics
+    metrics = train_dti.run(run).manifest.metrics
     assert metrics["knn_accuracy"] > 0.4

@@ -61,7 +61,8 @@ def test_same_eval_twice_same_parquet_bytes(evaluated, tmp_path):
 @pytest.mark.parametrize("fmt", ["csv", "json", "latex", "markdown"])
 def test_every_report_format_parses(evaluated, fmt):
     root, _ = evaluated
-    result = runner.invoke(app, ["report", "--latest", "--format", fmt, "--artifacts", str(root)])
+    argv = ["report", "--latest", "--format", fmt, "--artifacts", str(root)]
+    result = runner.invoke(app, [*argv, *_sets()])
     assert result.exit_code == 0, result.output
     text = result.stdout
     if fmt == "csv":
@@ -78,7 +79,8 @@ def test_every_report_format_parses(evaluated, fmt):
 def test_report_writes_figures(evaluated, tmp_path):
     root, _ = evaluated
     out = tmp_path / "out"
-    result = runner.invoke(app, ["report", "--latest", "--out", str(out), "--artifacts", str(root)])
+    argv = ["report", "--latest", "--out", str(out), "--artifacts", str(root)]
+    result = runner.invoke(app, [*argv, *_sets()])
     assert result.exit_code == 0, result.output
     for name in ("speed_vs_delta.png", "time_space_d20.png", "dti_latent.png", "tables.tex"):
         assert (out / name).is_file(), name
@@ -107,7 +109,8 @@ def test_an_empty_store_evaluates_the_shipped_policies(evaluated, tmp_path, monk
         app, ["eval", "--delta", "20", "--no-progress", "--artifacts", str(mine), *_sets()]
     )
     assert result.exit_code == 0, result.output
-    assert "using the ones shipped in" in result.output and "PeRP" in result.output
+    assert result.output.count("reading artifacts from the shipped store") == 1
+    assert "PeRP" in result.output
     assert sorted(p.name for p in (shipped / "eval").iterdir()) == before
     assert not (mine / "pcp").exists()
 

@@ -60,13 +60,56 @@ def _rollout(env, seed, actions):
 
 
 def test_stop_and_go_waves_are_present_when_warm_up_ends(ring):
+    # Out of the authors' platoon start, with no perturbation: the fleet's speed spread at
+    # step 600 was 3.22–3.40 m/s on 30 seeds (a uniform flow would have none).
     env = ring(warmup_steps=600, horizon=10)
     v_eq = equilibrium_speed()
     for seed in range(5):
         env.reset(seed=seed)
         speeds = env.fleet_speeds()
-        assert speeds.std() > 1.0, f"seed {seed}: uniform flow at the end of warm-up"
+        assert speeds.std() > 2.0, f"seed {seed}: nearly uniform flow at the end of warm-up"
         assert speeds.mean() < v_eq
+
+
+@pytest.mark.parametrize("initial_state", ["platoons", "random"])
+def test_the_vehicles_start_where_initial_positions_puts_them(ring, initial_state):
+    from perp_cli.sim import network
+
+    scenario = ScenarioConfig(initial_state=initial_state)
+    env = ring(warmup_steps=0, horizon=10, scenario=scenario)
+    env.reset(seed=0)
+    # One sim step from standing (0.1 m/s² · 0.1 s · 0.1 s) moves every car ~1 cm.
+    moved = np.mod(env.ring_positions() - env._start + L / 2, L) - L / 2
+    assert np.all((moved >= 0) & (moved < 0.02))
+    if initial_state == "platoons":
+        expected = network.initial_positions(scenario, np.random.default_rng(0))
+        np.testing.assert_array_equal(env._start, expected)
+    else:
+        # perp's start before the platoons became the default, for reset(seed=0).
+        np.testing.assert_allclose(
+            env._start[:4],
+            [347.84379718331036, 360.69403053342523, 370.47673118562426, 380.1295800381639],
+            rtol=0,
+            atol=1e-9,
+        )
+
+
+def test_speed_factors_come_from_the_seed(ring):
+    env = ring(warmup_steps=600, horizon=10)
+
+    def fleet(seed):
+        env.reset(seed=seed)
+        factors = [libsumo.vehicle.getSpeedFactor(v) for v in env.vehicle_ids]
+        return np.array(factors), env.fleet_speeds(), env.ring_positions()
+
+    first, again, other = fleet(21), fleet(21), fleet(22)
+    for a, b in zip(first, again, strict=True):
+        np.testing.assert_array_equal(a, b)
+    factors, speeds, positions = first
+    # speedDev 0.1 around 1: forty distinct factors, and another seed draws others.
+    assert len(set(factors.tolist())) == 40 and 0.05 < factors.std() < 0.2
+    assert not np.allclose(factors, other[0])
+    assert not np.allclose(speeds, other[1]) and not np.allclose(positions, other[2])
 
 
 # --------------------------------------------------------------------------- seeding
@@ -85,7 +128,9 @@ def test_same_seed_same_sequence_other_seed_not(ring):
 
 
 def test_unseeded_resets_continue_from_the_first_seed(ring):
-    env = ring(hold_length=20, warmup_steps=100, horizon=40)
+    # 400 steps: until about step 250 the ego stands at the rear of its platoon whatever the
+    # seed, the start being deterministic; seeds show once the platoon has spread.
+    env = ring(hold_length=20, warmup_steps=400, horizon=40)
     first = [env.reset(seed=3)[0], env.reset()[0], env.reset()[0]]
     again = [env.reset(seed=3)[0], env.reset()[0], env.reset()[0]]
     np.testing.assert_array_equal(np.array(first), np.array(again))
@@ -157,7 +202,9 @@ def test_perfect_driver_is_only_capped_below_the_advice_under_sumo_safety(ring):
 
 
 def test_trait_driver_offsets_the_advice_every_sim_step(ring):
-    env = ring(action="speed", trait_mu=2.5, ego_safety="off", warmup_steps=300, horizon=400)
+    # "sumo" safety: the commanded speed is the driver's whatever SUMO then applies, and no
+    # collision cuts the 400 draws short (out of the platoon start, "off" rear-ends early).
+    env = ring(action="speed", trait_mu=2.5, ego_safety="sumo", warmup_steps=300, horizon=400)
     env.reset(seed=4)
     offsets = []
     for _ in range(400):
@@ -165,7 +212,7 @@ def test_trait_driver_offsets_the_advice_every_sim_step(ring):
         offsets.append(info["driver_speed"] - info["advised_speed"])
         if terminated or truncated:
             break
-    assert info["trait_mu"] == 2.5
+    assert info["trait_mu"] == 2.5 and len(offsets) == 400 and truncated
     assert np.mean(offsets) == pytest.approx(2.5, abs=0.25) and 0.7 < np.std(offsets) < 1.3
 
 
@@ -216,9 +263,11 @@ def test_pcp_actions_are_eighteen_speeds_and_reward_is_ego_speed(ring):
 
 @pytest.mark.parametrize("reward_kind", ["paper", "speed"])
 def test_residual_advice_and_rewards(ring, reward_kind):
+    # "sumo" safety: at step 200 the ego still stands in its platoon; the rewards are of the
+    # commanded speeds whatever SUMO applies.
     env = ring(action="residual", base_policy=lambda s: 9.0, observe=("base_speed",),
                reward=reward_kind, driver="trait", trait_mu=-2.5, hold_length=10,
-               warmup_steps=200, horizon=100, ego_safety="off")  # fmt: skip
+               warmup_steps=200, horizon=100, ego_safety="sumo")  # fmt: skip
     obs, info = env.reset(seed=6)
     assert info["base_speed"] == 9.0 and obs[3] == pytest.approx(9.0 / 35)
     obs, reward, *_, info = env.step(np.array([4.0], np.float32))
@@ -231,8 +280,10 @@ def test_residual_advice_and_rewards(ring, reward_kind):
 
 
 def test_paper_reward_is_the_formula_for_a_perfect_driver(ring):
+    # "sumo" safety: the reward is of the commanded speeds, and at step 150 the ego still
+    # stands 2.1 m behind its platoon, so "off" would rear-end it at 12 m/s.
     env = ring(action="residual", base_policy=lambda s: 10.0, driver="perfect",
-               hold_length=5, warmup_steps=150, horizon=20, ego_safety="off")  # fmt: skip
+               hold_length=5, warmup_steps=150, horizon=20, ego_safety="sumo")  # fmt: skip
     env.reset(seed=0)
     _, reward, *_ = env.step(np.array([2.0], np.float32))
     assert reward == pytest.approx((12.0 - 2.0) / 35)
@@ -414,7 +465,7 @@ def test_bad_keywords_are_one_sentence_before_any_sumo(kwargs, match):
 
 @pytest.mark.slow
 def test_vec_env_runs_one_sumo_per_process_with_picklable_policies(ring):
-    kwargs = {"hold_length": 20, "warmup_steps": 100, "horizon": 60, "action": "residual",
+    kwargs = {"hold_length": 20, "warmup_steps": 400, "horizon": 60, "action": "residual",
               "base_policy": OSLPolicy(), "observe": ("base_speed",)}  # fmt: skip
     venv = make_vec_env(2, seed=10, **kwargs)
     try:

@@ -101,30 +101,91 @@ def test_a_sumo_start_failure_names_the_cause_and_sumo_recovers():
         env.close()
 
 
+def _bumper_gaps(fronts, sc):
+    """The bumper-to-bumper gap in front of each car, around the ring (i+1 leads i)."""
+    return np.mod(np.roll(fronts, -1) - fronts, sc.circumference) - sc.vehicle_length
+
+
+def test_the_default_start_is_the_authors_two_standing_platoons():
+    sc = ScenarioConfig()
+    assert sc.initial_state == "platoons" and sc.perturbation_step is None
+    fronts = network.initial_positions(sc, np.random.default_rng(0))
+    # As SUMO 1.14.1 inserted the reference route file (20 + 20, departPos="free"): the
+    # ego's front at arc 0's start, each next front 5 + 2 + 0.1 m ahead; the second platoon
+    # the same from the opposite arc's start.
+    spacing = 7.1
+    np.testing.assert_allclose(fronts[:20], spacing * np.arange(20), atol=1e-9)
+    np.testing.assert_allclose(fronts[20:], 320.0 + spacing * np.arange(20), atol=1e-9)
+    gaps = _bumper_gaps(fronts, sc)
+    np.testing.assert_allclose(np.delete(gaps, [19, 39]), 2.1, atol=1e-9)
+    # The lead car of each platoon faces the other platoon's rear: 320 − 134.9 − 5 m.
+    np.testing.assert_allclose(gaps[[19, 39]], 180.1, atol=1e-9)
+    # Deterministic: the generator is neither used nor needed.
+    rng = np.random.default_rng(7)
+    np.testing.assert_array_equal(network.initial_positions(sc, rng), fronts)
+    assert rng.random() == np.random.default_rng(7).random()
+
+
+def test_an_odd_fleet_puts_the_extra_car_in_the_egos_platoon():
+    sc = ScenarioConfig(num_vehicles=7, circumference=200.0)
+    fronts = network.initial_positions(sc, np.random.default_rng(0))
+    np.testing.assert_allclose(fronts, [0.0, 7.1, 14.2, 21.3, 100.0, 107.1, 114.2], atol=1e-9)
+
+
+def test_a_platoon_longer_than_half_the_ring_is_one_sentence():
+    # 20 cars need 5 + 19 · 7.1 + 2 = 141.9 m of the 270 / 2 m.
+    with pytest.raises(UserError) as caught:
+        network.initial_positions(ScenarioConfig(circumference=270), np.random.default_rng(0))
+    message = str(caught.value)
+    assert "platoon of 20 vehicles" in message and "scenario.initial_state" in message
+    assert "\n" not in message and message.endswith(".")
+    # The env refuses it before any SUMO starts.
+    from perp_cli.sim.ring_env import check_env_kwargs
+
+    with pytest.raises(UserError, match="platoon of 20"):
+        check_env_kwargs(scenario=ScenarioConfig(circumference=270))
+    # 283.8 m is the shortest ring that holds them.
+    network.initial_positions(ScenarioConfig(circumference=283.8), np.random.default_rng(0))
+
+
+def test_random_gaps_are_todays_positions():
+    # Computed by perp before the platoon start became the default (initial_gaps="random").
+    fronts = network.initial_positions(
+        ScenarioConfig(initial_state="random"), np.random.default_rng(0)
+    )
+    np.testing.assert_allclose(
+        fronts[:4],
+        [380.3520193278059, 392.63720965062856, 407.562657335007, 414.71661684305775],
+        rtol=0,
+        atol=1e-9,
+    )
+
+
 @settings(max_examples=60, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(2, 60))
 def test_random_gaps_never_overlap_and_keep_the_mean_gap(seed, n):
-    sc = ScenarioConfig(num_vehicles=n, circumference=max(640.0, n * 8.0))
+    sc = ScenarioConfig(num_vehicles=n, circumference=max(640.0, n * 8.0), initial_state="random")
     fronts = network.initial_positions(sc, np.random.default_rng(seed))
     assert fronts.shape == (n,) and np.all((fronts >= 0) & (fronts < sc.circumference))
-    # Bumper-to-bumper gap in front of each car, around the ring (vehicle i+1 leads i).
-    gaps = np.mod(np.roll(fronts, -1) - fronts, sc.circumference) - sc.vehicle_length
+    gaps = _bumper_gaps(fronts, sc)
     assert gaps.min() >= sc.min_gap - 1e-9
     assert gaps.mean() == pytest.approx(sc.circumference / n - sc.vehicle_length)
 
 
 def test_uniform_gaps_are_equal_and_seeds_change_random_gaps():
-    sc = ScenarioConfig(initial_gaps="uniform")
+    sc = ScenarioConfig(initial_state="uniform")
     fronts = network.initial_positions(sc, np.random.default_rng(0))
-    gaps = np.mod(np.roll(fronts, -1) - fronts, sc.circumference) - sc.vehicle_length
-    np.testing.assert_allclose(gaps, 11.0)
-    a, b = (network.initial_positions(ScenarioConfig(), np.random.default_rng(s)) for s in (1, 2))
+    np.testing.assert_allclose(_bumper_gaps(fronts, sc), 11.0)
+    random = ScenarioConfig(initial_state="random")
+    a, b = (network.initial_positions(random, np.random.default_rng(s)) for s in (1, 2))
     assert not np.allclose(a, b)
 
 
 def test_a_ring_too_short_for_its_vehicles_is_a_user_error():
     with pytest.raises(UserError, match="cannot hold 40 vehicles"):
-        network.initial_positions(ScenarioConfig(circumference=270), np.random.default_rng(0))
+        network.initial_positions(
+            ScenarioConfig(circumference=270, initial_state="random"), np.random.default_rng(0)
+        )
 
 
 @pytest.mark.sumo

@@ -9,7 +9,7 @@ from typer.testing import CliRunner
 from perp_cli.cli import app
 from perp_cli.errors import ArtifactError
 from perp_cli.policies import pcp as pcp_policy
-from perp_cli.policies.pcp import PCP_SPEEDS
+from perp_cli.policies.pcp import speeds as pcp_speeds
 from perp_cli.stages import train_pcp
 from perp_cli.store import Manifest
 
@@ -44,7 +44,7 @@ def test_loaded_policy_advises_one_of_the_18_speeds_and_matches_sb3(make_run):
     rng = np.random.default_rng(0)
     for state in rng.uniform(0, 1, size=(50, 3)).astype(np.float32):
         speed = advisor(state)
-        assert np.isclose(PCP_SPEEDS, speed).any()
+        assert np.isclose(pcp_speeds(35.0), speed).any()
         action, _ = model.predict(state, deterministic=True)
         assert advisor.action(state) == int(action)
 

@@ -10,6 +10,7 @@ from typer.testing import CliRunner
 
 from perp_cli.cli import app
 from perp_cli.errors import UserError
+from perp_cli.names import VARIANTS
 from perp_cli.policies import residual as residual_policy
 from perp_cli.stages import train_perp
 
@@ -32,7 +33,7 @@ def trained(tmp_path_factory):
         build_missing=True,
         command=["pytest"],
     )
-    return run, {v: train_perp.run(run, 20, v) for v in residual_policy.VARIANTS}
+    return run, {v: train_perp.run(run, 20, v) for v in VARIANTS}
 
 
 def test_each_variant_lists_its_inputs(trained):
@@ -45,14 +46,13 @@ def test_each_variant_lists_its_inputs(trained):
             assert record.manifest_sha256 == run.store.open(record.kind, record.id).manifest_sha256
 
 
-def test_another_pcp_changes_the_residual_id(trained):
+def test_another_pcp_changes_the_residual_id(trained, make_run):
     run, artifacts = trained
-    pcp = [run.store.open(i.kind, i.id) for i in artifacts["vrp"].manifest.inputs]
-    same = train_perp.residual_id(run, 20, "vrp", pcp)
-    assert same == artifacts["vrp"].id
-    other_pcp = run.store.open("pcp", pcp[0].id)
-    fake = type(other_pcp)(other_pcp.path, other_pcp.manifest.model_copy(update={"id": "pcp-x"}))
-    assert train_perp.residual_id(run, 20, "vrp", [fake]) != same
+    assert train_perp.residual_id(run, 20, "vrp") == artifacts["vrp"].id
+    # A PCP trained longer is another PCP: the residual on it is another residual.
+    longer = make_run("pcp.iterations=3", root=run.store.root)
+    assert train_perp.residual_id(longer, 20, "vrp") != artifacts["vrp"].id
+    assert train_perp.find(longer, 20, "vrp") is None
 
 
 def _rollout(run, artifact, variant, steps=15):
@@ -87,7 +87,7 @@ def _rollout(run, artifact, variant, steps=15):
     return kwargs, records
 
 
-@pytest.mark.parametrize("variant", residual_policy.VARIANTS)
+@pytest.mark.parametrize("variant", VARIANTS)
 def test_advised_speed_is_clipped_base_plus_residual(trained, variant):
     run, artifacts = trained
     _, records = _rollout(run, artifacts[variant], variant)

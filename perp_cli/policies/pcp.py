@@ -1,6 +1,7 @@
 """The piecewise-constant policy (PCP) as a frozen advisor: state s → one of 18 speeds.
 
-Loaded from a ``pcp`` artifact's SB3 zip; the actor runs in numpy (``MLPActor``).
+Loaded from a ``pcp`` artifact: perp's own (an SB3 zip; the actor runs in numpy,
+``MLPActor``) or the authors' imported release (``perp_cli.policies.authors``).
 """
 
 from __future__ import annotations
@@ -9,24 +10,25 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from perp_cli.names import PCP_LEVELS, pcp_speed
 from perp_cli.policies import trpo
 from perp_cli.policies.mlp import MLPActor
 
 if TYPE_CHECKING:
+    from perp_cli.config import ScenarioConfig
     from perp_cli.store import Artifact
 
-N_SPEEDS = 18
-MAX_ADVICE = 35.0
-#: The PCP's action i advises speed i·35/17 m/s (SPEC §4).
-PCP_SPEEDS = np.arange(N_SPEEDS, dtype=np.float64) * MAX_ADVICE / (N_SPEEDS - 1)
 MODEL_FILE = trpo.MODEL_FILE
 
 
 class PCPAdvisor:
     """``advisor(s) -> advised speed``. Deterministic argmax unless ``sample=True``."""
 
-    def __init__(self, actor: MLPActor, sample: bool = False, seed: int | None = None) -> None:
+    def __init__(
+        self, actor: MLPActor, v_max: float, sample: bool = False, seed: int | None = None
+    ) -> None:
         self.actor = actor
+        self.v_max = float(v_max)
         self.sample = sample
         self._rng = np.random.default_rng(seed)
 
@@ -38,11 +40,18 @@ class PCPAdvisor:
         return int(self._rng.choice(len(p), p=p / p.sum()))
 
     def __call__(self, state: np.ndarray) -> float:
-        return float(PCP_SPEEDS[self.action(state)])
+        return pcp_speed(self.action(state), self.v_max)
 
 
-def advisor_from_model(model, sample: bool = False, seed: int | None = None) -> PCPAdvisor:
-    return PCPAdvisor(MLPActor.from_sb3(model), sample=sample, seed=seed)
+def speeds(v_max: float) -> np.ndarray:
+    """Every speed a PCP can advise, level by level."""
+    return np.array([pcp_speed(i, v_max) for i in range(PCP_LEVELS)])
+
+
+def advisor_from_model(
+    model, v_max: float, sample: bool = False, seed: int | None = None
+) -> PCPAdvisor:
+    return PCPAdvisor(MLPActor.from_sb3(model), v_max, sample=sample, seed=seed)
 
 
 def load_model(artifact: Artifact):
@@ -50,6 +59,21 @@ def load_model(artifact: Artifact):
     return trpo.load_model(artifact, f"perp train-pcp --delta {artifact.config.get('delta')}")
 
 
-def load(artifact: Artifact, sample: bool = False, seed: int | None = None) -> PCPAdvisor:
-    """The frozen PCP of a ``pcp`` artifact, what collect, train-perp and eval advise with."""
-    return advisor_from_model(load_model(artifact), sample=sample, seed=seed)
+def load(
+    artifact: Artifact,
+    sample: bool = False,
+    seed: int | None = None,
+    scenario: ScenarioConfig | None = None,
+):
+    """The frozen PCP of a ``pcp`` artifact, what collect, train-perp and eval advise with,
+    on ``scenario``'s ring (default: the one it was trained on)."""
+    from perp_cli.config import ScenarioConfig
+
+    if scenario is None:
+        trained_on = artifact.config.get("scenario")
+        scenario = ScenarioConfig.model_validate(trained_on) if trained_on else ScenarioConfig()
+    if artifact.config.get("source") == "authors":
+        from perp_cli.policies import authors
+
+        return authors.load(artifact, scenario, seed=seed)
+    return advisor_from_model(load_model(artifact), scenario.max_speed, sample=sample, seed=seed)

@@ -16,7 +16,6 @@ from perp_cli.policies.mlp import MLPActor
 if TYPE_CHECKING:
     from perp_cli.store import Artifact
 
-VARIANTS: tuple[str, ...] = ("perp", "vrp", "tarp")
 #: The env's ``observe`` extras per variant, in the env's order.
 OBSERVE: dict[str, tuple[str, ...]] = {
     "vrp": ("base_speed",),
@@ -24,25 +23,25 @@ OBSERVE: dict[str, tuple[str, ...]] = {
     "perp": ("base_speed", "latent"),
 }
 MODEL_FILE = trpo.MODEL_FILE
-MAX_ADVICE = 35.0
 
 
 class ResidualAdvisor:
     """``advisor.residual(obs)`` is the deterministic residual (the Gaussian mean, clipped);
-    ``advisor(obs, info)`` the advised speed clip(a_PCP + residual, 0, 35)."""
+    ``advisor(obs, info)`` the advised speed clip(a_PCP + residual, 0, v_max)."""
 
-    def __init__(self, actor: MLPActor, bound: float, variant: str) -> None:
+    def __init__(self, actor: MLPActor, bound: float, variant: str, v_max: float) -> None:
         self.actor = actor
         self.bound = bound
         self.variant = variant
+        self.v_max = v_max
 
     def residual(self, obs: np.ndarray) -> float:
         return float(np.clip(self.actor(obs)[0], -self.bound, self.bound))
 
     def __call__(self, obs: np.ndarray, info: dict[str, Any] | None = None) -> float:
-        # The env puts a_PCP/35 right after the 3-d state for every variant.
-        base = float(obs[3]) * MAX_ADVICE
-        return float(np.clip(base + self.residual(obs), 0.0, MAX_ADVICE))
+        # The env puts a_PCP/v_max right after the 3-d state for every variant.
+        base = float(obs[3]) * self.v_max
+        return float(np.clip(base + self.residual(obs), 0.0, self.v_max))
 
 
 def load_model(artifact: Artifact):
@@ -59,4 +58,5 @@ def load(artifact: Artifact) -> ResidualAdvisor:
         MLPActor.from_sb3(load_model(artifact)),
         bound=float(config["residual"]["residual_bound"]),
         variant=config["variant"],
+        v_max=float(config["scenario"]["max_speed"]),
     )

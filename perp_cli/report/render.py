@@ -12,6 +12,7 @@ Nothing here simulates or reads the artifact store.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 import math
@@ -25,6 +26,7 @@ from rich.table import Table as RichTable
 from rich.text import Text
 
 from perp_cli.errors import UserError
+from perp_cli.names import FORMATS
 from perp_cli.report import paper
 from perp_cli.report.tables import (
     LEARNED_POLICIES,
@@ -35,7 +37,6 @@ from perp_cli.report.tables import (
     policy_rank,
 )
 
-FORMATS: tuple[str, ...] = ("rich", "markdown", "latex", "csv", "json")
 Format = Literal["rich", "markdown", "latex", "csv", "json"]
 
 MISSING = "–"
@@ -490,6 +491,7 @@ def build_tables(
     paired_policies: Sequence[str] = RESIDUAL_POLICIES,
     traits: pd.DataFrame | None = None,
     osl_diffs: pd.DataFrame | None = None,
+    sources: Sequence[str] = (),
 ) -> list[Table]:
     """The report's tables for the policies and δs present in ``summary``.
 
@@ -500,7 +502,8 @@ def build_tables(
     ``optimal_speed`` is our equilibrium speed v_eq (the Optimal row; None leaves it out).
     ``traits`` (the output of ``tables.by_trait``) adds the per-trait table after collisions;
     ``osl_diffs`` (``paired_differences`` with ``baseline="osl"``) a last table, every learned
-    policy against OSL.
+    policy against OSL. ``sources`` (the eval ids) are named in every table's footnote, so a
+    table copied out of the report still says where its numbers come from.
     """
     records = summary.to_dict("records")
     lookup = {(str(r["policy"]), int(r["delta"])): r for r in records}
@@ -532,6 +535,12 @@ def build_tables(
         table = _paired_table("avg_speed", osl_diffs, LEARNED_POLICIES, compare_paper, step_length)
         if table is not None:
             tables.append(table)
+    if sources:
+        named = f"From {', '.join(sources)}."
+        tables = [
+            dataclasses.replace(t, footnote=f"{t.footnote} {named}" if t.footnote else named)
+            for t in tables
+        ]
     return tables
 
 

@@ -23,23 +23,15 @@ import pandas as pd
 from scipy import stats
 
 from perp_cli.errors import ArtifactError
+from perp_cli.names import (  # noqa: F401 (re-exported: the tables' vocabulary)
+    DISPLAY_NAMES,
+    LEARNED_POLICIES,
+    POLICIES,
+    RESIDUAL_POLICIES,
+)
 
-POLICY_ORDER: tuple[str, ...] = ("osl", "pcp", "vrp", "tarp", "perp")
+POLICY_ORDER: tuple[str, ...] = POLICIES
 """Row order of every table, as in the paper."""
-
-DISPLAY_NAMES: dict[str, str] = {
-    "osl": "OSL",
-    "pcp": "PCP",
-    "vrp": "V-RP",
-    "tarp": "TA-RP",
-    "perp": "PeRP",
-}
-
-LEARNED_POLICIES: tuple[str, ...] = ("pcp", "vrp", "tarp", "perp")
-"""The candidates for the bold "best" mark; the paper never bolds OSL or Optimal."""
-
-RESIDUAL_POLICIES: tuple[str, ...] = ("vrp", "tarp", "perp")
-"""Policies that add a residual to PCP: the ones compared to PCP pair by pair."""
 
 METRICS: tuple[str, ...] = (
     "avg_speed",

@@ -4,7 +4,8 @@ The network (``netconvert`` from the eclipse-sumo wheel) and the vehicle-type fi
 functions of the scenario, so they are cached under a hash of the fields that change them and
 written atomically: two processes building the same ring at once both rename a complete file
 into place, never a half-written one. The looping routes and the 40 vehicles are added per
-episode through libsumo (no per-episode files), with seeded random gaps that never overlap.
+episode through libsumo (no per-episode files): by default the authors' two standing
+platoons, or seeded random gaps that never overlap.
 This module knows nothing about gymnasium, drivers or rewards.
 """
 
@@ -266,14 +267,27 @@ def _fsync(path: Path) -> None:
 # --------------------------------------------------------------------------- t = 0
 
 
+#: What SUMO adds to minGap between bumpers when it packs vehicles with departPos="free"
+#: (SUMO 1.14.1, the authors' version: front bumpers length + minGap + 0.1 m apart).
+PLATOON_SLACK = 0.1
+
+
 def initial_positions(scenario: ScenarioConfig, rng: np.random.Generator) -> np.ndarray:
     """Front-bumper positions along the ring (m, in [0, L)), ego first, in driving order.
+
+    ``"platoons"`` (the authors' start, deterministic, ``rng`` unused): ceil(N/2) vehicles
+    packed from the start of arc 0 and floor(N/2) from the start of the opposite arc (L/2),
+    all standing, front bumpers ``length + minGap + 0.1`` m apart; the ego is the rearmost
+    car of the first platoon. As SUMO 1.14.1 placed them, each platoon's rearmost front
+    bumper is at its arc's start (its rear overhangs the arc before).
 
     ``"random"``: the free road ``L − N·(length + minGap)`` is cut at N − 1 uniform points
     (a flat Dirichlet), so every bumper-to-bumper gap is at least minGap and the mean gap is
     L/N − length; the whole platoon is rotated by a uniform offset. ``"uniform"``: equal gaps.
     """
     n = scenario.num_vehicles
+    if scenario.initial_state == "platoons":
+        return _platoon_positions(scenario)
     free = scenario.circumference - n * (scenario.vehicle_length + scenario.min_gap)
     if free <= 0:
         raise UserError(
@@ -281,7 +295,7 @@ def initial_positions(scenario: ScenarioConfig, rng: np.random.Generator) -> np.
             f"{scenario.vehicle_length:g} m with {scenario.min_gap:g} m gaps: lengthen "
             "scenario.circumference or lower scenario.num_vehicles."
         )
-    if scenario.initial_gaps == "random":
+    if scenario.initial_state == "random":
         gaps = scenario.min_gap + free * rng.dirichlet(np.ones(n))
     else:
         gaps = np.full(n, scenario.circumference / n - scenario.vehicle_length)
@@ -290,6 +304,27 @@ def initial_positions(scenario: ScenarioConfig, rng: np.random.Generator) -> np.
     offset = rng.uniform(0.0, scenario.circumference)
     fronts = offset + np.concatenate([[0.0], np.cumsum(steps[:-1])])
     return np.mod(fronts, scenario.circumference)
+
+
+def _platoon_positions(scenario: ScenarioConfig) -> np.ndarray:
+    n = scenario.num_vehicles
+    spacing = scenario.vehicle_length + scenario.min_gap + PLATOON_SLACK
+    half = scenario.circumference / 2
+    first = math.ceil(n / 2)
+    # The first platoon is the longer one; its lead car must leave minGap to the rear of
+    # the other platoon, whose rearmost car's front is at L/2 (the opposite arc's start).
+    needed = scenario.vehicle_length + (first - 1) * spacing + scenario.min_gap
+    if needed > half:
+        raise UserError(
+            f"a platoon of {first} vehicles needs {needed:g} m, more than half the "
+            f"{scenario.circumference:g} m ring: lengthen scenario.circumference, lower "
+            "scenario.num_vehicles or set scenario.initial_state to 'random' or 'uniform'."
+        )
+    # departPos="free" puts a lane's first vehicle's front at 0 and each next one's at the
+    # last one's front + minGap + length + POSITION_EPS (0.1 m): measured in 1.14.1 and 1.28.
+    platoon_a = spacing * np.arange(first)
+    platoon_b = half + spacing * np.arange(n - first)
+    return np.concatenate([platoon_a, platoon_b])
 
 
 def route_laps(scenario: ScenarioConfig, sim_steps: int) -> int:

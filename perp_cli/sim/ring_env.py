@@ -1,9 +1,9 @@
 """``RingEnv``: the PeRP ring road on SUMO (libsumo) as a gymnasium environment.
 
-One ``reset`` builds an episode — 40 standing vehicles with seeded random gaps, a warm-up of
-pure IDM with one early perturbation so that stop-and-go waves are present — and one
-``step`` is one advice held for ``hold_length`` sim steps while the driver's noise is redrawn
-every 0.1 s (SPEC §1–3). The observation returned is the one at the end of the hold.
+One ``reset`` builds an episode — 40 standing vehicles (by default the authors' two packed
+platoons), then a warm-up of pure IDM out of which stop-and-go waves grow — and one ``step``
+is one advice held for ``hold_length`` sim steps while the driver's noise is redrawn every
+0.1 s (SPEC §1–3). The observation returned is the one at the end of the hold.
 
 Speed is the point of how this module is written: a training step reads only the ego
 (set its speed, step, read its speed, check collisions); every vehicle is read only with
@@ -31,6 +31,7 @@ from gymnasium import spaces
 
 from perp_cli.config import TRAITS, ScenarioConfig
 from perp_cli.errors import SimulationError, UserError
+from perp_cli.names import PCP_LEVELS, pcp_speed
 from perp_cli.sim import network
 from perp_cli.sim.driver import DriverModel
 from perp_cli.sim.metrics import FleetRecorder, rollout_metrics
@@ -55,9 +56,7 @@ libsumo = _import_libsumo()
 #: itself must keep the ego from rear-ending (the paper: "the policy is required to learn to
 #: avoid collisions"). "off" (32) applies the commanded speed exactly.
 SPEED_MODES: dict[str, int] = {"sumo": 27, "reference": 31, "off": 32}
-#: PCP's discrete advice: speed i · v_max / 17 for i in 0..17 (SPEC §4).
-PCP_LEVELS = 18
-#: The residual action's bound (m/s, SPEC §4).
+#: The residual action's default bound (m/s); ``residual_bound`` sets it per env.
 RESIDUAL_BOUND = 6.0
 #: Observation extras, in the order they are appended whatever order ``observe`` lists.
 EXTRAS: tuple[str, ...] = ("base_speed", "trait", "latent")
@@ -70,6 +69,15 @@ _live_env: weakref.ref[RingEnv] | None = None
 class RingEnv(gymnasium.Env):
     """The ring road with one advised, imperfect driver (SPEC §1–4, §6).
 
+    Start (``scenario.initial_state``): ``"platoons"`` by default, the authors' — every
+    vehicle standing, half packed from the start of arc 0 with the ego at its rear, half from
+    the start of the opposite arc, front bumpers ``length + minGap + 0.1`` m apart
+    (``perp_cli.sim.network.initial_positions``). The first ``warmup_steps`` sim steps are
+    pure IDM for everyone (the ego with the human vType, no sigma); the platoons spread into
+    stop-and-go waves that differ per seed through SUMO's per-vehicle speed factors
+    (``speedDev``). ``"random"`` / ``"uniform"`` gaps and one human braking to a stop at
+    ``scenario.perturbation_step`` (off by default) are options.
+
     Observation ``s = (v_ego/v_max, v_leader/v_max, headway/circumference)`` with
     ``v_max = scenario.max_speed`` (35 m/s) and headway the bumper-to-bumper gap to the
     leader, each clipped to [0, 1] (the paper's normalisation; the reference code's further
@@ -78,9 +86,9 @@ class RingEnv(gymnasium.Env):
     (``trait_encoder(window)``, unbounded). All float32.
 
     Actions: ``"pcp"`` → ``Discrete(18)``, advice ``i · v_max / 17``; ``"speed"`` →
-    ``Box(0, v_max, (1,))``, the advice itself; ``"residual"`` → ``Box(-6, 6, (1,))``,
-    advice ``clip(base_policy(s) + residual, 0, v_max)`` with ``base_policy`` called once per
-    decision on the 3-d state at the decision.
+    ``Box(0, v_max, (1,))``, the advice itself; ``"residual"`` → ``Box(-b, b, (1,))``,
+    ``b = residual_bound`` (6 m/s), advice ``clip(base_policy(s) + residual, 0, v_max)``
+    with ``base_policy`` called once per decision on the 3-d state at the decision.
 
     Reward of a decision: the mean over its sim steps of a per-step reward ÷ v_max —
     ``v_ego`` for ``"pcp"``/``"speed"`` and for ``"residual"`` with ``reward="speed"``;
@@ -100,10 +108,11 @@ class RingEnv(gymnasium.Env):
     at the episode's end ``states``, every sim step's state after warm-up, (H, 3) float32.
 
     Seeding: ``reset(seed=s)`` expands ``s`` with ``numpy.random.SeedSequence`` into SUMO's
-    ``--seed``, the initial gaps (and perturbed car), the driver's noise and the trait
-    draw; ``reset()`` with no seed continues from the env's own generator. The episode's
-    trait is ``options["trait_mu"]`` if given, else the ``trait_mu`` attribute if not
-    None, else drawn uniformly from ``traits``; a perfect driver's is always 0.
+    ``--seed`` (hence the vehicles' speed factors), the random initial gaps and the perturbed
+    car (when those options are on), the driver's noise and the trait draw; ``reset()`` with
+    no seed continues from the env's own generator. The episode's trait is
+    ``options["trait_mu"]`` if given, else the ``trait_mu`` attribute if not None, else drawn
+    uniformly from ``traits``; a perfect driver's is always 0.
 
     A collision is any collision on the ring in a sim step (SUMO reports it on the first
     step of contact only, so every sim step is checked). Fewer than ``num_vehicles`` cars
@@ -128,6 +137,7 @@ class RingEnv(gymnasium.Env):
         latent_dim: int = 2,
         window_length: int = 20,
         reward: Literal["speed", "paper"] = "paper",
+        residual_bound: float = RESIDUAL_BOUND,
         record: Literal["ego", "all"] = "ego",
         return_window: bool = False,
         trajectory: bool = False,
@@ -150,6 +160,7 @@ class RingEnv(gymnasium.Env):
             latent_dim=latent_dim,
             window_length=window_length,
             reward=reward,
+            residual_bound=residual_bound,
             record=record,
             return_window=return_window,
             trajectory=trajectory,
@@ -171,13 +182,14 @@ class RingEnv(gymnasium.Env):
         self.latent_dim = int(latent_dim)
         self.window_length = int(window_length)
         self.reward = reward
+        self.residual_bound = float(residual_bound)
         self.record = record
         self.return_window = bool(return_window)
         self.trajectory = bool(trajectory)
         self.record_states = bool(record_states)
 
         self.v_max = float(self.scenario.max_speed)
-        self.action_space = _action_space(action, self.v_max)
+        self.action_space = _action_space(action, self.v_max, self.residual_bound)
         self.observation_space = self._observation_space()
         self.files = network.build_ring(self.scenario)
         self.vehicle_ids = network.vehicle_ids(self.scenario.num_vehicles)
@@ -453,13 +465,13 @@ class RingEnv(gymnasium.Env):
         if libsumo.vehicle.getIDCount() != self.scenario.num_vehicles:
             raise SimulationError(
                 f"only {libsumo.vehicle.getIDCount()} of {self.scenario.num_vehicles} "
-                "vehicles could enter the ring at t = 0: check the scenario's gaps."
+                "vehicles could enter the ring at t = 0: check scenario.initial_state and its gaps."
             )
         p = self.scenario.perturbation_step
         if p is not None and p < total:
             run_until(p)
-            # Random gaps alone leave some seeds nearly uniform at step 600; one car braking
-            # to a stop early in warm-up starts a wave on every seed (SPEC §1, 'waves').
+            # An option, off by default: with random gaps, some seeds stay nearly uniform at
+            # step 600, and one car braking to a stop early starts a wave on every seed.
             libsumo.vehicle.slowDown(perturbed, 0.0, self.scenario.perturbation_duration)
         self._window = None
         if not self._needs_window:
@@ -554,7 +566,7 @@ class RingEnv(gymnasium.Env):
             index = int(np.asarray(action).reshape(()))
             if not 0 <= index < PCP_LEVELS:
                 raise ValueError(f"pcp action must be in 0..{PCP_LEVELS - 1}, got {index}")
-            return index * self.v_max / (PCP_LEVELS - 1)
+            return pcp_speed(index, self.v_max)
         value = _scalar(action, f"a {self.action} action")
         if self.action == "speed":
             return min(max(value, 0.0), self.v_max)
@@ -620,12 +632,12 @@ def _captured_stderr():
         os.close(saved)
 
 
-def _action_space(action: str, v_max: float) -> spaces.Space:
+def _action_space(action: str, v_max: float, residual_bound: float) -> spaces.Space:
     if action == "pcp":
         return spaces.Discrete(PCP_LEVELS)
     if action == "speed":
         return spaces.Box(0.0, v_max, (1,), dtype=np.float32)
-    return spaces.Box(-RESIDUAL_BOUND, RESIDUAL_BOUND, (1,), dtype=np.float32)
+    return spaces.Box(-residual_bound, residual_bound, (1,), dtype=np.float32)
 
 
 def _names(observe: Sequence[str] | str) -> tuple[str, ...]:
@@ -702,9 +714,17 @@ def check_env_kwargs(**kwargs: Any) -> None:
     need(is_int(k["latent_dim"]) and k["latent_dim"] >= 1, "latent_dim must be an int ≥ 1")
     need(is_int(k["window_length"]) and k["window_length"] >= 1, "window_length must be an int ≥ 1")
     need(k["reward"] in ("speed", "paper"), "reward must be 'speed' or 'paper'")
+    need(
+        isinstance(k["residual_bound"], int | float) and k["residual_bound"] > 0,
+        "residual_bound must be a number > 0",
+    )
     need(k["record"] in ("ego", "all"), "record must be 'ego' or 'all'")
     need(not k["trajectory"] or k["record"] == "all", "trajectory=True needs record='all'")
     need(
         k["scenario"] is None or isinstance(k["scenario"], ScenarioConfig),
         "scenario must be a perp_cli.config.ScenarioConfig",
     )
+    if k["scenario"] is not None:
+        # A start that does not fit the ring is one sentence here, not a failed reset in a
+        # worker process (the geometry raises UserError; the rng is only used by "random").
+        network.initial_positions(k["scenario"], np.random.default_rng(0))

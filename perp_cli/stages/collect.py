@@ -27,27 +27,31 @@ def dataset_config(run: Run, delta: int) -> dict:
     return {"delta": delta, "seed": run.cfg.seed, **stage_config(run.cfg, "scenario", "collect")}
 
 
-def dataset_id(run: Run, delta: int, pcp: Artifact) -> str:
-    return artifact_id("dataset", dataset_config(run, delta), [pcp], f"dataset-d{delta}")
+def dataset_id(run: Run, delta: int) -> str:
+    """The id of this config's dataset for ``delta``: a hash over its config and the PCP's id."""
+    return artifact_id(
+        "dataset", dataset_config(run, delta), [train_pcp.pcp_id(run, delta)], f"dataset-d{delta}"
+    )
 
 
 def find(run: Run, delta: int) -> Artifact | None:
-    pcp = train_pcp.find(run, delta)
-    if pcp is None:
-        return None
-    aid = dataset_id(run, delta, pcp)
-    return existing(run, "dataset", aid)
+    return existing(run, "dataset", dataset_id(run, delta))
+
+
+def require_dataset(run: Run, delta: int) -> Artifact:
+    return require(
+        run,
+        "dataset",
+        dataset_id(run, delta),
+        f"DTI dataset for hold length {delta}",
+        f"perp collect --delta {delta}",
+        lambda: run_stage(run, delta),
+    )
 
 
 def run(run: Run, delta: int) -> Artifact:
-    pcp = require(
-        run,
-        train_pcp.find(run, delta),
-        f"PCP for hold length {delta}",
-        f"perp train-pcp --delta {delta}",
-        lambda: train_pcp.run(run, delta),
-    )
-    aid = dataset_id(run, delta, pcp)
+    pcp = train_pcp.require_pcp(run, delta)
+    aid = dataset_id(run, delta)
     artifact, cached = build(
         run,
         "dataset",
@@ -59,6 +63,9 @@ def run(run: Run, delta: int) -> Artifact:
     m = artifact.manifest.metrics
     run.log(f"{'cached' if cached else 'collected'}: dataset {aid} ({m['windows']:,} windows)")
     return artifact
+
+
+run_stage = run
 
 
 def rollout_states(
@@ -95,7 +102,10 @@ def _collect(run: Run, delta: int, pcp: Artifact, aid: str, directory: Path) -> 
 
     c = run.cfg.collect
     advisor = pcp_policy.load(
-        pcp, sample=c.pcp_action == "sample", seed=derive_seed(run.cfg.seed, "collect-pcp")
+        pcp,
+        sample=c.pcp_action == "sample",
+        seed=derive_seed(run.cfg.seed, "collect-pcp"),
+        scenario=run.cfg.scenario,
     )
     seeds = episode_seeds(run.cfg.seed, f"collect-d{delta}", c.rollouts)
     rollouts = []

@@ -1,4 +1,10 @@
-"""Helpers the stages share: finding inputs in the store, or building them when asked."""
+"""Helpers the stages share: finding inputs in the store, or building them when asked.
+
+One rule finds every artifact: the id the stage would build, recomputed from the resolved
+config, the code versions and the ids of its inputs (each stage's ``*_id`` function). An
+artifact with that id is served only if none of its inputs was rebuilt after it was made;
+a stale one is rebuilt under ``--build-missing`` or ``--force``, else refused.
+"""
 
 from __future__ import annotations
 
@@ -13,19 +19,32 @@ from perp_cli.store import Artifact, Kind
 
 def require(
     run: Run,
-    found: Artifact | None,
+    kind: Kind,
+    artifact_id: str,
     what: str,
     command: str,
     build: Callable[[], Artifact],
 ) -> Artifact:
-    """``found``, or ``build()`` under ``--build-missing``, or one sentence naming the command."""
-    if found is not None:
-        return found
+    """The artifact ``artifact_id``; else ``build()`` under ``--build-missing``, else one
+    sentence naming the command that makes it. A stale one is treated as missing."""
+    if run.store.exists(kind, artifact_id):
+        artifact = run.store.open(kind, artifact_id)
+        stale = run.store.stale_inputs(artifact)
+        if not stale:
+            return artifact
+        if not (run.build_missing or run.force):
+            raise UserError(
+                f"the {what} ({artifact_id}) is stale: {stale[0]} Rebuild it with "
+                f"`{command} --force`, or pass --build-missing."
+            )
+        run.log(f"rebuilding the stale {what} ({artifact_id}): {command}")
+        return build()
     if run.build_missing:
         run.log(f"building the missing {what}: {command}")
         return build()
     raise UserError(
-        f"no {what} in {run.store.root} for this config: run `{command}` (or pass --build-missing)."
+        f"no {what} in {run.store.root} for this config (id {artifact_id}): run `{command}` "
+        "(or pass --build-missing)."
     )
 
 
@@ -38,6 +57,10 @@ def build(
     make: Callable[[Path], dict[str, Any]],
 ) -> tuple[Artifact, bool]:
     """``run.store.build`` with the run's root seed, ``--force`` and command line."""
+    if not run.force and run.store.exists(kind, artifact_id):
+        stale = run.store.stale_inputs(run.store.open(kind, artifact_id))
+        if stale:
+            run.log(f"rebuilding {artifact_id}: {stale[0]}")
     return run.store.build(
         kind,
         artifact_id,
@@ -51,5 +74,8 @@ def build(
 
 
 def existing(run: Run, kind: str, artifact_id: str) -> Artifact | None:
-    """The verified artifact if the store has it, else None."""
-    return run.store.open(kind, artifact_id) if run.store.exists(kind, artifact_id) else None
+    """The verified artifact if the store has it and it is not stale, else None."""
+    if not run.store.exists(kind, artifact_id):
+        return None
+    artifact = run.store.open(kind, artifact_id)
+    return None if run.store.stale_inputs(artifact) else artifact

@@ -3,7 +3,8 @@
 Rollout i of every policy at a δ uses the same episode seed and the same trait
 (``TRAITS[i % 5]``: cycled evenly), so differences between policies are paired (common
 random numbers). Per-rollout metrics go to Parquet; one rollout per policy also keeps
-every vehicle's trajectory for the time–space diagram. The report is printed at the end.
+every vehicle's trajectory for the time–space diagram. The CLI then runs the report stage
+on the evals (this module never imports it).
 """
 
 from __future__ import annotations
@@ -13,71 +14,81 @@ from pathlib import Path
 from perp_cli.config import TRAITS, stage_config
 from perp_cli.errors import UserError
 from perp_cli.evaluation import PolicySpec, RolloutTask, run_rollouts
+from perp_cli.names import POLICIES, VARIANTS
 from perp_cli.progress import progress_bar
 from perp_cli.runtime import Run
 from perp_cli.seeding import episode_seeds
 from perp_cli.stages import train_pcp, train_perp
-from perp_cli.stages.common import build, require
+from perp_cli.stages.common import build, existing
 from perp_cli.store import Artifact, artifact_id
 
 ROLLOUTS_FILE = "rollouts.parquet"
 TRAJECTORIES_FILE = "trajectories.parquet"
-POLICIES: tuple[str, ...] = ("osl", "pcp", "vrp", "tarp", "perp")
 
 
-def eval_config(run: Run, delta: int, policies: list[str]) -> dict:
+def ordered_policies(policies: list[str] | tuple[str, ...]) -> list[str]:
+    return [p for p in POLICIES if p in policies]
+
+
+def eval_config(run: Run, delta: int, policies: list[str] | tuple[str, ...]) -> dict:
     section = stage_config(run.cfg, "scenario", "eval")
     # How many processes ran it and how the report bootstraps do not change a rollout.
     for key in ("jobs", "bootstrap_resamples", "confidence", "deltas"):
         section["eval"].pop(key)
-    ordered = [p for p in POLICIES if p in policies]
-    return {"delta": delta, "seed": run.cfg.seed, "policies": ordered, **section}
+    return {
+        "delta": delta,
+        "seed": run.cfg.seed,
+        "policies": ordered_policies(policies),
+        **section,
+    }
 
 
-def run(run: Run, deltas: list[int] | None, policies: list[str], quick: bool = False) -> list:
-    from perp_cli.stages import report
+def input_ids(run: Run, delta: int, policies: list[str] | tuple[str, ...]) -> list[str]:
+    """The ids of the policy artifacts an eval of ``policies`` at ``delta`` stands on."""
+    ids = []
+    for name in ordered_policies(policies):
+        if name == "pcp":
+            ids.append(train_pcp.pcp_id(run, delta))
+        elif name in VARIANTS:
+            ids.append(train_perp.residual_id(run, delta, name))
+    return ids
 
-    if not quick:
-        run = _with_shipped_policies(run)
+
+def eval_id(run: Run, delta: int, policies: list[str] | tuple[str, ...]) -> str:
+    return artifact_id(
+        "eval", eval_config(run, delta, policies), input_ids(run, delta, policies), f"eval-d{delta}"
+    )
+
+
+def run(run: Run, deltas: list[int] | None, policies: list[str]) -> list[Artifact]:
+    """One eval artifact per δ (the config's ``eval.deltas``, else every δ with a PCP)."""
     deltas = deltas or list(run.cfg.eval.deltas or []) or _deltas_in_store(run)
     if not deltas:
         raise UserError(
             f"no PCP in {run.store.root} to evaluate: train one with `perp train-pcp --delta 20`, "
             f"pass --delta with --build-missing, or try `perp eval --quick`."
         )
-    evals = [evaluate_delta(run, delta, policies) for delta in deltas]
-    report.run(run, [a.id for a in evals], fmt="rich", compare_paper=True, source=evals)
-    return evals
+    return [evaluate_delta(run, delta, policies) for delta in deltas]
 
 
-def _with_shipped_policies(run: Run) -> Run:
-    """Read the shipped paper-scale policies when the user's store has none of its own."""
-    import dataclasses
-
-    from perp_cli.runtime import shipped_store
-    from perp_cli.store import ArtifactStore
-
-    shipped = shipped_store()
-    if run.store.read_only or shipped is None or not (shipped / "pcp").is_dir():
-        return run
-    if any(True for _ in run.store.manifests("pcp")):
-        return run
-    run.log(
-        f"{run.store.root} has no trained policies: using the ones shipped in {shipped} "
-        f"(read-only; results are written to {run.store.root})."
-    )
-    store = ArtifactStore(run.store.root, read_only=[shipped])
-    return dataclasses.replace(run, store=store)
+def latest(run: Run) -> list[Artifact]:
+    """The newest eval of each δ made under this config (its id recomputed for the policies
+    it holds), so that one table never mixes configs, seeds or code versions."""
+    newest: dict[int, str] = {}
+    for manifest in run.store.manifests("eval"):
+        delta = int(manifest.config["delta"])
+        if manifest.id == eval_id(run, delta, manifest.config["policies"]):
+            newest[delta] = manifest.id
+    return [run.store.open("eval", aid) for _, aid in sorted(newest.items())]
 
 
 def _deltas_in_store(run: Run) -> list[int]:
-    wanted = train_pcp.pcp_config(run, 0)
+    """Every δ whose PCP under this config is in the store (or its read-only layers)."""
     found = set()
     for manifest in run.store.manifests("pcp"):
-        config = dict(manifest.config)
-        delta = config.pop("delta", None)
-        if {**config, "delta": 0} == wanted:
-            found.add(int(delta))
+        delta = manifest.config.get("delta")
+        if isinstance(delta, int) and manifest.id == train_pcp.pcp_id(run, delta):
+            found.add(delta)
     return sorted(found)
 
 
@@ -89,30 +100,19 @@ def policy_specs(run: Run, delta: int, policies: list[str]) -> tuple[list[Policy
 
     specs, inputs = [], []
     scenario = {"scenario": run.cfg.scenario}
-    for name in (p for p in POLICIES if p in policies):
+    for name in ordered_policies(policies):
         if name == "osl":
             specs.append(
                 PolicySpec("osl", "constant", scenario, advice=equilibrium_speed(run.cfg.scenario))
             )
         elif name == "pcp":
-            pcp = require(
-                run,
-                train_pcp.find(run, delta),
-                f"PCP for hold length {delta}",
-                f"perp train-pcp --delta {delta}",
-                lambda: train_pcp.run(run, delta),
-            )
+            pcp = train_pcp.require_pcp(run, delta)
             inputs.append(pcp)
-            specs.append(PolicySpec("pcp", "pcp", scenario, advisor=pcp_policy.load(pcp)))
+            advisor = pcp_policy.load(pcp, scenario=run.cfg.scenario)
+            specs.append(PolicySpec("pcp", "pcp", scenario, advisor=advisor))
         else:
-            residual = require(
-                run,
-                train_perp.find(run, delta, name),
-                f"{name} residual for hold length {delta}",
-                f"perp train-perp --delta {delta} --variant {name}",
-                lambda name=name: train_perp.run(run, delta, name),
-            )
-            upstream = [run.store.open(i.kind, i.id) for i in residual.manifest.inputs]
+            residual = train_perp.require_residual(run, delta, name)
+            upstream = train_perp.inputs_for(run, delta, name)
             kwargs = train_perp.env_kwargs(run, delta, name, upstream)
             inputs.append(residual)
             specs.append(
@@ -122,14 +122,17 @@ def policy_specs(run: Run, delta: int, policies: list[str]) -> tuple[list[Policy
 
 
 def evaluate_delta(run: Run, delta: int, policies: list[str]) -> Artifact:
+    aid = eval_id(run, delta, policies)
+    cached = existing(run, "eval", aid) if not run.force else None
+    if cached is not None:
+        run.log(f"cached: eval {aid}")
+        return cached
     specs, inputs = policy_specs(run, delta, policies)
-    config = eval_config(run, delta, policies)
-    aid = artifact_id("eval", config, inputs, f"eval-d{delta}")
     artifact, cached = build(
         run,
         "eval",
         aid,
-        config,
+        eval_config(run, delta, policies),
         inputs,
         lambda directory: _evaluate(run, delta, specs, directory, aid),
     )

@@ -10,53 +10,112 @@ import shutil
 from pathlib import Path
 
 from perp_cli.errors import ArtifactError, UserError
+from perp_cli.names import FORMATS
 from perp_cli.runtime import Run
+from perp_cli.stages import evaluate
 from perp_cli.stages.common import build
+from perp_cli.stages.evaluate import ROLLOUTS_FILE, TRAJECTORIES_FILE
 from perp_cli.store import Artifact, artifact_id
 
-FORMATS = {
+#: The file each format is stored in inside a report artifact.
+FORMAT_FILES: dict[str, str] = {
     "markdown": "tables.md",
     "latex": "tables.tex",
     "csv": "tables.csv",
     "json": "tables.json",
     "rich": "tables.txt",
 }
+assert tuple(sorted(FORMAT_FILES)) == tuple(sorted(FORMATS))
 
 
-def latest_evals(run: Run) -> list[Artifact]:
-    """The newest eval of each δ run on this config's scenario (any scenario if none was),
-    so that one table never mixes, say, two ego safety modes."""
-    scenario = run.cfg.scenario.model_dump(mode="json")
-    manifests = run.store.manifests("eval")
-    same = [m for m in manifests if m.config.get("scenario") == scenario] or manifests
-    newest: dict[int, str] = {}
-    for manifest in same:
-        newest[int(manifest.config["delta"])] = manifest.id
-    return [run.store.open("eval", aid) for _, aid in sorted(newest.items())]
+def select_evals(run: Run, eval_ids: list[str], latest: bool, mixed: bool) -> list[Artifact]:
+    """The evals a report covers: the ids given, or ``--latest`` (this config's newest per δ).
 
-
-def run(
-    run: Run,
-    eval_ids: list[str],
-    latest: bool = False,
-    fmt: str = "rich",
-    out: Path | None = None,
-    compare_paper: bool = False,
-    source: list[Artifact] | None = None,
-) -> Artifact:
-    if source is not None:
-        evals = source
-    elif eval_ids:
+    Evals that differ in anything but their hold length and policies (another seed, scale,
+    scenario, or policies trained under another config) are refused unless ``mixed``: one
+    table must not pool them without saying so.
+    """
+    if eval_ids:
         evals = [run.store.get(i) for i in eval_ids]
         wrong = [a.id for a in evals if a.kind != "eval"]
         if wrong:
             raise UserError(f"{', '.join(wrong)} is not an eval artifact: pass eval ids.")
     elif latest:
-        evals = latest_evals(run)
+        evals = evaluate.latest(run)
+        if not evals:
+            others = len(run.store.manifests("eval"))
+            hint = (
+                f" ({others} eval(s) of other configs are there: pass their ids, which "
+                "`perp artifacts list --kind eval` shows)"
+                if others
+                else ""
+            )
+            raise UserError(
+                f"no eval of this config in {run.store.root}{hint}: run `perp eval` first."
+            )
     else:
         raise UserError("say which evals to report: pass eval ids or --latest.")
+    if not mixed:
+        _refuse_mixed(run, evals)
+    return evals
+
+
+def _provenance(run: Run, evaluation: Artifact) -> dict:
+    """What must agree between the evals of one table: the eval's config less its hold length
+    and policies, and the configs of the policies it evaluated less their hold length."""
+    config = {k: v for k, v in evaluation.config.items() if k not in ("delta", "policies")}
+    inputs = {}
+    for record in evaluation.manifest.inputs:
+        if run.store.exists(record.kind, record.id):
+            upstream = run.store.open(record.kind, record.id, verify=False).config
+            name = upstream.get("variant", record.kind)
+            inputs[name] = {k: v for k, v in upstream.items() if k != "delta"}
+    return {"eval": config, "inputs": inputs}
+
+
+def _first_difference(a: dict, b: dict, path: str = "") -> str:
+    for key in sorted(set(a) | set(b)):
+        left, right = a.get(key), b.get(key)
+        if left != right:
+            where = f"{path}.{key}" if path else key
+            if isinstance(left, dict) and isinstance(right, dict):
+                return _first_difference(left, right, where)
+            return f"{where}: {left!r} vs {right!r}"
+    return ""
+
+
+def _refuse_mixed(run: Run, evals: list[Artifact]) -> None:
+    deltas = [int(a.config["delta"]) for a in evals]
+    repeated = sorted({d for d in deltas if deltas.count(d) > 1})
+    if repeated:
+        same = [a.id for a in evals if int(a.config["delta"]) == repeated[0]]
+        raise UserError(
+            f"evals {', '.join(same)} are all at δ = {repeated[0]}: one table column would pool "
+            "them; report them separately, or pass --mixed to pool them anyway."
+        )
+    first = _provenance(run, evals[0])
+    for other in evals[1:]:
+        difference = _first_difference(first, _provenance(run, other))
+        if difference:
+            raise UserError(
+                f"evals {evals[0].id} and {other.id} were made under different configs "
+                f"({difference}): report them separately, or pass --mixed to put them in one "
+                "table anyway."
+            )
+
+
+def run(
+    run: Run,
+    evals: list[Artifact],
+    fmt: str = "rich",
+    out: Path | None = None,
+    compare_paper: bool = False,
+) -> Artifact:
+    """Render (or find) the report over ``evals`` and print its tables in ``fmt``."""
     if not evals:
         raise UserError(f"no eval artifact in {run.store.root}: run `perp eval` first.")
+    if out is not None and out.exists() and not out.is_dir():
+        raise UserError(f"--out {out} is a file: give a directory for the tables and figures.")
     config = {
         "evals": sorted(a.id for a in evals),
         "compare_paper": compare_paper,
@@ -75,9 +134,14 @@ def run(
     )
     _print(artifact, fmt)
     if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-        for record in artifact.manifest.files:
-            shutil.copy2(artifact.path / record.path, out / Path(record.path).name)
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            for record in artifact.manifest.files:
+                shutil.copy2(artifact.path / record.path, out / Path(record.path).name)
+        except OSError as exc:
+            raise UserError(
+                f"cannot write the report to {out} ({exc.strerror or exc}): pass another --out."
+            ) from None
         run.log(f"wrote the report's tables and figures to {out}")
     run.log(f"report {aid}: tables and figures in {artifact.path}")
     return artifact
@@ -86,7 +150,7 @@ def run(
 def _print(artifact: Artifact, fmt: str) -> None:
     # The rich format is stored as its plain-text rendering, so a report prints the same
     # whether it was just made or found in the store.
-    print(artifact.file(FORMATS[fmt]).read_text(), end="")
+    print(artifact.file(FORMAT_FILES[fmt]).read_text(), end="")
 
 
 def _load_table(artifact: Artifact, name: str):
@@ -110,10 +174,8 @@ def _render(run: Run, evals: list[Artifact], compare_paper: bool, directory: Pat
     from perp_cli.report import figures
     from perp_cli.report.render import build_tables, render
     from perp_cli.report.tables import by_trait, paired_differences, summarize
-    from perp_cli.stages.evaluate import TRAJECTORIES_FILE
-
     e = run.cfg.eval
-    rollouts = pd.concat([_load_table(a, "rollouts.parquet") for a in evals], ignore_index=True)
+    rollouts = pd.concat([_load_table(a, ROLLOUTS_FILE) for a in evals], ignore_index=True)
     scenario = ScenarioConfig.model_validate(evals[0].config["scenario"])
     optimal = equilibrium_speed(scenario)
     stats = {"confidence": e.confidence, "resamples": e.bootstrap_resamples, "seed": run.cfg.seed}
@@ -133,8 +195,9 @@ def _render(run: Run, evals: list[Artifact], compare_paper: bool, directory: Pat
         step_length=scenario.step_length,
         traits=by_trait(rollouts),
         osl_diffs=osl_diffs,
+        sources=[a.id for a in evals],
     )
-    for fmt, name in FORMATS.items():
+    for fmt, name in FORMAT_FILES.items():
         (directory / name).write_text(render(tables, fmt))
     summary.to_csv(directory / "summary.csv", index=False)
     figures.speed_vs_delta(

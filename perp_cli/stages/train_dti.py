@@ -1,6 +1,8 @@
 """``perp train-dti``: the LSTM-VAE that infers the driver's trait (SPEC §5).
 
-Trains on the "train" windows of every dataset given (default: all in the store), stops
+Trains on the "train" windows of the datasets of the hold lengths ``dti.deltas`` (each
+collected under this config: the protocol's δ set at its scale and seed, never whatever
+datasets the store holds), stops
 early on the "val" loss, and scores how well the latent separates the five traits: k-NN
 accuracy and the silhouette score, numbers the paper shows only as a picture.
 """
@@ -13,12 +15,12 @@ from pathlib import Path
 import numpy as np
 
 from perp_cli.config import TRAITS, stage_config
-from perp_cli.errors import UserError
 from perp_cli.progress import progress_bar
 from perp_cli.runtime import Run
 from perp_cli.seeding import derive_seed
+from perp_cli.stages import collect
 from perp_cli.stages.collect import DATASET_FILE
-from perp_cli.stages.common import build
+from perp_cli.stages.common import build, existing, require
 from perp_cli.store import Artifact, artifact_id
 
 CURVES_FILE = "loss_curves.parquet"
@@ -29,29 +31,36 @@ def dti_config(run: Run) -> dict:
     return {"seed": run.cfg.seed, **stage_config(run.cfg, "dti")}
 
 
-def dti_id(run: Run, datasets: list[Artifact]) -> str:
-    return artifact_id("dti", dti_config(run), datasets, "dti")
+def dti_id(run: Run) -> str:
+    """The id of this config's DTI: a hash over its config and the ids of the datasets of
+    ``dti.deltas`` (each computed from this config, so none needs to be on disk)."""
+    inputs = [collect.dataset_id(run, delta) for delta in run.cfg.dti.deltas]
+    return artifact_id("dti", dti_config(run), inputs, "dti")
 
 
-def find_for(run: Run, dataset: Artifact) -> Artifact | None:
-    """The newest DTI of this config trained on (among others) ``dataset``."""
-    wanted = dti_config(run)
-    found = run.store.find(
+def find(run: Run) -> Artifact | None:
+    return existing(run, "dti", dti_id(run))
+
+
+def require_dti(run: Run) -> Artifact:
+    deltas = ",".join(map(str, run.cfg.dti.deltas))
+    # Name every command still to run, datasets first: the DTI needs them all.
+    missing = [d for d in run.cfg.dti.deltas if collect.find(run, d) is None]
+    steps = [f"perp collect --delta {d}" for d in missing] + ["perp train-dti"]
+    return require(
+        run,
         "dti",
-        lambda m: m.config == wanted and any(i.id == dataset.id for i in m.inputs),
+        dti_id(run),
+        f"DTI trained on the datasets of δ = {deltas}",
+        " && ".join(steps),
+        lambda: run_stage(run),
     )
-    return found[-1] if found else None
 
 
-def run(run: Run, dataset_ids: list[str] | None = None) -> Artifact:
-    if dataset_ids:
-        datasets = [_open_dataset(run, d) for d in dataset_ids]
-    else:
-        datasets = run.store.find("dataset")
-        if not datasets:
-            raise UserError(f"no dataset in {run.store.root}: run `perp collect --delta 20` first.")
-    datasets = sorted(datasets, key=lambda a: a.id)
-    aid = dti_id(run, datasets)
+def run(run: Run) -> Artifact:
+    """Train the DTI on the datasets of ``dti.deltas`` (collected first under --build-missing)."""
+    datasets = [collect.require_dataset(run, delta) for delta in run.cfg.dti.deltas]
+    aid = dti_id(run)
     artifact, cached = build(
         run,
         "dti",
@@ -69,11 +78,7 @@ def run(run: Run, dataset_ids: list[str] | None = None) -> Artifact:
     return artifact
 
 
-def _open_dataset(run: Run, dataset_id: str) -> Artifact:
-    artifact = run.store.get(dataset_id)
-    if artifact.kind != "dataset":
-        raise UserError(f"{dataset_id} is a {artifact.kind} artifact, not a dataset.")
-    return artifact
+run_stage = run
 
 
 def _train(run: Run, datasets: list[Artifact], directory: Path) -> dict:
@@ -85,13 +90,8 @@ def _train(run: Run, datasets: list[Artifact], directory: Path) -> dict:
     from perp_cli.dti.training import train_vae
     from perp_cli.dti.windows import arrays, read_dataset
 
-    windows = {a.config["collect"]["window"] for a in datasets}
-    if len(windows) != 1:
-        raise UserError(
-            f"datasets {', '.join(a.id for a in datasets)} have different window lengths "
-            f"{sorted(windows)}: train one DTI per window length (--datasets)."
-        )
-    (window,) = windows
+    # Every dataset comes from this run's collect settings, so one window length.
+    window = run.cfg.collect.window
     tables = [read_dataset(a.file(DATASET_FILE), a.id, window) for a in datasets]
     table = pa.concat_tables([t.replace_schema_metadata(None) for t in tables])
     train_x, train_y = arrays(table, "train")

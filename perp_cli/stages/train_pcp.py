@@ -12,32 +12,64 @@ from pathlib import Path
 import numpy as np
 
 from perp_cli.config import TRAITS, stage_config
+from perp_cli.errors import UserError
 from perp_cli.policies.trpo import decisions_per_episode
 from perp_cli.progress import progress_bar
 from perp_cli.runtime import Run
 from perp_cli.seeding import derive_seed, episode_seeds
-from perp_cli.stages.common import build, existing
+from perp_cli.stages.common import build, existing, require
 from perp_cli.store import Artifact, artifact_id
 
 CURVE_FILE = "training_curve.parquet"
 
 
 def pcp_config(run: Run, delta: int) -> dict:
-    """What the PCP artifact depends on: its id is a hash of this."""
+    """What the PCP artifact depends on: its id is a hash of this (and the code versions).
+
+    An imported PCP (``pcp.source = "authors"``) depends on nothing but its hold length:
+    its weights come from outside, and ``perp import-pcp`` refuses to put other weights
+    under an id that already holds some (unless --force, which makes what stands on it stale).
+    """
+    if run.cfg.pcp.source == "authors":
+        return {"delta": delta, "source": "authors"}
     return {"delta": delta, "seed": run.cfg.seed, **stage_config(run.cfg, "scenario", "pcp")}
 
 
 def pcp_id(run: Run, delta: int) -> str:
-    return artifact_id("pcp", pcp_config(run, delta), [], f"pcp-d{delta}")
+    prefix = f"pcp-d{delta}-authors" if run.cfg.pcp.source == "authors" else f"pcp-d{delta}"
+    return artifact_id("pcp", pcp_config(run, delta), [], prefix)
+
+
+def make_command(run: Run, delta: int) -> str:
+    """The command that makes this config's PCP for ``delta``."""
+    if run.cfg.pcp.source == "authors":
+        return f"perp import-pcp DIR --delta {delta}"
+    return f"perp train-pcp --delta {delta}"
 
 
 def find(run: Run, delta: int) -> Artifact | None:
-    """The PCP for ``delta`` under the current config, if it has been trained."""
-    aid = pcp_id(run, delta)
-    return existing(run, "pcp", aid)
+    """The PCP for ``delta`` under the current config, if it has been made."""
+    return existing(run, "pcp", pcp_id(run, delta))
+
+
+def require_pcp(run: Run, delta: int) -> Artifact:
+    """The PCP for ``delta``; trained under --build-missing (an imported one cannot be)."""
+    return require(
+        run,
+        "pcp",
+        pcp_id(run, delta),
+        f"PCP for hold length {delta}",
+        make_command(run, delta),
+        lambda: run_stage(run, delta),
+    )
 
 
 def run(run: Run, delta: int) -> Artifact:
+    if run.cfg.pcp.source == "authors":
+        raise UserError(
+            f"pcp.source is 'authors': that PCP is imported, not trained; run "
+            f"`{make_command(run, delta)}` with the authors' release directory."
+        )
     config = pcp_config(run, delta)
     aid = pcp_id(run, delta)
     artifact, cached = build(
@@ -53,6 +85,9 @@ def run(run: Run, delta: int) -> Artifact:
             f"({m['sim_steps_per_second']:,.0f} steps/s)"
         )
     return artifact
+
+
+run_stage = run
 
 
 def _train(run: Run, delta: int, directory: Path) -> dict:
@@ -91,7 +126,7 @@ def _train(run: Run, delta: int, directory: Path) -> dict:
                     tensorboard_dir=directory / "tensorboard" / f"trial-{trial}",
                     on_iteration=lambda row: advance(mean_ego_speed=row["mean_ego_speed"]),
                     # The PCP's reward is v_ego/35 averaged over the hold: its mean ego speed.
-                    speed_of_reward=lambda rewards: np.asarray(rewards) * 35.0,
+                    speed_of_reward=lambda rewards: np.asarray(rewards) * cfg.scenario.max_speed,
                 )
         finally:
             venv.close()
@@ -133,7 +168,7 @@ def _score(run: Run, delta: int, model) -> float:
     from perp_cli.sim import RingEnv
 
     cfg = run.cfg
-    advisor = advisor_from_model(model)
+    advisor = advisor_from_model(model, cfg.scenario.max_speed)
     speeds = []
     env = RingEnv(
         hold_length=delta,
@@ -155,7 +190,7 @@ def _score(run: Run, delta: int, model) -> float:
                 obs, reward, terminated, truncated, _ = env.step(advisor.action(obs))
                 rewards.append(reward)
                 done = terminated or truncated
-            speeds.append(float(np.mean(rewards)) * 35.0)
+            speeds.append(float(np.mean(rewards)) * cfg.scenario.max_speed)
     finally:
         env.close()
     return float(np.mean(speeds))

@@ -11,12 +11,13 @@ from pathlib import Path
 
 from perp_cli.config import stage_config
 from perp_cli.errors import UserError
-from perp_cli.policies.residual import OBSERVE, VARIANTS
+from perp_cli.names import VARIANTS
+from perp_cli.policies.residual import OBSERVE
 from perp_cli.progress import progress_bar
 from perp_cli.runtime import Run
 from perp_cli.seeding import derive_seed
-from perp_cli.stages import collect, train_dti, train_pcp
-from perp_cli.stages.common import build, require
+from perp_cli.stages import train_dti, train_pcp
+from perp_cli.stages.common import build, existing, require
 from perp_cli.store import Artifact, artifact_id
 
 CURVE_FILE = "training_curve.parquet"
@@ -31,55 +32,42 @@ def residual_config(run: Run, delta: int, variant: str) -> dict:
     }
 
 
+def input_ids(run: Run, delta: int, variant: str) -> list[str]:
+    """The ids of the PCP (and for PeRP the DTI) this residual stands on, under this config."""
+    ids = [train_pcp.pcp_id(run, delta)]
+    if variant == "perp":
+        ids.append(train_dti.dti_id(run))
+    return ids
+
+
 def inputs_for(run: Run, delta: int, variant: str) -> list[Artifact]:
     """The PCP (and for PeRP the DTI) this residual stands on; built under --build-missing."""
-    pcp = require(
-        run,
-        train_pcp.find(run, delta),
-        f"PCP for hold length {delta}",
-        f"perp train-pcp --delta {delta}",
-        lambda: train_pcp.run(run, delta),
+    pcp = train_pcp.require_pcp(run, delta)
+    return [pcp, train_dti.require_dti(run)] if variant == "perp" else [pcp]
+
+
+def residual_id(run: Run, delta: int, variant: str) -> str:
+    return artifact_id(
+        "residual",
+        residual_config(run, delta, variant),
+        input_ids(run, delta, variant),
+        f"{variant}-d{delta}",
     )
-    if variant != "perp":
-        return [pcp]
-    dataset = require(
-        run,
-        collect.find(run, delta),
-        f"DTI dataset for hold length {delta}",
-        f"perp collect --delta {delta}",
-        lambda: collect.run(run, delta),
-    )
-    dti = require(
-        run,
-        train_dti.find_for(run, dataset),
-        f"DTI trained on dataset {dataset.id}",
-        f"perp train-dti --datasets {dataset.id}",
-        lambda: train_dti.run(run, [dataset.id]),
-    )
-    return [pcp, dti]
 
 
 def find(run: Run, delta: int, variant: str) -> Artifact | None:
-    """The newest residual of this config trained on the current PCP of ``delta``.
+    """The residual of this config, its PCP and (for PeRP) its DTI, if it has been trained."""
+    return existing(run, "residual", residual_id(run, delta, variant))
 
-    Matched on the PCP input rather than recomputed from the whole chain, so a store that
-    ships residuals without the DTI's training data (experiments/results/paper) still
-    finds PeRP.
-    """
-    pcp = train_pcp.find(run, delta)
-    if pcp is None:
-        return None
-    wanted = residual_config(run, delta, variant)
-    found = run.store.find(
+
+def require_residual(run: Run, delta: int, variant: str) -> Artifact:
+    return require(
+        run,
         "residual",
-        lambda m: m.config == wanted and any(i.id == pcp.id for i in m.inputs),
-    )
-    return found[-1] if found else None
-
-
-def residual_id(run: Run, delta: int, variant: str, inputs: list[Artifact]) -> str:
-    return artifact_id(
-        "residual", residual_config(run, delta, variant), inputs, f"{variant}-d{delta}"
+        residual_id(run, delta, variant),
+        f"{variant} residual for hold length {delta}",
+        f"perp train-perp --delta {delta} --variant {variant}",
+        lambda: run_stage(run, delta, variant),
     )
 
 
@@ -87,7 +75,7 @@ def run(run: Run, delta: int, variant: str) -> Artifact:
     if variant not in VARIANTS:
         raise UserError(f"--variant {variant!r} is not one of: {', '.join(VARIANTS)}.")
     inputs = inputs_for(run, delta, variant)
-    aid = residual_id(run, delta, variant, inputs)
+    aid = residual_id(run, delta, variant)
     artifact, cached = build(
         run,
         "residual",
@@ -107,6 +95,9 @@ def run(run: Run, delta: int, variant: str) -> Artifact:
     return artifact
 
 
+run_stage = run
+
+
 def env_kwargs(run: Run, delta: int, variant: str, inputs: list[Artifact]) -> dict:
     """The RingEnv a residual of this variant trains and is evaluated on (less the horizon)."""
     from perp_cli.dti import load as load_dti
@@ -122,9 +113,11 @@ def env_kwargs(run: Run, delta: int, variant: str, inputs: list[Artifact]) -> di
             by_kind["pcp"],
             sample=r.pcp_action == "sample",
             seed=derive_seed(run.cfg.seed, "residual-pcp", delta, variant),
+            scenario=run.cfg.scenario,
         ),
         "observe": OBSERVE[variant],
         "reward": r.reward,
+        "residual_bound": r.residual_bound,
         "record": "ego",
         "scenario": run.cfg.scenario,
     }

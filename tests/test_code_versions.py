@@ -1,0 +1,55 @@
+"""Ids follow the code: every result-changing component has a recorded version whose
+fingerprint matches the source, and a version bump gives new ids (pure logic, no SUMO)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from perp_cli import versions
+from perp_cli.store import artifact_id
+
+
+def test_every_component_matches_its_recorded_version():
+    """Fails when a result-changing module changed without `python -m perp_cli.versions bump`
+    (results can change) or `accept` (they cannot): the message says which."""
+    assert versions.unrecorded() == []
+
+
+def test_every_module_of_the_package_that_makes_results_is_in_a_component():
+    covered = {p for c in versions.COMPONENTS for p in versions.component_files(c)}
+    for folder in ("sim", "policies", "dti", "stages", "report"):
+        for path in (versions.PACKAGE_DIR / folder).glob("*.py"):
+            if path.name != "__init__.py" and path.name != "common.py":
+                assert path in covered, path
+
+
+def test_docstrings_and_comments_do_not_change_a_fingerprint(tmp_path, monkeypatch):
+    source = 'def f(x):\n    """Doc."""\n    return x + 1  # why\n'
+    edited = 'def f(x):\n    """Another doc."""\n    # a new comment\n    return x + 1\n'
+    changed = "def f(x):\n    return x + 2\n"
+    monkeypatch.setattr(versions, "PACKAGE_DIR", tmp_path)
+    monkeypatch.setitem(versions.COMPONENTS, "probe", ("probe.py",))
+    prints = []
+    for text in (source, edited, changed):
+        (tmp_path / "probe.py").write_text(text)
+        prints.append(versions.fingerprint("probe"))
+    assert prints[0] == prints[1] != prints[2]
+
+
+def test_a_version_bump_changes_the_ids_of_the_kinds_that_run_it(monkeypatch):
+    pcp_before = artifact_id("pcp", {"delta": 20}, [], "pcp-d20")
+    report_before = artifact_id("report", {"evals": []}, [], "report")
+    bumped = json.loads(versions.VERSIONS_FILE.read_text())
+    bumped["env"]["version"] += 1
+    monkeypatch.setattr(versions, "_recorded", lambda: bumped)
+    assert artifact_id("pcp", {"delta": 20}, [], "pcp-d20") != pcp_before
+    # The report never runs the env: its ids stay.
+    assert artifact_id("report", {"evals": []}, [], "report") == report_before
+
+
+@pytest.mark.parametrize("kind", list(versions.KIND_COMPONENTS))
+def test_manifest_records_the_code_versions(kind):
+    recorded = versions.code_versions(kind)
+    assert recorded and all(isinstance(v, int) and v >= 1 for v in recorded.values())
