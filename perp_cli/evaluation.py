@@ -52,9 +52,13 @@ class RolloutTask:
 
 def run_rollout(task: RolloutTask) -> tuple[dict[str, Any], dict[str, np.ndarray] | None]:
     """One rollout: its SPEC §6 metrics and, if asked, every vehicle's trajectory."""
+    from perp_cli.seeding import derive_seed
     from perp_cli.sim import RingEnv
 
     spec = task.policy
+    for advisor in (spec.advisor, spec.env_kwargs.get("base_policy")):
+        if hasattr(advisor, "reseed"):
+            advisor.reseed(derive_seed(task.seed, "advice"))
     env = RingEnv(
         **{
             **spec.env_kwargs,

@@ -234,6 +234,11 @@ class AuthorsPCPAdvisor:
             seed=seed,
         )
 
+    def reseed(self, seed: int) -> None:
+        """Restart the sampling stream: evaluation does so per rollout, so that a sampled
+        policy's advice depends on the rollout's seed, never on which process ran it."""
+        self._rng = np.random.default_rng(seed)
+
     def observation(self, state: np.ndarray) -> np.ndarray:
         """The authors' observation, in [-1, 1], of perp's normalised state."""
         s = np.asarray(state, dtype=np.float64).reshape(-1)[:3]

@@ -32,6 +32,11 @@ class PCPAdvisor:
         self.sample = sample
         self._rng = np.random.default_rng(seed)
 
+    def reseed(self, seed: int) -> None:
+        """Restart the sampling stream: evaluation does so per rollout, so that a sampled
+        policy's advice depends on the rollout's seed, never on which process ran it."""
+        self._rng = np.random.default_rng(seed)
+
     def action(self, state: np.ndarray) -> int:
         logits = self.actor(state)
         if not self.sample:
