@@ -188,6 +188,33 @@ class EvalConfig(_Model):
     )
 
 
+class FollowerStopperConfig(_Model):
+    """The FollowerStopper baseline (``fs``): Stern et al. 2018's wave damper as advice."""
+
+    desired_speed: float | None = Field(
+        None, gt=0, description="U (m/s), the speed it drives at when free (None: the OSL speed)"
+    )
+    base_gaps: tuple[float, float, float] = Field(
+        (4.5, 5.25, 6.0), description="Δx_k^0 (m): the three gap bands' edges when not closing in"
+    )
+    decelerations: tuple[float, float, float] = Field(
+        (1.5, 1.0, 0.5), description="d_k (m/s²): how far each band moves out while closing in"
+    )
+
+
+class PISaturationConfig(_Model):
+    """The PI-with-saturation baseline (``pi``): Stern et al. 2018's second wave damper."""
+
+    window_s: float = Field(38.0, gt=0, description="seconds of own speeds averaged into U")
+    blend_width: float = Field(2.0, gt=0, description="γ (m): gap over which α ramps 0 → 1")
+    gap_lower: float = Field(7.0, ge=0, description="g_l (m): no catch-up speed below this gap")
+    gap_upper: float = Field(30.0, gt=0, description="g_u (m): full catch-up speed from here")
+    catch_up_speed: float = Field(1.0, ge=0, description="v_catch (m/s) added at large gaps")
+    safe_gap_min: float = Field(4.0, ge=0, description="floor of the safe gap Δx_s (m)")
+    safe_gap_time: float = Field(2.0, ge=0, description="Δx_s = max(this · Δv, floor) (s)")
+    initial_command: float = Field(0.0, ge=0, description="the filter's command before call 1")
+
+
 class PerpConfig(_Model):
     """Everything an experiment sets. ``seed`` is the one root seed (STYLE §4)."""
 
@@ -198,6 +225,8 @@ class PerpConfig(_Model):
     dti: DTIConfig = DTIConfig()
     residual: ResidualConfig = ResidualConfig()
     eval: EvalConfig = EvalConfig()
+    fs: FollowerStopperConfig = FollowerStopperConfig()
+    pi: PISaturationConfig = PISaturationConfig()
 
     @field_validator("seed")
     @classmethod

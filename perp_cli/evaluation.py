@@ -17,8 +17,9 @@ import numpy as np
 
 @dataclass
 class PolicySpec:
-    """``act``: "constant" (``advice`` m/s every decision), "pcp" (``advisor.action``) or
-    "residual" (``advisor.residual``)."""
+    """``act``: "none" (no advice: the ego drives IDM), "constant" (``advice`` m/s every
+    decision), "controller" (``advisor(obs)`` m/s, a wave damper), "pcp" (``advisor.action``)
+    or "residual" (``advisor.residual``)."""
 
     name: str
     act: str
@@ -27,15 +28,25 @@ class PolicySpec:
     advice: float | None = None
 
     def action(self, obs: np.ndarray):
+        if self.act == "none":
+            return 0
         if self.act == "constant":
             return np.array([self.advice], dtype=np.float32)
+        if self.act == "controller":
+            return np.array([self.advisor(obs)], dtype=np.float32)
         if self.act == "pcp":
             return self.advisor.action(obs)
         return np.array([self.advisor.residual(obs)], dtype=np.float32)
 
     @property
     def env_action(self) -> str:
-        return {"constant": "speed", "pcp": "pcp", "residual": "residual"}[self.act]
+        return {
+            "none": "none",
+            "constant": "speed",
+            "controller": "speed",
+            "pcp": "pcp",
+            "residual": "residual",
+        }[self.act]
 
 
 @dataclass(frozen=True)
@@ -57,6 +68,10 @@ def run_rollout(task: RolloutTask) -> tuple[dict[str, Any], dict[str, np.ndarray
 
     spec = task.policy
     for advisor in (spec.advisor, spec.env_kwargs.get("base_policy")):
+        # Every rollout starts its advisor afresh: a wave damper's memory and a sampled
+        # policy's stream depend on the rollout alone, never on which process ran it.
+        if hasattr(advisor, "reset"):
+            advisor.reset()
         if hasattr(advisor, "reseed"):
             advisor.reseed(derive_seed(task.seed, "advice"))
     env = RingEnv(

@@ -6,8 +6,13 @@ anything heavy.
 
 from __future__ import annotations
 
-#: Every policy perp evaluates, in the row order of every table (the paper's, baselines first).
-POLICIES: tuple[str, ...] = ("osl", "pcp", "vrp", "tarp", "perp")
+#: Every policy perp evaluates, in the row order of every table: the baselines that learn
+#: nothing first (no advice, the constant OSL, the two wave dampers), then the paper's.
+POLICIES: tuple[str, ...] = ("human", "osl", "fs", "pi", "pcp", "vrp", "tarp", "perp")
+#: Baselines with no trained artifact: ``human`` (no advice: the ego drives IDM like the
+#: other 39), ``osl`` (the equilibrium speed), ``fs`` (FollowerStopper), ``pi`` (PI with
+#: saturation).
+UNLEARNED_POLICIES: tuple[str, ...] = ("human", "osl", "fs", "pi")
 #: Policies with a trained artifact: the candidates for the tables' bold "best" mark.
 LEARNED_POLICIES: tuple[str, ...] = ("pcp", "vrp", "tarp", "perp")
 #: The residual variants (``perp train-perp --variant``): a correction on the PCP's advice.
@@ -15,7 +20,10 @@ VARIANTS: tuple[str, ...] = ("perp", "vrp", "tarp")
 RESIDUAL_POLICIES: tuple[str, ...] = ("vrp", "tarp", "perp")
 #: How each policy is printed.
 DISPLAY_NAMES: dict[str, str] = {
+    "human": "No advice",
     "osl": "OSL",
+    "fs": "FollowerStopper",
+    "pi": "PI-Sat",
     "pcp": "PCP",
     "vrp": "V-RP",
     "tarp": "TA-RP",

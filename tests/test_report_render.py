@@ -17,29 +17,57 @@ from matplotlib import image as mpimg
 from pyarrow import csv as pa_csv
 from rich.console import Console
 
+from perp_cli.config import resolve_config
 from perp_cli.errors import UserError
+from perp_cli.names import DISPLAY_NAMES, POLICIES
 from perp_cli.report import figures
 from perp_cli.report.render import (
     CSV_COLUMNS,
     FORMATS,
+    QUICK_SCALE_BANNER,
     Table,
     build_tables,
+    quick_scale,
     render,
     render_rich,
 )
-from perp_cli.report.tables import by_trait, paired_differences, summarize
+from perp_cli.report.tables import (
+    MIN_PAIRS_FOR_VERDICT,
+    by_trait,
+    paired_comparisons,
+    summarize,
+)
+from perp_cli.runtime import EXPERIMENTS_DIR, Run
+from perp_cli.stages import evaluate
+from perp_cli.store import ArtifactStore
 
 RESAMPLES = 300
 OPTIMAL = 8.64
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-ROW_NAMES = ("OSL", "PCP", "V-RP", "TA-RP", "PeRP")
+ROW_NAMES = tuple(DISPLAY_NAMES[p] for p in POLICIES)
+BASELINE_NAMES = ("No advice", "OSL", "FollowerStopper", "PI-Sat")
+LEARNED_NAMES = ("PCP", "V-RP", "TA-RP", "PeRP")
 
 
-def stand_in_rollouts(deltas: tuple[int, ...], rollouts: int = 12) -> pd.DataFrame:
+SHIFTS = {
+    "human": -1.3,
+    "osl": -1.0,
+    "fs": -0.6,
+    "pi": -0.5,
+    "pcp": 0.0,
+    "vrp": 0.04,
+    "tarp": 0.08,
+    "perp": 0.3,
+}
+
+
+def stand_in_rollouts(
+    deltas: tuple[int, ...], rollouts: int = 12, shifts: dict[str, float] | None = None
+) -> pd.DataFrame:
     """A stand-in for the eval stage's rollouts table. Speeds sit near 7 m/s, far from every
     number the paper prints, so a paper value found in the output can only come from the paper.
     """
-    shifts = {"osl": -1.0, "pcp": 0.0, "vrp": 0.04, "tarp": 0.08, "perp": 0.3}
+    shifts = SHIFTS if shifts is None else shifts
     rng = np.random.default_rng(5)
     rows = []
     for delta in deltas:
@@ -67,23 +95,21 @@ def stand_in_rollouts(deltas: tuple[int, ...], rollouts: int = 12) -> pd.DataFra
     return pd.DataFrame(rows)
 
 
-def make_tables(deltas: tuple[int, ...], compare_paper: bool = False) -> list[Table]:
-    rollouts = stand_in_rollouts(deltas)
+def make_tables(
+    deltas: tuple[int, ...],
+    compare_paper: bool = False,
+    rollouts: pd.DataFrame | None = None,
+    banner: str | None = None,
+) -> list[Table]:
+    rollouts = stand_in_rollouts(deltas) if rollouts is None else rollouts
     summary = summarize(rollouts, resamples=RESAMPLES)
-    diffs = pd.concat(
-        [
-            paired_differences(rollouts, metric=metric, resamples=RESAMPLES)
-            for metric in ("avg_speed", "speed_std")
-        ]
-    )
-    osl_diffs = paired_differences(rollouts, baseline="osl", resamples=RESAMPLES)
     return build_tables(
         summary,
-        diffs,
+        paired_comparisons(rollouts, resamples=RESAMPLES),
         OPTIMAL,
         compare_paper,
         traits=by_trait(rollouts),
-        osl_diffs=osl_diffs,
+        banner=banner,
     )
 
 
@@ -109,6 +135,8 @@ def test_the_report_has_every_table_for_every_delta(full_tables):
         "paired_avg_speed",
         "paired_speed_std",
         "paired_osl_avg_speed",
+        "paired_human_avg_speed",
+        "paired_perp_avg_speed",
     ]
     table_i = full_tables[0]
     assert len(table_i.columns) == 1 + 2 * 4  # δ = 10, 20, 50, 100, speed and std each
@@ -177,7 +205,7 @@ def test_the_trait_table_splits_speed_and_collisions_by_driver(full_tables):
 
 def test_every_learned_policy_is_compared_to_osl(paper_tables):
     table = next(t for t in paper_tables if t.key == "paired_osl_avg_speed")
-    assert [row.label for row in table.rows] == [f"{n} − OSL" for n in ROW_NAMES[1:]]
+    assert [row.label for row in table.rows] == [f"{n} − OSL" for n in LEARNED_NAMES]
     # the stand-in puts PCP 1 m/s above OSL; PCP's one colliding rollout drops a pair
     pcp = table.rows[0]
     assert pcp.cells[1].text == "11" and 0.9 < pcp.cells[2].value < 1.1
@@ -190,7 +218,7 @@ def test_emissions_are_in_grams_and_in_the_papers_unit(full_tables):
     osl = next(row for row in emissions.rows if row.label == "OSL")
     grams, paper_unit = osl.cells[0], osl.cells[1]
     assert re.fullmatch(r"\d+\.\d ± \d+\.\d", grams.text)
-    assert re.fullmatch(r"2\.\d{3} ± 0\.\d{3}", paper_unit.text)
+    assert re.fullmatch(r"[12]\.\d{3} ± 0\.\d{3}", paper_unit.text)
     assert paper_unit.value == pytest.approx(2.0, abs=0.01)
 
 
@@ -215,12 +243,12 @@ def test_markdown_has_the_policy_rows_and_bold(full_tables):
 
 def test_latex_uses_booktabs_and_textbf(full_tables):
     text = render(full_tables, "latex")
-    for block in text.split(r"\begin{table}")[1:]:
+    assert text.count(r"\begin{table}") == len(full_tables)
+    for block in text.split(r"\begin{tabular}")[1:]:
         top, mid, bottom = (
             block.index(rule) for rule in (r"\toprule", r"\midrule", r"\bottomrule")
         )
-        assert top < mid < bottom
-    assert text.count(r"\toprule") == len(full_tables)
+        assert top < mid < bottom < block.index(r"\end{tabular}")
     assert r"\textbf{" in text
     assert r"$\delta$" in text and "δ" not in text
 
@@ -264,11 +292,15 @@ def test_rich_output_names_every_policy(full_tables):
 def test_compare_paper_puts_the_papers_numbers_beside_ours_labelled_as_the_papers(paper_tables):
     table_i = paper_tables[0]
     labels = [row.label for row in table_i.rows]
+    # the paper has no row for no advice or the wave dampers: none is made up for them
     assert labels == [
         "Optimal",
         "Optimal (paper)",
+        "No advice",
         "OSL",
         "OSL (paper)",
+        "FollowerStopper",
+        "PI-Sat",
         "PCP",
         "PCP (paper)",
         "V-RP",
@@ -293,7 +325,9 @@ def test_compare_paper_puts_the_papers_numbers_beside_ours_labelled_as_the_paper
     assert perp_gap.text == "+0.029"  # 8.235 − 8.206
     markdown = render(paper_tables, "markdown")
     assert "| PCP (paper) | 8.206 | 1.635 |" in markdown
-    assert json.loads(render(paper_tables, "json"))[0]["rows"][5]["source"] == "paper"
+    rows = json.loads(render(paper_tables, "json"))[0]["rows"]
+    assert rows[labels.index("PCP (paper)")]["source"] == "paper"
+    assert rows[labels.index("No advice")]["source"] == "ours"
 
 
 def test_without_compare_paper_no_paper_number_appears():
@@ -307,6 +341,122 @@ def test_every_format_renders_and_an_unknown_one_is_a_user_error(paper_tables):
         assert render(paper_tables, fmt).strip(), fmt
     with pytest.raises(UserError, match="markdown"):
         render(paper_tables, "html")  # type: ignore[arg-type]
+
+
+def test_the_baselines_have_a_row_in_every_table_and_are_never_bold():
+    """No advice drives fastest, emits least and never collides here: still never bold."""
+    rollouts = stand_in_rollouts((1, 20), shifts={**SHIFTS, "human": 2.0, "fs": 1.5})
+    rollouts.loc[rollouts.policy == "human", ["co2_g", "co2_paper"]] /= 2
+    rollouts.loc[(rollouts.policy == "pi") & (rollouts.rollout == 0), "collided"] = True
+    tables = {t.key: t for t in make_tables((1, 20), rollouts=rollouts)}
+    for key in ("table_i", "table_delta1", "emissions", "collisions", "by_trait", "rollouts"):
+        labels = [row.label for row in tables[key].rows]
+        for name in BASELINE_NAMES:
+            assert name in labels, (key, name)
+        baseline_rows = [row for row in tables[key].rows if row.label in BASELINE_NAMES]
+        assert not any(cell.bold for row in baseline_rows for cell in row.cells), key
+    table_i = tables["table_i"]
+    assert [row.label for row in table_i.rows] == ["Optimal", *ROW_NAMES]
+    assert next(r for r in table_i.rows if r.label == "PeRP").cells[0].bold
+    for name in BASELINE_NAMES:
+        assert name in table_i.footnote  # the footnote says they are not candidates
+    collisions = next(r for r in tables["collisions"].rows if r.label == "PI-Sat")
+    assert [cell.text for cell in collisions.cells] == ["1", "1"]
+
+
+def test_every_learned_policy_is_compared_to_no_advice(full_tables):
+    table = next(t for t in full_tables if t.key == "paired_human_avg_speed")
+    labels = [row.label for row in table.rows]
+    assert labels == [f"{n} − No advice" for n in LEARNED_NAMES for _ in range(5)]
+    assert "No advice" in table.title
+    perp = [row for row in table.rows if row.label == "PeRP − No advice"]
+    assert all(row.cells[3].text == "better" for row in perp)
+    assert all(1.5 < row.cells[2].value < 1.7 for row in perp)  # 0.3 − (−1.3)
+
+
+def test_perp_is_compared_to_its_ablations(full_tables):
+    table = next(t for t in full_tables if t.key == "paired_perp_avg_speed")
+    labels = [row.label for row in table.rows]
+    assert labels == ["PeRP − V-RP"] * 5 + ["PeRP − TA-RP"] * 5
+    assert "V-RP" in table.title and "TA-RP" in table.title
+    gaps = [row.cells[2].value for row in table.rows]
+    assert all(0.2 < gap < 0.3 for gap in gaps[:5]) and all(0.17 < gap < 0.27 for gap in gaps[5:])
+    assert all(row.cells[3].text == "better" and row.cells[3].bold for row in table.rows)
+
+
+def test_paired_tables_appear_only_when_both_sides_were_evaluated():
+    rollouts = stand_in_rollouts((20,))
+    keys = [t.key for t in make_tables((20,), rollouts=rollouts[rollouts.policy != "human"])]
+    assert "paired_human_avg_speed" not in keys and "paired_perp_avg_speed" in keys
+    keys = [t.key for t in make_tables((20,), rollouts=rollouts[rollouts.policy != "vrp"])]
+    perp = next(
+        t
+        for t in make_tables((20,), rollouts=rollouts[rollouts.policy != "vrp"])
+        if t.key == "paired_perp_avg_speed"
+    )
+    assert [row.label for row in perp.rows] == ["PeRP − TA-RP"]
+    assert "paired_human_avg_speed" in keys
+
+
+def test_every_paired_footnote_names_confidence_resamples_and_the_minimum(full_tables):
+    paired = [t for t in full_tables if t.key.startswith("paired_")]
+    assert len(paired) == 5
+    for table in paired:
+        assert f"95% bootstrap CI, {RESAMPLES} resamples" in table.footnote, table.key
+        assert f"fewer than {MIN_PAIRS_FOR_VERDICT} pairs" in table.footnote, table.key
+    assert f"{RESAMPLES} resamples" in full_tables[0].footnote
+
+
+def test_too_few_pairs_give_no_verdict_and_say_how_many():
+    tables = make_tables((20,), rollouts=stand_in_rollouts((20,), rollouts=6))
+    table = next(t for t in tables if t.key == "paired_avg_speed")
+    # PCP collides in rollout 0: 5 pairs, fewer than the minimum whatever the difference
+    assert [row.cells[3].text for row in table.rows] == ["too few pairs (5)"] * 3
+    assert not any(row.cells[3].bold or row.cells[2].bold for row in table.rows)
+
+
+def test_the_quick_scale_banner_starts_every_format():
+    tables = make_tables((20,), banner=QUICK_SCALE_BANNER)
+    assert render(tables, "rich").splitlines()[0] == QUICK_SCALE_BANNER
+    assert render(tables, "markdown").startswith(f"**{QUICK_SCALE_BANNER}**\n")
+    latex = render(tables, "latex").splitlines()
+    assert latex[1] == "% QUICK SCALE --- a smoke test of the pipeline, not results"
+    first_table = next(i for i, line in enumerate(latex) if line.startswith(r"\begin{table}"))
+    assert r"\textbf{QUICK SCALE --- a smoke test" in "\n".join(latex[:first_table])
+    parsed = pa_csv.read_csv(io.BytesIO(render(tables, "csv").encode())).to_pandas()
+    assert parsed.columns[0] == "banner" and (parsed["banner"] == QUICK_SCALE_BANNER).all()
+    for table in json.loads(render(tables, "json")):
+        assert next(iter(table)) == "banner" and table["banner"] == QUICK_SCALE_BANNER
+
+
+def test_without_a_banner_no_format_carries_one():
+    tables = make_tables((20,))
+    for fmt in FORMATS:
+        assert "QUICK SCALE" not in render(tables, fmt), fmt
+    assert all(table["banner"] is None for table in json.loads(render(tables, "json")))
+
+
+def _eval_config(tmp_path, *files: str, sets: tuple[str, ...] = ()) -> dict:
+    """The config an eval of δ = 20 made under these preset files would record."""
+    cfg = resolve_config([EXPERIMENTS_DIR / name for name in files], list(sets))
+    run = Run(cfg=cfg, store=ArtifactStore(tmp_path / "store"), command=["pytest"])
+    return evaluate.eval_config(run, 20, ["pcp"])
+
+
+def test_quick_scale_is_read_from_the_evals_configs(tmp_path):
+    quick = _eval_config(tmp_path, "quick.toml")
+    assert quick_scale([quick]) == "5 rollouts per policy at δ = 20"
+    paper_scale = _eval_config(tmp_path, "paper.toml")
+    assert quick_scale([paper_scale]) is None
+    for variant in sorted((EXPERIMENTS_DIR / "variants").glob("*.toml")):
+        config = _eval_config(tmp_path, "paper.toml", f"variants/{variant.name}")
+        assert quick_scale([config]) is None, variant.name  # the variants are results
+    # one quick eval among paper-scale ones is enough
+    assert quick_scale([paper_scale, quick]) is not None
+    short = _eval_config(tmp_path, "paper.toml", sets=("eval.horizon=600",))
+    assert quick_scale([short]) == "a horizon of 600 steps at δ = 20"
+    assert quick_scale([_eval_config(tmp_path, sets=("eval.rollouts=20",))]) is None
+    assert quick_scale([{"delta": 20}]) is None  # an older eval's config: not judged
 
 
 # --------------------------------------------------------------------------- figures
@@ -374,6 +524,68 @@ def test_time_space_writes_a_png_per_delta_and_downsamples(tmp_path):
         figures.time_space(other, tmp_path / "x.png", 640.0, "two deltas")
     figures.time_space(other, tmp_path / "d50.png", 640.0, "δ=50", delta=50)
     assert_png(tmp_path / "d50.png")
+
+
+def test_speed_vs_delta_draws_every_baseline(tmp_path):
+    summary = summarize(stand_in_rollouts((10, 20)), resamples=RESAMPLES)
+    figure = figures.speed_vs_delta(summary, tmp_path / "speed.png", optimal_speed=OPTIMAL)
+    legend = [text.get_text() for text in figure.axes[0].get_legend().get_texts()]
+    for name in ("FollowerStopper", "PI-Sat", *LEARNED_NAMES):
+        assert name in legend, name
+    # no advice and OSL do not depend on δ: a level each
+    assert any(label.startswith("No advice (") for label in legend)
+    assert any(label.startswith("OSL (") for label in legend)
+
+
+def test_the_time_space_title_names_rollout_seed_and_trait(tmp_path):
+    rollouts = stand_in_rollouts((20, 50))
+    title = figures.time_space_title(20, 0, rollouts)
+    assert title == "Time–space diagram, δ = 20: rollout 0 (episode seed 500, driver trait −5 m/s)"
+    assert "seed 504" in figures.time_space_title(50, 4, rollouts)
+    assert "driver trait +0 m/s" in figures.time_space_title(50, 4, rollouts)
+    assert figures.time_space_title(20, 99, rollouts) == "Time–space diagram, δ = 20: rollout 99"
+    figure = figures.time_space(stand_in_trajectories(), tmp_path / "ts.png", 640.0, title)
+    assert figure.get_suptitle() == title
+
+
+def stand_in_curve(iterations: int, start: float, trials: int | None = None) -> pd.DataFrame:
+    """A stand-in for a training_curve.parquet: the ego's speed rising over the iterations."""
+    frames = []
+    for trial in range(trials or 1):
+        iteration = np.arange(1, iterations + 1)
+        frame = pd.DataFrame(
+            {
+                "iteration": iteration,
+                "mean_ego_speed": start + trial * 0.2 + np.log(iteration) / 3,
+                "mean_episode_reward": 100.0 + iteration,
+            }
+        )
+        if trials is not None:
+            frame.insert(0, "trial", trial)
+        frames.append(frame)
+    return pd.concat(frames, ignore_index=True)
+
+
+def test_training_curves_draw_each_policy_and_mark_the_kept_trial(tmp_path):
+    curves = {
+        "perp": stand_in_curve(30, 6.5),
+        "pcp": stand_in_curve(50, 6.0, trials=3),
+        "vrp": stand_in_curve(30, 6.4),
+    }
+    path = tmp_path / "training_curves_d20.png"
+    figure = figures.training_curves(curves, path, delta=20, kept_trials={"pcp": 1})
+    assert_png(path)
+    axes = figure.axes[0]
+    assert "δ = 20" in axes.get_title()
+    assert len(axes.get_lines()) == 3 + 1 + 1  # three PCP trials, V-RP, PeRP
+    legend = [text.get_text() for text in axes.get_legend().get_texts()]
+    assert legend == ["PCP (trial 1, kept)", "V-RP", "PeRP"]
+    alphas = [line.get_alpha() for line in axes.get_lines()[:3]]
+    assert alphas[1] == 1.0 and alphas[0] < 0.5 and alphas[2] < 0.5
+    kept = axes.get_lines()[1]
+    assert kept.get_ydata()[0] == pytest.approx(6.2)  # trial 1 starts 0.2 above trial 0
+    with pytest.raises(ValueError):
+        figures.training_curves({}, tmp_path / "none.png")
 
 
 def test_ego_trace_is_broken_where_it_passes_the_origin():

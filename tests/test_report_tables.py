@@ -15,19 +15,23 @@ import pytest
 from perp_cli.errors import ArtifactError
 from perp_cli.report import paper
 from perp_cli.report.tables import (
+    COMPARISONS,
     DISPLAY_NAMES,
     LEARNED_POLICIES,
     METRICS,
+    MIN_PAIRS_FOR_VERDICT,
     POLICY_ORDER,
+    RESIDUAL_POLICIES,
     VERDICT_BETTER,
     VERDICT_NONE,
-    VERDICT_TOO_FEW,
     VERDICT_WORSE,
     best_per_column,
     bootstrap_mean_ci,
     by_trait,
+    paired_comparisons,
     paired_differences,
     summarize,
+    too_few_pairs,
 )
 
 RESAMPLES = 500  # enough for the assertions below, keeps the file fast
@@ -40,7 +44,16 @@ def stand_in_rollouts(
     seed: int = 1,
 ) -> pd.DataFrame:
     """A stand-in for the eval stage's rollouts table: common seeds, per-policy speed shifts."""
-    shifts = shifts or {"osl": -1.4, "pcp": 0.0, "vrp": 0.05, "tarp": 0.1, "perp": 0.2}
+    shifts = shifts or {
+        "human": -1.6,
+        "osl": -1.4,
+        "fs": -1.0,
+        "pi": -0.9,
+        "pcp": 0.0,
+        "vrp": 0.05,
+        "tarp": 0.1,
+        "perp": 0.2,
+    }
     rng = np.random.default_rng(seed)
     rows = []
     for delta in deltas:
@@ -92,7 +105,16 @@ def tiny_rollouts(speeds: list[float], collided: list[bool], policy: str = "pcp"
 
 def test_display_names_cover_the_policy_order():
     assert list(DISPLAY_NAMES) == list(POLICY_ORDER)
-    assert [DISPLAY_NAMES[p] for p in POLICY_ORDER] == ["OSL", "PCP", "V-RP", "TA-RP", "PeRP"]
+    assert [DISPLAY_NAMES[p] for p in POLICY_ORDER] == [
+        "No advice",
+        "OSL",
+        "FollowerStopper",
+        "PI-Sat",
+        "PCP",
+        "V-RP",
+        "TA-RP",
+        "PeRP",
+    ]
 
 
 def test_a_colliding_rollout_is_counted_but_left_out_of_every_metric():
@@ -212,8 +234,54 @@ def test_pairs_drop_collisions_on_either_side_and_need_the_same_seeds():
 def test_a_single_pair_is_too_few():
     table = pd.concat([tiny_rollouts([8.0], [False], "pcp"), tiny_rollouts([8.5], [False], "perp")])
     diffs = paired_differences(table, resamples=RESAMPLES)
-    assert diffs.verdict.tolist() == [VERDICT_TOO_FEW]
+    assert diffs.verdict.tolist() == ["too few pairs (1)"] == [too_few_pairs(1)]
     assert diffs.mean_diff.tolist() == [pytest.approx(0.5)]
+
+
+@pytest.mark.parametrize("resamples", [200, 2000])
+def test_below_the_minimum_number_of_pairs_there_is_no_verdict(resamples):
+    """A clear 0.5 m/s gain gets "better" from MIN_PAIRS_FOR_VERDICT pairs on, and no verdict
+    one pair short, whatever the resample count."""
+    assert MIN_PAIRS_FOR_VERDICT == 10
+    shifts = {"pcp": 0.0, "perp": 0.5}
+    enough = stand_in_rollouts(rollouts=MIN_PAIRS_FOR_VERDICT, shifts=shifts)
+    short = stand_in_rollouts(rollouts=MIN_PAIRS_FOR_VERDICT - 1, shifts=shifts)
+    assert paired_differences(enough, resamples=resamples).verdict.tolist() == [VERDICT_BETTER]
+    few = paired_differences(short, resamples=resamples)
+    assert few.verdict.tolist() == [f"too few pairs ({MIN_PAIRS_FOR_VERDICT - 1})"]
+    assert np.isfinite(few.ci_low.iloc[0])  # the CI is still there to read; only no verdict
+    assert (few.resamples == resamples).all()
+
+
+def test_paired_comparisons_hold_every_comparison_the_claims_rest_on():
+    table = stand_in_rollouts(deltas=(10, 20), rollouts=12)
+    diffs = paired_comparisons(table, resamples=RESAMPLES)
+    found = set(zip(diffs.policy, diffs.baseline, diffs.metric, strict=True))
+    expected = {(p, "pcp", m) for p in RESIDUAL_POLICIES for m in ("avg_speed", "speed_std")}
+    expected |= {(p, b, "avg_speed") for p in LEARNED_POLICIES for b in ("osl", "human")}
+    expected |= {("perp", "vrp", "avg_speed"), ("perp", "tarp", "avg_speed")}
+    assert found == expected
+    assert len(diffs) == 2 * len(expected)  # once per δ
+    assert (diffs.resamples == RESAMPLES).all() and (diffs.confidence == 0.95).all()
+    # the same cell as on its own: the comparisons are seeded per cell
+    alone = paired_differences(table, baseline="human", resamples=RESAMPLES, policies=["perp"])
+    mine = diffs[(diffs.baseline == "human") & (diffs.policy == "perp")].reset_index(drop=True)
+    pd.testing.assert_frame_equal(alone, mine, check_dtype=False)
+    # PeRP sits 0.2 above no advice + 1.6: better; and 0.15 / 0.1 above V-RP / TA-RP
+    perp_vs = diffs[diffs.policy == "perp"].set_index(["baseline", "delta"])
+    assert (perp_vs.loc["human", "verdict"] == VERDICT_BETTER).all()
+    assert perp_vs.loc[("vrp", 20), "mean_diff"] == pytest.approx(0.15, abs=0.03)
+
+
+def test_paired_comparisons_skip_a_baseline_that_was_not_evaluated():
+    table = stand_in_rollouts(rollouts=12)
+    without_human = table[table.policy != "human"]
+    diffs = paired_comparisons(without_human, resamples=RESAMPLES)
+    assert "human" not in set(diffs.baseline) and {"pcp", "osl", "vrp"} <= set(diffs.baseline)
+    only_pcp = paired_comparisons(table[table.policy.isin(["pcp", "perp"])], resamples=RESAMPLES)
+    assert set(only_pcp.baseline) == {"pcp"} and set(only_pcp.policy) == {"perp"}
+    assert paired_comparisons(table[table.policy == "osl"], resamples=RESAMPLES).empty
+    assert [c.key for c in COMPARISONS][-2:] == ["paired_human_avg_speed", "paired_perp_avg_speed"]
 
 
 def test_unknown_metric_is_refused():
@@ -222,16 +290,20 @@ def test_unknown_metric_is_refused():
 
 
 def test_best_per_column_follows_the_papers_bold():
+    # the baselines (no advice, OSL, FollowerStopper, PI-Sat) get the best numbers of all
     summary = pd.DataFrame(
         {
-            "policy": ["osl", "pcp", "vrp", "tarp", "perp"] * 2,
-            "delta": [10] * 5 + [20] * 5,
-            "avg_speed_mean": [9.9, 7.0, 7.2, 7.1, 7.3, 9.9, 7.5, 7.5004, 7.1, 7.2],
-            "speed_std_mean": [0.1, 1.4, 1.5, 1.6, 1.7, 0.1, 1.6, 1.5, 1.4, 1.3],
-            "collisions": [0, 2, 0, 0, 1, 0, 0, 0, 0, 3],
+            "policy": ["human", "osl", "fs", "pi", "pcp", "vrp", "tarp", "perp"] * 2,
+            "delta": [10] * 8 + [20] * 8,
+            "avg_speed_mean": [9.9] * 4
+            + [7.0, 7.2, 7.1, 7.3]
+            + [9.9] * 4
+            + [7.5, 7.5004, 7.1, 7.2],
+            "speed_std_mean": [0.1] * 4 + [1.4, 1.5, 1.6, 1.7] + [0.1] * 4 + [1.6, 1.5, 1.4, 1.3],
+            "collisions": [0] * 4 + [2, 0, 0, 1] + [0] * 4 + [0, 0, 0, 3],
         }
     )
-    # OSL is never a candidate, however good its numbers
+    # no baseline is ever a candidate, however good its numbers
     assert best_per_column(summary, "avg_speed_mean") == {
         10: frozenset({"perp"}),
         20: frozenset({"vrp"}),

@@ -1,12 +1,16 @@
-"""The report's figures as PNG files: average speed against δ, and time–space diagrams.
+"""The report's figures as PNG files: average speed against δ, time–space diagrams, training
+curves.
 
 Figures are drawn on a bare ``matplotlib.figure.Figure`` (the Agg canvas, no pyplot), so
 nothing here touches matplotlib's global backend or keeps figures alive. PNGs are written
 without the "Software" metadata entry, which carries the matplotlib version: the same inputs
 give the same bytes.
 
-Inputs are the summary from ``tables.summarize`` and the trajectories table of the eval stage
-(policy, delta, step, vehicle, position, speed, is_ego). Nothing here simulates.
+Inputs are the summary from ``tables.summarize``, the trajectories table of the eval stage
+(policy, delta, step, vehicle, position, speed, is_ego) with its rollouts table, and the
+training curves of the policy artifacts (iteration, mean_ego_speed, mean_episode_reward, and
+for a PCP trial). Nothing here simulates or opens the artifact store. Each function returns
+the figure it saved, so that a caller (a test) can read its titles.
 """
 
 from __future__ import annotations
@@ -19,15 +23,23 @@ import pandas as pd
 from matplotlib.figure import Figure
 from matplotlib.ticker import NullLocator
 
+from perp_cli.names import UNLEARNED_POLICIES
 from perp_cli.report.tables import display_name, policy_rank
 
 POLICY_COLORS: dict[str, str] = {
+    "human": "black",
     "osl": "tab:gray",
+    "fs": "tab:brown",
+    "pi": "tab:purple",
     "pcp": "tab:blue",
     "vrp": "tab:orange",
     "tarp": "tab:green",
     "perp": "tab:red",
 }
+
+LEVEL_POLICIES: tuple[str, ...] = ("human", "osl")
+"""Baselines whose behaviour does not depend on δ (no advice; the constant OSL advice): drawn
+as one level, the mean of their per-δ means, rather than a line along δ."""
 
 SPEED_COLORMAP = "RdYlGn"
 """Red for stopped, green for free flow: the convention of traffic time–space diagrams."""
@@ -58,18 +70,18 @@ def speed_vs_delta(
     path: Path,
     optimal_speed: float | None = None,
     step_length: float = 0.1,
-) -> None:
-    """Average speed against hold length, one line per learned policy with its CI as error bars.
+) -> Figure:
+    """Average speed against hold length, one line per policy with its CI as error bars.
 
-    OSL does not depend on δ, so it is drawn as one level (the mean of its per-δ means), as is
-    the Optimal speed v_eq when given.
+    No advice and OSL do not depend on δ, so each is drawn as one level (the mean of its per-δ
+    means), as is the Optimal speed v_eq when given; the wave dampers are dashed lines.
     """
     if summary.empty:
         raise ValueError("speed_vs_delta needs a summary with at least one (policy, δ) row")
     figure = Figure(figsize=(6.4, 4.2), dpi=150, layout="constrained")
     axes = figure.add_subplot()
     policies = sorted(set(summary["policy"]), key=policy_rank)
-    learned = [policy for policy in policies if policy != "osl"]
+    learned = [policy for policy in policies if policy not in LEVEL_POLICIES]
     deltas = sorted(int(delta) for delta in set(summary["delta"]))
     for index, policy in enumerate(learned):
         rows = summary.loc[summary["policy"] == policy].sort_values("delta")
@@ -86,16 +98,22 @@ def speed_vs_delta(
             markersize=4,
             capsize=3,
             linewidth=1.2,
+            linestyle="--" if policy in UNLEARNED_POLICIES else "-",
             color=POLICY_COLORS.get(policy),
             label=display_name(policy),
         )
-    if "osl" in policies:
-        osl = summary.loc[summary["policy"] == "osl", "avg_speed_mean"].astype(float)
-        osl = osl[np.isfinite(osl)]
-        if not osl.empty:
-            level = float(osl.mean())
+    for policy, style in zip(LEVEL_POLICIES, ("-.", "--"), strict=True):
+        if policy not in policies:
+            continue
+        means = summary.loc[summary["policy"] == policy, "avg_speed_mean"].astype(float)
+        means = means[np.isfinite(means)]
+        if not means.empty:
+            level = float(means.mean())
             axes.axhline(
-                level, color=POLICY_COLORS["osl"], linestyle="--", label=f"OSL ({level:.3f})"
+                level,
+                color=POLICY_COLORS[policy],
+                linestyle=style,
+                label=f"{display_name(policy)} ({level:.3f})",
             )
     if optimal_speed is not None:
         axes.axhline(
@@ -113,6 +131,7 @@ def speed_vs_delta(
     axes.grid(True, alpha=0.3)
     axes.legend(fontsize="small")
     _save(figure, path)
+    return figure
 
 
 def _break_at_wraps(
@@ -134,13 +153,14 @@ def time_space(
     step_length: float = 0.1,
     delta: int | None = None,
     max_points_per_panel: int = 60_000,
-) -> None:
+) -> Figure:
     """Time–space diagram, one panel per policy: ring position against time, coloured by speed.
 
     Stop-and-go waves show as red bands moving backwards (down the position axis) over time.
     The ego's trace is drawn in black at full resolution; the other vehicles are sampled every
     k-th step so a panel holds at most ``max_points_per_panel`` points. ``delta`` picks the
-    hold length when the table holds several.
+    hold length when the table holds several. ``title`` should say which rollout it is
+    (``time_space_title``): the trajectories table does not.
     """
     frame = trajectories
     if delta is None:
@@ -192,3 +212,82 @@ def time_space(
         figure.colorbar(scatter, ax=list(panels), label="speed (m/s)", shrink=0.9)
     figure.suptitle(title)
     _save(figure, path)
+    return figure
+
+
+def time_space_title(delta: int, rollout: int, rollouts: pd.DataFrame | None = None) -> str:
+    """ "Time–space diagram, δ = 20: rollout 0 (episode seed 123, driver trait −5 m/s)".
+
+    ``rollouts`` is the eval's rollouts table (rollout, seed, trait_mu per policy): every
+    policy runs rollout i on the same seed with the same driver, so one seed and trait name
+    the diagram; should they differ between policies, all are listed.
+    """
+    title = f"Time–space diagram, δ = {delta}: rollout {rollout}"
+    if rollouts is None or not {"rollout", "seed", "trait_mu"} <= set(rollouts.columns):
+        return title
+    rows = rollouts.loc[rollouts["rollout"] == rollout]
+    if "delta" in rows.columns:
+        rows = rows.loc[rows["delta"] == delta]
+    if rows.empty:
+        return title
+    seeds = sorted({int(seed) for seed in rows["seed"]})
+    traits = sorted({float(mu) for mu in rows["trait_mu"]})
+    seed_text = ", ".join(str(seed) for seed in seeds)
+    trait_text = ", ".join(f"{mu:+g}".replace("-", "−") for mu in traits)
+    plural = "s" if len(seeds) > 1 else ""
+    return f"{title} (episode seed{plural} {seed_text}, driver trait {trait_text} m/s)"
+
+
+def training_curves(
+    curves: dict[str, pd.DataFrame],
+    path: Path,
+    delta: int | None = None,
+    kept_trials: dict[str, int] | None = None,
+) -> Figure:
+    """Mean ego speed per training iteration, one line per policy in ``curves``.
+
+    Each frame has ``iteration`` and ``mean_ego_speed`` (and ``mean_episode_reward``, not
+    drawn: the rewards of PCP and the residuals are on different scales). A PCP trained as
+    several trials has a ``trial`` column: the trial kept (``kept_trials[policy]``, else the
+    last) is drawn in full, the others faintly, so the choice among them shows.
+    """
+    if not curves:
+        raise ValueError("training_curves needs at least one policy's curve")
+    kept_trials = kept_trials or {}
+    figure = Figure(figsize=(6.4, 4.2), dpi=150, layout="constrained")
+    axes = figure.add_subplot()
+    for policy in sorted(curves, key=policy_rank):
+        curve = curves[policy]
+        color = POLICY_COLORS.get(policy)
+        name = display_name(policy)
+        if "trial" in curve.columns and curve["trial"].nunique() > 1:
+            trials = sorted(int(t) for t in curve["trial"].unique())
+            kept = kept_trials.get(policy, trials[-1])
+            for trial in trials:
+                part = curve.loc[curve["trial"] == trial].sort_values("iteration")
+                is_kept = trial == kept
+                axes.plot(
+                    part["iteration"].to_numpy(dtype=float),
+                    part["mean_ego_speed"].to_numpy(dtype=float),
+                    color=color,
+                    linewidth=1.3 if is_kept else 0.8,
+                    alpha=1.0 if is_kept else 0.3,
+                    label=f"{name} (trial {trial}, kept)" if is_kept else None,
+                )
+            continue
+        part = curve.sort_values("iteration")
+        axes.plot(
+            part["iteration"].to_numpy(dtype=float),
+            part["mean_ego_speed"].to_numpy(dtype=float),
+            color=color,
+            linewidth=1.3,
+            label=name,
+        )
+    axes.set_xlabel("training iteration")
+    axes.set_ylabel("mean ego speed (m/s)")
+    where = f" at δ = {delta}" if delta is not None else ""
+    axes.set_title(f"Training curves{where}: mean ego speed per iteration")
+    axes.grid(True, alpha=0.3)
+    axes.legend(fontsize="small")
+    _save(figure, path)
+    return figure

@@ -2,7 +2,9 @@
 
 Input is the rollouts table the eval stage writes, one row per (policy, delta, rollout) with
 the columns in ``ROLLOUT_COLUMNS`` (SPEC §6). Every policy is evaluated on the same episode
-seeds at a δ (common random numbers), so rows pair by (delta, rollout, seed).
+seeds at a δ (common random numbers), so rows pair by (delta, rollout, seed). ``COMPARISONS``
+says which paired differences the report shows (residuals − PCP, learned − OSL, learned − no
+advice, PeRP − its ablations); ``paired_comparisons`` computes them all.
 
 As in the paper, a rollout that collides is counted and left out of every metric. The std
 over rollouts uses ddof=1 (the sample std, what pandas and spreadsheets report; the paper does
@@ -16,6 +18,8 @@ This module only aggregates numbers; it never simulates and never formats text.
 from __future__ import annotations
 
 import zlib
+from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
@@ -23,7 +27,7 @@ import pandas as pd
 from scipy import stats
 
 from perp_cli.errors import ArtifactError
-from perp_cli.names import (  # noqa: F401 (re-exported: the tables' vocabulary)
+from perp_cli.names import (
     DISPLAY_NAMES,
     LEARNED_POLICIES,
     POLICIES,
@@ -65,6 +69,14 @@ VERDICT_BETTER = "better"
 VERDICT_WORSE = "worse"
 VERDICT_NONE = "no significant difference"
 VERDICT_TOO_FEW = "too few pairs"
+
+MIN_PAIRS_FOR_VERDICT = 10
+"""The fewest pairs a paired difference needs before it gets a verdict. With n pairs a
+bootstrap has few distinct resamples (126 for n = 5), so the CI's end points sit on a handful
+of resample means and move with the resample count: the quick preset (5 rollouts, 200
+resamples) and the paper scale (2000) could give opposite verdicts on the same data. Small-n
+bootstrap intervals also cover less than their nominal confidence. Ten is where BCa's
+coverage of a mean is near nominal for the roughly symmetric speed differences we see."""
 
 CIMethod = Literal["BCa", "percentile", "basic"]
 
@@ -149,6 +161,7 @@ def summary_columns() -> list[str]:
         "seed_min",
         "seed_max",
         "confidence",
+        "resamples",
     ]
     for metric in METRICS:
         columns += [f"{metric}_{stat}" for stat in ("mean", "std", "ci_low", "ci_high")]
@@ -182,6 +195,7 @@ def summarize(
             "seed_min": int(group["seed"].min()),
             "seed_max": int(group["seed"].max()),
             "confidence": float(confidence),
+            "resamples": int(resamples),
         }
         for metric in METRICS:
             values = kept[metric].to_numpy(dtype=float)
@@ -233,14 +247,27 @@ def paired_columns() -> list[str]:
         "ci_low",
         "ci_high",
         "confidence",
+        "resamples",
         "verdict",
     ]
 
 
-def verdict(ci_low: float, ci_high: float, higher_is_better: bool) -> str:
-    """Whether a paired difference (policy − baseline) is significantly better, worse or neither."""
-    if not (np.isfinite(ci_low) and np.isfinite(ci_high)):
-        return VERDICT_TOO_FEW
+def too_few_pairs(n_pairs: int) -> str:
+    """The verdict of a paired difference over fewer than ``MIN_PAIRS_FOR_VERDICT`` pairs."""
+    return f"{VERDICT_TOO_FEW} ({n_pairs})"
+
+
+def verdict(
+    ci_low: float, ci_high: float, higher_is_better: bool, n_pairs: int | None = None
+) -> str:
+    """Whether a paired difference (policy − baseline) is significantly better, worse or neither.
+
+    With ``n_pairs`` below ``MIN_PAIRS_FOR_VERDICT`` (or no finite CI) there is no verdict:
+    "too few pairs (n)".
+    """
+    few = n_pairs is not None and n_pairs < MIN_PAIRS_FOR_VERDICT
+    if few or not (np.isfinite(ci_low) and np.isfinite(ci_high)):
+        return too_few_pairs(n_pairs) if n_pairs is not None else VERDICT_TOO_FEW
     if ci_low > 0.0:
         return VERDICT_BETTER if higher_is_better else VERDICT_WORSE
     if ci_high < 0.0:
@@ -256,15 +283,17 @@ def paired_differences(
     resamples: int = 2000,
     seed: int = 0,
     method: CIMethod = "BCa",
+    policies: Sequence[str] | None = None,
 ) -> pd.DataFrame:
     """Paired difference (policy − baseline) of one metric per (policy, delta), with its CI.
 
     A pair is the two rollouts with the same (delta, rollout, seed); pairs where either side
     collided are dropped, as the paper drops colliding rollouts. A (policy, δ) without a single
-    seed-matched rollout (another eval's seeds, or no baseline at that δ) is left out. The
-    verdict reads the CI: it excludes 0 on the good side ("better"), on the bad side
-    ("worse"), or not ("no significant difference"); the good side is per metric
-    (``HIGHER_IS_BETTER``).
+    seed-matched rollout (another eval's seeds, or no baseline at that δ) is left out; so is
+    every policy not in ``policies`` (None: every policy but the baseline). The verdict reads
+    the CI: it excludes 0 on the good side ("better"), on the bad side ("worse"), or not ("no
+    significant difference"); the good side is per metric (``HIGHER_IS_BETTER``). Fewer than
+    ``MIN_PAIRS_FOR_VERDICT`` pairs give "too few pairs (n)".
     """
     if metric not in METRICS:
         raise ValueError(f"unknown metric {metric!r}; expected one of {', '.join(METRICS)}")
@@ -274,6 +303,8 @@ def paired_differences(
     base = rollouts.loc[rollouts["policy"] == baseline, [*keys, "collided", metric]]
     records: list[dict[str, object]] = []
     others = rollouts.loc[rollouts["policy"] != baseline]
+    if policies is not None:
+        others = others.loc[others["policy"].isin(list(policies))]
     for (policy, delta), group in others.groupby(["policy", "delta"], sort=False):
         pairs = group[[*keys, "collided", metric]].merge(base, on=keys, suffixes=("", "_base"))
         if pairs.empty:
@@ -303,10 +334,70 @@ def paired_differences(
                 "ci_low": low,
                 "ci_high": high,
                 "confidence": float(confidence),
-                "verdict": verdict(low, high, higher_is_better),
+                "resamples": int(resamples),
+                "verdict": verdict(low, high, higher_is_better, int(diff.size)),
             }
         )
     return _order_rows(pd.DataFrame.from_records(records, columns=paired_columns()))
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """One paired-difference table: the (policy, baseline) pairs it holds, for one metric."""
+
+    key: str
+    metric: str
+    pairs: tuple[tuple[str, str], ...]
+
+    @property
+    def baselines(self) -> tuple[str, ...]:
+        return tuple(dict.fromkeys(baseline for _, baseline in self.pairs))
+
+
+COMPARISONS: tuple[Comparison, ...] = (
+    # what the residual adds to the PCP it corrects (the paper's headline)
+    Comparison("paired_avg_speed", "avg_speed", tuple((p, "pcp") for p in RESIDUAL_POLICIES)),
+    Comparison("paired_speed_std", "speed_std", tuple((p, "pcp") for p in RESIDUAL_POLICIES)),
+    # every learned policy against the baselines that learn nothing
+    Comparison("paired_osl_avg_speed", "avg_speed", tuple((p, "osl") for p in LEARNED_POLICIES)),
+    Comparison(
+        "paired_human_avg_speed", "avg_speed", tuple((p, "human") for p in LEARNED_POLICIES)
+    ),
+    # the paper's claim that the inferred trait is what helps: PeRP against its ablations
+    Comparison("paired_perp_avg_speed", "avg_speed", (("perp", "vrp"), ("perp", "tarp"))),
+)
+"""The paired differences the report shows, in its order. A pair whose policy or baseline
+was not evaluated is simply absent."""
+
+
+def paired_comparisons(
+    rollouts: pd.DataFrame,
+    comparisons: Sequence[Comparison] = COMPARISONS,
+    confidence: float = 0.95,
+    resamples: int = 2000,
+    seed: int = 0,
+    method: CIMethod = "BCa",
+) -> pd.DataFrame:
+    """Every (policy, baseline, metric, δ) paired difference ``comparisons`` ask for, in one
+    frame with ``paired_columns()``; baselines with no rollouts are skipped."""
+    present = set(rollouts["policy"])
+    wanted: dict[tuple[str, str], list[str]] = {}
+    for comparison in comparisons:
+        for policy, baseline in comparison.pairs:
+            if policy in present and baseline in present:
+                policies = wanted.setdefault((baseline, comparison.metric), [])
+                if policy not in policies:
+                    policies.append(policy)
+    frames = [
+        paired_differences(
+            rollouts, baseline, metric, confidence, resamples, seed, method, policies=policies
+        )
+        for (baseline, metric), policies in wanted.items()
+    ]
+    frames = [frame for frame in frames if not frame.empty]
+    if not frames:
+        return pd.DataFrame(columns=paired_columns())
+    return pd.concat(frames, ignore_index=True)
 
 
 def best_per_column(

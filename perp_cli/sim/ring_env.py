@@ -88,7 +88,10 @@ class RingEnv(gymnasium.Env):
     Actions: ``"pcp"`` → ``Discrete(18)``, advice ``i · v_max / 17``; ``"speed"`` →
     ``Box(0, v_max, (1,))``, the advice itself; ``"residual"`` → ``Box(-b, b, (1,))``,
     ``b = residual_bound`` (6 m/s), advice ``clip(base_policy(s) + residual, 0, v_max)``
-    with ``base_policy`` called once per decision on the 3-d state at the decision.
+    with ``base_policy`` called once per decision on the 3-d state at the decision;
+    ``"none"`` → ``Discrete(1)``, no advice at all: the ego keeps driving IDM with the
+    human vType (its minGap and speed mode untouched) and the driver's trait does not apply
+    (the ``human`` baseline).
 
     Reward of a decision: the mean over its sim steps of a per-step reward ÷ v_max —
     ``v_ego`` for ``"pcp"``/``"speed"`` and for ``"residual"`` with ``reward="speed"``;
@@ -130,7 +133,7 @@ class RingEnv(gymnasium.Env):
         trait_mu: float | None = None,
         traits: Sequence[float] = TRAITS,
         ego_safety: Literal["sumo", "reference", "off"] | None = None,
-        action: Literal["pcp", "speed", "residual"] = "pcp",
+        action: Literal["pcp", "speed", "residual", "none"] = "pcp",
         base_policy: Callable[[np.ndarray], float] | None = None,
         observe: Sequence[str] = (),
         trait_encoder: Callable[[np.ndarray], np.ndarray] | None = None,
@@ -276,7 +279,7 @@ class RingEnv(gymnasium.Env):
         n = min(self.hold_length, self.horizon - self._t)
         driver_speeds = self._driver.speeds(advised, n)
 
-        set_speed = libsumo.vehicle.setSpeed
+        set_speed = libsumo.vehicle.setSpeed if self.action != "none" else _no_advice
         get_speed = libsumo.vehicle.getSpeed
         advance = libsumo.simulationStep
         colliding = libsumo.simulation.getCollidingVehiclesNumber
@@ -487,6 +490,8 @@ class RingEnv(gymnasium.Env):
             self._window.append(self._raw_state())
 
     def _configure_ego(self) -> None:
+        if self.action == "none":
+            return  # no advice: the ego stays the IDM human it was in warm-up
         libsumo.vehicle.setSpeedMode(self.ego_id, SPEED_MODES[self.ego_safety])
         libsumo.vehicle.setMinGap(self.ego_id, self.scenario.ego_min_gap)
 
@@ -562,6 +567,8 @@ class RingEnv(gymnasium.Env):
         return np.concatenate(parts)
 
     def _advised_speed(self, action: Any, base: float | None) -> float:
+        if self.action == "none":
+            return math.nan
         if self.action == "pcp":
             index = int(np.asarray(action).reshape(()))
             if not 0 <= index < PCP_LEVELS:
@@ -632,9 +639,15 @@ def _captured_stderr():
         os.close(saved)
 
 
+def _no_advice(vehicle: str, speed: float) -> None:
+    """The ``"none"`` action's stand-in for ``setSpeed``: the ego is left to IDM."""
+
+
 def _action_space(action: str, v_max: float, residual_bound: float) -> spaces.Space:
     if action == "pcp":
         return spaces.Discrete(PCP_LEVELS)
+    if action == "none":
+        return spaces.Discrete(1)
     if action == "speed":
         return spaces.Box(0.0, v_max, (1,), dtype=np.float32)
     return spaces.Box(-residual_bound, residual_bound, (1,), dtype=np.float32)
@@ -697,7 +710,10 @@ def check_env_kwargs(**kwargs: Any) -> None:
         k["ego_safety"] in (None, *SPEED_MODES),
         "ego_safety must be 'sumo', 'reference', 'off' or None",
     )
-    need(k["action"] in ("pcp", "speed", "residual"), "action must be 'pcp', 'speed' or 'residual'")
+    need(
+        k["action"] in ("pcp", "speed", "residual", "none"),
+        "action must be 'pcp', 'speed', 'residual' or 'none'",
+    )
     observe = _names(k["observe"])
     bad = [name for name in observe if name not in EXTRAS]
     need(not bad, f"observe may hold {', '.join(EXTRAS)}, not {', '.join(map(str, bad))}")

@@ -35,12 +35,17 @@ def eval_config(run: Run, delta: int, policies: list[str] | tuple[str, ...]) -> 
     # How many processes ran it and how the report bootstraps do not change a rollout.
     for key in ("jobs", "bootstrap_resamples", "confidence", "deltas"):
         section["eval"].pop(key)
-    return {
+    config = {
         "delta": delta,
         "seed": run.cfg.seed,
         "policies": ordered_policies(policies),
         **section,
     }
+    # A wave damper's settings change its rollouts: hashed only when it is evaluated.
+    for name in ("fs", "pi"):
+        if name in policies:
+            config[name] = stage_config(run.cfg, name)[name]
+    return config
 
 
 def input_ids(run: Run, delta: int, policies: list[str] | tuple[str, ...]) -> list[str]:
@@ -101,9 +106,15 @@ def policy_specs(run: Run, delta: int, policies: list[str]) -> tuple[list[Policy
     specs, inputs = [], []
     scenario = {"scenario": run.cfg.scenario}
     for name in ordered_policies(policies):
-        if name == "osl":
+        if name == "human":
+            specs.append(PolicySpec("human", "none", scenario))
+        elif name == "osl":
             specs.append(
                 PolicySpec("osl", "constant", scenario, advice=equilibrium_speed(run.cfg.scenario))
+            )
+        elif name in ("fs", "pi"):
+            specs.append(
+                PolicySpec(name, "controller", scenario, advisor=wave_damper(run, delta, name))
             )
         elif name == "pcp":
             pcp = train_pcp.require_pcp(run, delta)
@@ -119,6 +130,25 @@ def policy_specs(run: Run, delta: int, policies: list[str]) -> tuple[list[Policy
                 PolicySpec(name, "residual", kwargs, advisor=residual_policy.load(residual))
             )
     return specs, inputs
+
+
+def wave_damper(run: Run, delta: int, name: str):
+    """The FollowerStopper (``fs``) or PI with saturation (``pi``) of this config at ``delta``:
+    called once per decision, so PI's memory counts decisions of δ sim steps each."""
+    from perp_cli.policies import wave_dampers
+    from perp_cli.policies.osl import equilibrium_speed
+
+    scenario = run.cfg.scenario
+    ring = {"circumference": scenario.circumference, "v_max": scenario.max_speed}
+    if name == "fs":
+        fs = run.cfg.fs
+        params = wave_dampers.FollowerStopperParams(
+            base_gaps=fs.base_gaps, decelerations=fs.decelerations
+        )
+        desired = fs.desired_speed or equilibrium_speed(scenario)
+        return wave_dampers.FollowerStopper(desired, params=params, **ring)
+    params = wave_dampers.PISaturationParams(**run.cfg.pi.model_dump())
+    return wave_dampers.PISaturation(dt=delta * scenario.step_length, params=params, **ring)
 
 
 def evaluate_delta(run: Run, delta: int, policies: list[str]) -> Artifact:

@@ -168,52 +168,86 @@ def _load_table(artifact: Artifact, name: str):
 
 def _render(run: Run, evals: list[Artifact], compare_paper: bool, directory: Path) -> dict:
     import pandas as pd
+    import pyarrow.parquet as pq
 
     from perp_cli.config import ScenarioConfig
     from perp_cli.policies.osl import equilibrium_speed
     from perp_cli.report import figures
-    from perp_cli.report.render import build_tables, render
-    from perp_cli.report.tables import by_trait, paired_differences, summarize
+    from perp_cli.report.render import (
+        QUICK_SCALE_BANNER,
+        build_tables,
+        latex_document,
+        quick_scale,
+        render,
+    )
+    from perp_cli.report.tables import by_trait, paired_comparisons, summarize
+
+    curve_file = "training_curve.parquet"  # what train-pcp and train-perp write
     e = run.cfg.eval
-    rollouts = pd.concat([_load_table(a, ROLLOUTS_FILE) for a in evals], ignore_index=True)
+    per_eval = {a.id: _load_table(a, ROLLOUTS_FILE) for a in evals}
+    rollouts = pd.concat(list(per_eval.values()), ignore_index=True)
     scenario = ScenarioConfig.model_validate(evals[0].config["scenario"])
     optimal = equilibrium_speed(scenario)
     stats = {"confidence": e.confidence, "resamples": e.bootstrap_resamples, "seed": run.cfg.seed}
     summary = summarize(rollouts, **stats)
-    diffs = pd.concat(
-        [paired_differences(rollouts, metric=m, **stats) for m in ("avg_speed", "speed_std")],
-        ignore_index=True,
-    )
-    osl_diffs = None
-    if (rollouts["policy"] == "osl").any():
-        osl_diffs = paired_differences(rollouts, baseline="osl", metric="avg_speed", **stats)
+    # Judged from the evals' own configs, not this run's: `perp report` of a quick eval under
+    # the paper config is still a smoke test.
+    quick = quick_scale([a.config for a in evals])
+    if quick is not None:
+        run.log(f"these evals are at a quick scale ({quick}): the report's tables say so")
     tables = build_tables(
         summary,
-        diffs,
+        paired_comparisons(rollouts, **stats),
         optimal,
         compare_paper,
         step_length=scenario.step_length,
         traits=by_trait(rollouts),
-        osl_diffs=osl_diffs,
         sources=[a.id for a in evals],
+        banner=QUICK_SCALE_BANNER if quick is not None else None,
     )
     for fmt, name in FORMAT_FILES.items():
         (directory / name).write_text(render(tables, fmt))
+    (directory / "tables_document.tex").write_text(latex_document(tables))
     summary.to_csv(directory / "summary.csv", index=False)
     figures.speed_vs_delta(
         summary, directory / "speed_vs_delta.png", optimal, step_length=scenario.step_length
     )
+    curve_figures = []
     for artifact in evals:
+        delta = int(artifact.config["delta"])
         if any(r.path == TRAJECTORIES_FILE for r in artifact.manifest.files):
-            delta = int(artifact.config["delta"])
+            rollout = int((artifact.config.get("eval") or {}).get("trajectory_rollout", 0))
             figures.time_space(
                 _load_table(artifact, TRAJECTORIES_FILE),
                 directory / f"time_space_d{delta}.png",
                 scenario.circumference,
-                f"Time–space diagram, δ = {delta}",
+                figures.time_space_title(delta, rollout, per_eval[artifact.id]),
                 step_length=scenario.step_length,
                 delta=delta,
             )
+        curves, kept_trials = {}, {}
+        for record in artifact.manifest.inputs:
+            if record.kind not in ("pcp", "residual"):
+                continue
+            if not run.store.exists(record.kind, record.id):
+                run.debug(f"no training curve of {record.id}: it is not in the store")
+                continue
+            try:
+                upstream = run.store.open(record.kind, record.id)
+                if not any(r.path == curve_file for r in upstream.manifest.files):
+                    continue
+                curve = pq.read_table(upstream.file(curve_file)).to_pandas()
+            except Exception as exc:  # a damaged input must not cost the report its tables
+                run.log(f"left out the training curve of {record.id}: {exc}")
+                continue
+            policy = str(upstream.config.get("variant", record.kind))
+            curves[policy] = curve
+            if isinstance(upstream.manifest.metrics.get("best_trial"), int):
+                kept_trials[policy] = upstream.manifest.metrics["best_trial"]
+        if curves:
+            name = f"training_curves_d{delta}.png"
+            figures.training_curves(curves, directory / name, delta, kept_trials)
+            curve_figures.append(name)
     latent = _latent_figure(run, evals)
     if latent is not None:
         shutil.copy2(latent, directory / "dti_latent.png")
@@ -221,6 +255,8 @@ def _render(run: Run, evals: list[Artifact], compare_paper: bool, directory: Pat
         "evals": [a.id for a in evals],
         "deltas": sorted({int(a.config["delta"]) for a in evals}),
         "optimal_speed": optimal,
+        "quick_scale": quick,
+        "training_curves": curve_figures,
     }
 
 
