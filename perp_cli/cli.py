@@ -376,6 +376,10 @@ def train_dti(
         if deltas:
             extra.append(f"dti.deltas={_parse_int_list(deltas, '--deltas')}")
         run = _make_run(ctx, common, extra, force=force, build_missing=build_missing)
+        if build_missing:
+            from perp_cli.stages import plan
+
+            plan.announce(run, plan.dti(run)[:-1])
         typer.echo(stage.run(run).id)
 
 
@@ -408,6 +412,10 @@ def train_perp(
     with _user_errors():
         variant = _one_of(variant, "--variant", VARIANTS)
         run = _make_run(ctx, common, extra, force=force, build_missing=build_missing)
+        if build_missing:
+            from perp_cli.stages import plan
+
+            plan.announce(run, plan.residual(run, delta, variant)[:-1])
         typer.echo(stage.run(run, delta, variant).id)
 
 
@@ -451,6 +459,11 @@ def evaluate(
             force=force,
             build_missing=build_missing or common.quick,
         )
+        if run.build_missing:
+            from perp_cli.stages import plan
+
+            for d in deltas or list(run.cfg.eval.deltas or []):
+                plan.announce(run, plan.evaluation(run, d, names))
         evals = stage.run(run, deltas, names)
         # The report of what was just evaluated: its own artifact, never forced.
         report.run(dataclasses_replace(run, force=False), evals, fmt="rich", compare_paper=True)
@@ -469,21 +482,15 @@ def report(
     eval_ids: Annotated[
         list[str] | None, typer.Argument(help="Eval artifact ids (or unique prefixes).")
     ] = None,
-    latest: Annotated[
-        bool, typer.Option(help="This config's newest eval of each δ.")
-    ] = False,
-    fmt: Annotated[
-        str, typer.Option("--format", help=" | ".join(FORMATS))
-    ] = "rich",
+    latest: Annotated[bool, typer.Option(help="This config's newest eval of each δ.")] = False,
+    fmt: Annotated[str, typer.Option("--format", help=" | ".join(FORMATS))] = "rich",
     out: Annotated[Path | None, typer.Option(help="Also write tables and figures here.")] = None,
     compare_paper: Annotated[
         bool, typer.Option("--compare-paper", help="Print the paper's numbers beside ours.")
     ] = False,
     mixed: Annotated[
         bool,
-        typer.Option(
-            "--mixed", help="Allow evals of different configs or seeds in one report."
-        ),
+        typer.Option("--mixed", help="Allow evals of different configs or seeds in one report."),
     ] = False,
     force: ForceOpt = False,
 ) -> None:
@@ -516,11 +523,15 @@ def config_show(
 
     with _user_errors():
         parent = _parent(ctx)
-        files = [] if defaults else [
-            *([EXPERIMENTS_DIR / "quick.toml"] if quick else []),
-            *parent["config"],
-            *(config or []),
-        ]
+        files = (
+            []
+            if defaults
+            else [
+                *([EXPERIMENTS_DIR / "quick.toml"] if quick else []),
+                *parent["config"],
+                *(config or []),
+            ]
+        )
         sets = [] if defaults else [*parent["set"], *(set_ or [])]
         for key, value, description in describe(resolve_config(files, sets)):
             typer.echo(f"{key} = {value}" + (f"    # {description}" if description else ""))
@@ -533,11 +544,12 @@ def _open_store(ctx: typer.Context, artifacts: Path | None, no_shipped: bool):
     from perp_cli.runtime import open_store
 
     root = _store_root(ctx, artifacts)
-    if not root.is_dir() and root.exists():
+    if root.exists() and not root.is_dir():
         raise UserError(f"artifact store {root} is a file, not a directory.")
-    if not root.exists() and artifacts is not None:
+    if not root.exists():
         raise UserError(
-            f"artifact store {root} does not exist: check the path given to --artifacts."
+            f"artifact store {root} does not exist: check the path given to --artifacts or "
+            "PERP_ARTIFACTS (a command that builds something creates it)."
         )
     return open_store(root, shipped=not no_shipped)
 
@@ -625,16 +637,25 @@ def artifacts_verify(
     artifacts: ArtifactsOpt = None,
     no_shipped: NoShippedOpt = False,
 ) -> None:
-    """Check every file against its manifest's sha256 and every input; exit 1 naming each
-    failure."""
+    """Check every file against its manifest's sha256; exit 1 naming each failure. Stale
+    artifacts (an input rebuilt since) are listed too: intact, but never served."""
     with _user_errors():
-        checked, problems = _open_store(ctx, artifacts, no_shipped).verify(artifact_id)
+        store = _open_store(ctx, artifacts, no_shipped)
+        checked, problems = store.verify(artifact_id)
+        stale = store.stale() if artifact_id is None else []
     for problem in problems:
         typer.secho(f"FAIL {problem}", err=True, fg="red")
+    for line in stale:
+        typer.secho(f"STALE {line}", err=True, fg="yellow")
     if problems:
         typer.echo(f"{len(problems)} problem(s) in {checked} artifact(s).")
         raise typer.Exit(1)
-    typer.echo(f"ok: {checked} artifact(s) verified.")
+    note = (
+        f"; {len(stale)} stale (never served; rebuilt when a command next asks for them)"
+        if stale
+        else ""
+    )
+    typer.echo(f"ok: {checked} artifact(s) verified{note}.")
 
 
 def _human_bytes(size: float) -> str:

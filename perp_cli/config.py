@@ -252,8 +252,11 @@ def _parse_value(raw: str) -> Any:
     """A ``--set`` value as TOML would read it (``5``, ``1e-4``, ``"x"``, ``true``, ``[1,2]``).
 
     Anything TOML cannot read as a value is taken as a bare string, so
-    ``--set pcp.driver=trait`` works without quotes.
+    ``--set pcp.driver=trait`` works without quotes. ``none`` or ``null`` is None, which
+    TOML cannot spell: it unsets an optional value (``scenario.perturbation_step=none``).
     """
+    if raw.strip().lower() in ("none", "null"):
+        return None
     try:
         return tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:

@@ -122,6 +122,16 @@ def _iterate(tasks: list[RolloutTask], jobs: int) -> Iterator:
     if jobs <= 1:
         yield from map(run_rollout, tasks)
         return
-    # forkserver: workers never inherit a live libsumo or torch's thread pools.
-    with mp.get_context("forkserver").Pool(jobs, maxtasksperchild=50) as pool:
+    # forkserver: workers never inherit a live libsumo or torch's thread pools. Workers
+    # ignore Ctrl-C: the parent alone is interrupted, and leaving the `with` ends the pool,
+    # instead of every worker printing a KeyboardInterrupt traceback.
+    with mp.get_context("forkserver").Pool(
+        jobs, initializer=_ignore_interrupts, maxtasksperchild=50
+    ) as pool:
         yield from pool.imap(run_rollout, tasks, chunksize=1)
+
+
+def _ignore_interrupts() -> None:
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)

@@ -387,7 +387,10 @@ class ArtifactStore:
                         yield path
 
     def verify(self, artifact_id: str | None = None) -> tuple[int, list[str]]:
-        """(artifacts checked, problems): every problem names the artifact and the file."""
+        """(artifacts checked, problems): every problem names the artifact and the file.
+
+        Staleness is not a problem here (``stale()`` lists it): a stale artifact is intact,
+        only never served, and is rebuilt the next time a command asks for it."""
         if artifact_id is not None:
             directories = [self.get(artifact_id, verify=False).path]
         else:
@@ -403,8 +406,20 @@ class ArtifactStore:
                 problems.append(str(exc))
                 continue
             problems.extend(self._file_problems(artifact))
-            problems.extend(self.stale_inputs(artifact))
         return len(directories), problems
+
+    def stale(self) -> list[str]:
+        """One line per stale artifact in the store (see ``stale_inputs``)."""
+        lines = []
+        for directory in self._artifact_dirs(None):
+            try:
+                manifest = self._read_manifest(directory, directory.parent.name, directory.name)
+            except ArtifactError:
+                continue  # verify reports it
+            reasons = self._stale(manifest, {})
+            if reasons:
+                lines.append(reasons[0])
+        return lines
 
     def stale_inputs(self, artifact: Artifact) -> list[str]:
         """Why ``artifact`` is stale: one line per input, direct or further upstream, that was

@@ -11,6 +11,7 @@ from typer.testing import CliRunner
 
 from perp_cli import __version__
 from perp_cli.cli import app
+from perp_cli.names import POLICIES
 
 runner = CliRunner()
 
@@ -77,4 +78,4 @@ def test_bad_delta_exits_2(value, store_root):
 def test_unknown_policy_lists_the_valid_ones(store_root):
     result = runner.invoke(app, ["eval", "--policy", "nope"])
     assert result.exit_code == 2
-    assert "nope" in result.output and "osl, pcp, vrp, tarp, perp" in result.output
+    assert "nope" in result.output and ", ".join(POLICIES) in result.output

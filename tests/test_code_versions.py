@@ -21,7 +21,7 @@ def test_every_module_of_the_package_that_makes_results_is_in_a_component():
     covered = {p for c in versions.COMPONENTS for p in versions.component_files(c)}
     for folder in ("sim", "policies", "dti", "stages", "report"):
         for path in (versions.PACKAGE_DIR / folder).glob("*.py"):
-            if path.name != "__init__.py" and path.name != "common.py":
+            if path.name not in ("__init__.py", "common.py", "plan.py"):
                 assert path in covered, path
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 import io
 import json
 import re
+import shutil
 
 import numpy as np
 import pandas as pd
@@ -257,7 +258,10 @@ def test_csv_parses_with_pyarrow(full_tables):
     text = render(full_tables, "csv")
     parsed = pa_csv.read_csv(io.BytesIO(text.encode())).to_pandas()
     assert tuple(parsed.columns) == CSV_COLUMNS
-    assert len(parsed) == sum(len(t.rows) * (len(t.columns) - 1) for t in full_tables)
+    cells = sum(len(t.rows) * (len(t.columns) - 1) for t in full_tables)
+    notes = parsed[parsed["source"] == "note"]
+    assert len(parsed) == cells + sum(bool(t.footnote) for t in full_tables) == cells + len(notes)
+    assert set(notes["column"]) == {"footnote"}
     assert set(parsed["table"]) == {table.key for table in full_tables}
     assert parsed["bold"].dtype == bool and parsed["bold"].any()
     pcp_speed = parsed[
@@ -388,14 +392,9 @@ def test_paired_tables_appear_only_when_both_sides_were_evaluated():
     rollouts = stand_in_rollouts((20,))
     keys = [t.key for t in make_tables((20,), rollouts=rollouts[rollouts.policy != "human"])]
     assert "paired_human_avg_speed" not in keys and "paired_perp_avg_speed" in keys
-    keys = [t.key for t in make_tables((20,), rollouts=rollouts[rollouts.policy != "vrp"])]
-    perp = next(
-        t
-        for t in make_tables((20,), rollouts=rollouts[rollouts.policy != "vrp"])
-        if t.key == "paired_perp_avg_speed"
-    )
-    assert [row.label for row in perp.rows] == ["PeRP − TA-RP"]
-    assert "paired_human_avg_speed" in keys
+    tables = {t.key: t for t in make_tables((20,), rollouts=rollouts[rollouts.policy != "vrp"])}
+    assert "paired_human_avg_speed" in tables
+    assert [row.label for row in tables["paired_perp_avg_speed"].rows] == ["PeRP − TA-RP"]
 
 
 def test_every_paired_footnote_names_confidence_resamples_and_the_minimum(full_tables):
@@ -594,3 +593,95 @@ def test_ego_trace_is_broken_where_it_passes_the_origin():
     broken_time, broken_position = figures._break_at_wraps(time, position, 640.0)
     assert np.isnan(broken_position[2]) and len(broken_position) == 6
     assert np.isnan(broken_time[2])
+
+
+# --------------------------------------------------------------------------- the report stage
+
+
+def test_the_report_stage_writes_the_document_curves_and_banner(tmp_path, monkeypatch, capsys):
+    """``perp report`` over two stand-in quick-scale evals in a stand-in store: the PCP of
+    δ = 50 is not in the store (as the shipped store may lack one), so its curve is left out."""
+    from perp_cli.stages import report
+
+    run = Run(
+        cfg=resolve_config([EXPERIMENTS_DIR / "quick.toml"]),
+        store=ArtifactStore(tmp_path / "store"),
+        command=["pytest"],
+    )
+    store = run.store
+
+    def writes(files: dict[str, pd.DataFrame], metrics: dict | None = None):
+        def make(directory):
+            for name, frame in files.items():
+                frame.to_parquet(directory / name, index=False)
+            return metrics or {}
+
+        return make
+
+    pcp_curve = stand_in_curve(8, 6.0, trials=2)
+    evals = []
+    for delta in (20, 50):
+        pcp, _ = store.build(
+            "pcp",
+            f"pcp-d{delta}-standin",
+            config={"delta": delta},
+            seed=0,
+            inputs=[],
+            make=writes({"training_curve.parquet": pcp_curve}, {"best_trial": 1}),
+        )
+        perp, _ = store.build(
+            "residual",
+            f"perp-d{delta}-standin",
+            config={"delta": delta, "variant": "perp"},
+            seed=0,
+            inputs=[pcp],
+            make=writes({"training_curve.parquet": stand_in_curve(6, 6.5)}),
+        )
+        rollouts = stand_in_rollouts((delta,), rollouts=run.cfg.eval.rollouts)
+        trajectories = stand_in_trajectories().assign(delta=delta)
+        evaluation, _ = store.build(
+            "eval",
+            f"eval-d{delta}-standin",
+            config=evaluate.eval_config(run, delta, list(POLICIES)),
+            seed=0,
+            inputs=[pcp, perp],
+            make=writes({"rollouts.parquet": rollouts, "trajectories.parquet": trajectories}),
+        )
+        evals.append(evaluation)
+    shutil.rmtree(store.root / "pcp" / "pcp-d50-standin")
+
+    titles, curves = {}, {}
+    time_space, training_curves = figures.time_space, figures.training_curves
+
+    def spy_time_space(trajectories, path, circumference, title, **kwargs):
+        titles[path.name] = title
+        return time_space(trajectories, path, circumference, title, **kwargs)
+
+    def spy_training_curves(given, path, delta=None, kept_trials=None):
+        curves[path.name] = (sorted(given), kept_trials)
+        return training_curves(given, path, delta, kept_trials)
+
+    monkeypatch.setattr(figures, "time_space", spy_time_space)
+    monkeypatch.setattr(figures, "training_curves", spy_training_curves)
+
+    artifact = report.run(run, evals, fmt="markdown")
+
+    assert capsys.readouterr().out.startswith(f"**{QUICK_SCALE_BANNER}**")
+    files = {record.path for record in artifact.manifest.files}
+    assert {"tables_document.tex", "training_curves_d20.png", "training_curves_d50.png"} <= files
+    document = artifact.file("tables_document.tex").read_text()
+    assert document.startswith("\\documentclass{article}") and "QUICK SCALE ---" in document
+    assert curves == {
+        "training_curves_d20.png": (["pcp", "perp"], {"pcp": 1}),
+        "training_curves_d50.png": (["perp"], {}),
+    }
+    assert titles["time_space_d20.png"] == (
+        "Time–space diagram, δ = 20: rollout 0 (episode seed 500, driver trait −5 m/s)"
+    )
+    assert artifact.manifest.metrics["quick_scale"] == "5 rollouts per policy at δ = 20"
+    tables = json.loads(artifact.file("tables.json").read_text())
+    assert {"paired_human_avg_speed", "paired_perp_avg_speed"} <= {t["key"] for t in tables}
+    paired = next(t for t in tables if t["key"] == "paired_avg_speed")
+    assert "200 resamples" in paired["footnote"]  # the quick preset's count
+    # 5 rollouts, one a PCP collision: 4 pairs, too few for a verdict
+    assert {row["cells"][3]["text"] for row in paired["rows"]} == {"too few pairs (4)"}

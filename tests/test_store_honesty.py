@@ -192,6 +192,9 @@ def test_a_forced_pcp_makes_everything_on_it_stale(built, tmp_path):
     assert "cached: eval" not in rebuilt.stderr and "rebuilding" in rebuilt.stderr
     verify = runner.invoke(app, ["artifacts", "verify", "--artifacts", str(root), "--no-shipped"])
     assert verify.exit_code == 0, verify.output
+    # What the chain rebuilt is fresh; only reports nobody asked for again may stay stale.
+    stale = [line for line in verify.stderr.splitlines() if line.startswith("STALE")]
+    assert all(line.startswith("STALE report artifact") for line in stale), stale
 
 
 # --------------------------------------------------------------------------- the shipped layer

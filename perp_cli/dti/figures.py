@@ -48,7 +48,7 @@ def plot_latent(
     if z.shape[1] >= 2:
         y_values, y_label = z[order, 1], "$z_2$"
     else:
-        y_values, y_label = trait_values[labels[order]], "trait_mu (m/s)"
+        y_values, y_label = trait_values[labels[order]], "driver trait (mean offset, m/s)"
 
     figure = Figure(figsize=(6.0, 5.0), dpi=120)
     FigureCanvasAgg(figure)
@@ -59,7 +59,9 @@ def plot_latent(
         for i, value in enumerate(trait_values)
         if np.any(labels == i)
     ]
-    axes.legend(handles=handles, title="trait_mu (m/s)", loc="best", fontsize="small")
+    axes.legend(
+        handles=handles, title="driver trait (mean offset, m/s)", loc="best", fontsize="small"
+    )
     suffix = f" (dims 1–2 of {z.shape[1]})" if z.shape[1] > 2 else ""
     axes.set_title(title + suffix)
     axes.set_xlabel("$z_1$")

@@ -65,11 +65,11 @@ QUICK_SCALE_BANNER = "QUICK SCALE — a smoke test of the pipeline, not results"
 # The quick preset evaluates 5 rollouts of 600 steps (experiments/quick.toml); the paper 100 of
 # 4000. Below these an eval is a smoke test whatever else its config says.
 QUICK_MAX_ROLLOUTS = 19
-"""Fewer than 20 rollouts per policy (4 per driver trait) is a smoke test: two pairs short of
-``MIN_PAIRS_FOR_VERDICT`` per trait-cycle and CIs as wide as the effects the paper reports."""
+"""Fewer than 20 rollouts per policy (4 per driver trait) is a smoke test: the by-trait cells
+rest on one or two drivers, and a CI over so few is wider than the gaps the paper reports."""
 QUICK_MAX_HORIZON = 999
-"""Under 1000 steps (100 s, a quarter of the paper's 400 s) a stop-and-go wave on the 640 m
-ring passes the ego about once: the speed std and emissions say little."""
+"""Under 1000 steps (100 s, a quarter of the paper's 400 s) the ego meets only a few
+stop-and-go waves: its speed std and the emissions are too short a sample."""
 
 METRIC_LABELS: dict[str, str] = {
     "avg_speed": "avg. speed (m/s)",
@@ -298,9 +298,10 @@ def _speed_table(
                         ]
                 rows.append(Row(display_name(policy) + PAPER_SUFFIX, tuple(cells_paper), "paper"))
     footnote = (
-        f"Mean over the rollouts without a collision, {_ci_label(summary)} of the mean in "
-        "brackets. Avg. speed: mean speed of all vehicles; Avg. std: std over time of the ego's "
-        "speed, averaged over rollouts. Optimal: the ring's uniform-flow speed (no std). "
+        "Mean over the rollouts without a collision, with the CI of the mean in brackets "
+        f"({_ci_label(summary)}). Avg. speed: mean speed of all vehicles; Avg. std: std over "
+        "time of the ego's speed, averaged over rollouts. Optimal: the ring's uniform-flow "
+        "speed (no std). "
         f"Bold: the best learned policy per column {_baselines_note(policies)}."
     )
     if few_kept:
@@ -313,7 +314,7 @@ def _speed_table(
             " Rows marked (paper) are the paper's numbers, not ours; the paper prints Optimal "
             "and OSL once, and they do not depend on δ."
         )
-    return Table(key, title, tuple(columns), tuple(rows), footnote)
+    return Table(key, title, tuple(columns), tuple(rows), footnote, tuple(header))
 
 
 def _emissions_table(
@@ -557,9 +558,10 @@ def _paired_table(
     side = "(higher is better)" if HIGHER_IS_BETTER[metric] else "(lower is better)"
     footnote = (
         "Paired difference (policy − baseline) over the rollouts with the same episode seed "
-        f"where neither collided; {ci} of the mean difference. The verdict says whether the "
-        f"CI excludes 0 {side}; with fewer than {MIN_PAIRS_FOR_VERDICT} pairs there is none "
-        '("too few pairs (n)"): so few pairs give a CI that moves with the resample count.'
+        f"where neither collided, with the CI of the mean difference in brackets ({ci}). The "
+        f"verdict says whether the CI excludes 0 {side}; with fewer than "
+        f'{MIN_PAIRS_FOR_VERDICT} pairs there is none ("too few pairs (n)"): so few pairs give '
+        "a CI that moves with the resample count."
     )
     if with_paper:
         footnote += (
@@ -654,8 +656,9 @@ def _rich_table(table: Table) -> RichTable:
     return out
 
 
-def render_rich(tables: Sequence[Table], console: Console) -> None:
+def render_rich(tables: Iterable[Table], console: Console) -> None:
     """Print the tables to a rich console (bold for the best, the paper's rows dimmed)."""
+    tables = list(tables)
     banner = _banner(tables)
     if banner:
         console.print(Text(banner, style="bold"))
@@ -695,7 +698,7 @@ def _markdown(tables: Sequence[Table]) -> str:
 # pdflatex reads UTF-8 but has a glyph for few characters beyond ASCII (it stops at "Unicode
 # character Σ (U+03A3) not set up for use with LaTeX"), so every character the report can
 # print leaves as ASCII LaTeX: text commands, or math set in $...$ (consecutive math merged,
-# so "×10⁸" is one "$\times10^{8}$" and never the "$$" of display math).
+# so "×10⁸" is one "$\times 10^{8}$" and never the "$$" of display math).
 _LATEX_TEXT: dict[str, str] = {
     "\\": r"\textbackslash{}",
     "&": r"\&",
@@ -937,9 +940,9 @@ LATEX_PREAMBLE = r"""\documentclass{article}
 TeX Live's texlive-latex-base and texlive-latex-recommended."""
 
 
-def latex_document(tables: Sequence[Table]) -> str:
+def latex_document(tables: Iterable[Table]) -> str:
     """A complete LaTeX document of the tables that ``pdflatex`` compiles as it is."""
-    body = _latex(tables)
+    body = _latex(list(tables))
     return LATEX_PREAMBLE + "\\begin{document}\n\n" + body + "\n\\end{document}\n"
 
 
@@ -989,6 +992,11 @@ def _csv(tables: Sequence[Table]) -> str:
                         "true" if cell.bold else "false",
                     ]
                 )
+        if table.footnote:
+            # One row per table (source "note") keeps the footnote, and with it the eval ids
+            # the table came from, beside the numbers it explains.
+            note = [table.banner, table.key, table.title, "", "note", "footnote"]
+            writer.writerow([*note, table.footnote, "", "", "", "", "false"])
     return buffer.getvalue()
 
 
@@ -1026,8 +1034,13 @@ def _json(tables: Sequence[Table]) -> str:
     return json.dumps(data, indent=2, ensure_ascii=False, allow_nan=False) + "\n"
 
 
-def render(tables: Sequence[Table], fmt: Format, width: int = 200) -> str:
-    """The tables as one string in ``fmt`` (rich: plain text of the rich tables, ``width`` wide)."""
+def render(tables: Iterable[Table], fmt: Format, width: int = 200) -> str:
+    """The tables as one string in ``fmt`` (rich: plain text of the rich tables, ``width`` wide).
+
+    A table's ``banner`` (the quick-scale warning) opens every format: a bold first line in
+    rich and markdown, a comment and a bold line in LaTeX, a field in CSV and JSON.
+    """
+    tables = list(tables)
     if fmt == "rich":
         buffer = io.StringIO()
         console = Console(file=buffer, width=width, color_system=None, force_terminal=False)

@@ -264,10 +264,11 @@ def _latent_figure(run: Run, evals: list[Artifact]) -> Path | None:
     """The latent plot of the DTI behind the first PeRP evaluated, if any."""
     for evaluation in evals:
         for record in evaluation.manifest.inputs:
-            if record.kind != "residual":
+            # An input the store lacks (a shipped store keeps only what it needs) is skipped.
+            if record.kind != "residual" or not run.store.exists("residual", record.id):
                 continue
             residual = run.store.open("residual", record.id)
             for upstream in residual.manifest.inputs:
-                if upstream.kind == "dti":
+                if upstream.kind == "dti" and run.store.exists("dti", upstream.id):
                     return run.store.open("dti", upstream.id).file("latent.png")
     return None

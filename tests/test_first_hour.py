@@ -1,0 +1,150 @@
+"""What a researcher hits in the first hour, replayed: progress in logs, plan lines, errors
+that are one sentence, full ids, optional settings that can be unset (mostly pure CLI logic;
+the progress and plan tests run the real pipeline at the quick scale)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+
+import pytest
+from typer.testing import CliRunner
+
+from perp_cli.cli import app
+from perp_cli.config import resolve_config
+from perp_cli.progress import progress_bar
+from perp_cli.store import ArtifactStore
+
+runner = CliRunner()
+
+
+def _stand_in(store: ArtifactStore, aid: str, kind: str = "pcp") -> None:
+    """A stand-in artifact (a placeholder file, no training) for pure store logic."""
+
+    def make(directory):
+        (directory / "model.zip").write_text("stand-in")
+        return {}
+
+    store.build(kind, aid, config={"delta": 20}, seed=0, inputs=[], make=make)
+
+
+def test_progress_prints_plain_lines_when_not_at_a_terminal(capsys, monkeypatch):
+    import perp_cli.progress as progress
+
+    monkeypatch.setattr(progress, "LOG_EVERY_S", 0.0)
+    with progress_bar(True, "pcp δ=20", 3, fields="ego {v:.1f} m/s") as advance:
+        for _ in range(3):
+            advance(v=8.0)
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert lines[-1].startswith("pcp δ=20: 3/3 (100%)") and "ego 8.0 m/s" in lines[-1]
+    assert "elapsed" in lines[0] and "left" in lines[0]
+
+
+def test_none_unsets_an_optional_setting():
+    cfg = resolve_config([], ["scenario.perturbation_step=100"])
+    assert cfg.scenario.perturbation_step == 100
+    for spelling in ("none", "null", "None"):
+        cfg = resolve_config(
+            [], ["scenario.perturbation_step=100", f"scenario.perturbation_step={spelling}"]
+        )
+        assert cfg.scenario.perturbation_step is None
+
+
+def test_artifacts_list_of_a_mistyped_store_is_an_error(tmp_path):
+    result = runner.invoke(app, ["artifacts", "list", "--artifacts", str(tmp_path / "typo")])
+    assert result.exit_code == 2 and "does not exist" in result.output
+
+
+def test_list_shows_full_ids_even_in_a_narrow_pipe_and_as_json(tmp_path):
+    store = ArtifactStore(tmp_path)
+    aid = "pcp-d20-0123456789ab-with-a-long-tail"
+    _stand_in(store, aid)
+    env = {**os.environ, "COLUMNS": "40"}
+    out = subprocess.run(
+        [sys.executable, "-m", "perp_cli.cli", "artifacts", "list", "--artifacts", str(tmp_path),
+         "--no-shipped"],
+        capture_output=True, text=True, env=env, check=True,
+    ).stdout  # fmt: skip
+    assert aid in out
+    result = runner.invoke(app, ["artifacts", "list", "--json", "--artifacts", str(tmp_path)])
+    rows = [json.loads(line) for line in result.stdout.splitlines()]
+    assert [r["id"] for r in rows if r["store"] == "yours"] == [aid]
+
+
+def test_show_takes_a_unique_prefix_and_refuses_an_ambiguous_one(tmp_path):
+    store = ArtifactStore(tmp_path)
+    _stand_in(store, "pcp-d20-aaaa11112222")
+    _stand_in(store, "pcp-d20-aaaa33334444")
+    base = ["--artifacts", str(tmp_path), "--no-shipped"]
+    shown = runner.invoke(app, ["artifacts", "show", "pcp-d20-aaaa1", "--json", *base])
+    assert shown.exit_code == 0 and json.loads(shown.stdout)["id"] == "pcp-d20-aaaa11112222"
+    both = runner.invoke(app, ["artifacts", "show", "pcp-d20-aaaa", *base])
+    assert both.exit_code == 2 and "give more of the id" in both.output
+
+
+def test_a_store_on_a_read_only_filesystem_is_one_sentence(tmp_path, monkeypatch):
+    """Root ignores permissions, so the read-only filesystem is simulated at the probe."""
+    import tempfile
+
+    def refuse(*args, **kwargs):
+        raise OSError(30, "Read-only file system")
+
+    monkeypatch.setattr(tempfile, "NamedTemporaryFile", refuse)
+    from perp_cli.errors import UserError
+
+    with pytest.raises(UserError, match=r"not writable .*Read-only file system"):
+        ArtifactStore(tmp_path / "store")._ensure_writable()
+
+
+def test_report_out_through_a_file_is_one_sentence(tmp_path):
+    from perp_cli.runtime import Run
+    from perp_cli.stages import report
+
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    run = Run(cfg=resolve_config(), store=ArtifactStore(tmp_path / "s"), command=["pytest"])
+    from perp_cli.errors import UserError
+
+    with pytest.raises(UserError, match="is a file"):
+        report.run(run, [object()], out=blocker)  # refused before any eval is read
+
+
+def test_rollout_workers_ignore_ctrl_c():
+    code = (
+        "import signal\nfrom perp_cli.evaluation import _ignore_interrupts\n"
+        "_ignore_interrupts()\nprint(signal.getsignal(signal.SIGINT) == signal.SIG_IGN)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "True"
+    assert signal.getsignal(signal.SIGINT) != signal.SIG_IGN  # the parent is still interrupted
+
+
+def test_interrupt_message_does_not_claim_nothing_was_written(capsys):
+    """Once, Ctrl-C said "nothing was written" after four artifacts had been."""
+    import typer
+
+    from perp_cli import cli
+
+    with pytest.raises(typer.Exit) as info, cli._user_errors():
+        raise KeyboardInterrupt
+    said = capsys.readouterr().err
+    assert info.value.exit_code == 130
+    assert "nothing was written" not in said and "finished before stay" in said
+
+
+@pytest.mark.sumo
+@pytest.mark.slow
+def test_a_build_missing_chain_says_its_plan(tmp_path):
+    result = runner.invoke(
+        app, ["eval", "--quick", "--no-progress", "--artifacts", str(tmp_path), "--no-shipped"]
+    )
+    assert result.exit_code == 0, result.output
+    (plan,) = [line for line in result.stderr.splitlines() if line.startswith("plan:")]
+    assert "7 artifact(s)" in plan and "perp train-pcp --delta 20" in plan and "eval-d20-" in plan
+    again = runner.invoke(
+        app, ["eval", "--quick", "--no-progress", "--artifacts", str(tmp_path), "--no-shipped"]
+    )
+    assert "plan:" not in again.stderr and "cached: eval" in again.stderr
