@@ -1,17 +1,20 @@
 """The paper's whole protocol on this machine, resumable: every stage is an artifact, so a
-rerun skips what is done.
+rerun skips what is done (a job whose artifact another process is building waits on the
+store's lock, then finds it cached).
 
-Phases follow the dependency graph: one DTI is trained on the datasets of all five hold
-lengths, so no PeRP can start before every PCP is done. Inside a phase, jobs run ``--lanes``
-at a time (default 2, the two cores), costliest first, each a logged ``perp`` command.
+The jobs form a graph: a PCP per δ; its dataset; one DTI on the five datasets; V-RP and
+TA-RP on their PCP; PeRP on its PCP and the DTI; an eval per δ; a report. A job starts as
+soon as its inputs are done, ``--lanes`` at a time (default 2, the two cores), the first
+ready one in priority order: δ = 1 costs 5 to 10 times any other δ, so its PCP starts first
+and its residuals and eval come last (a run cut short has every other δ complete).
 
     python experiments/run_paper.py                 # our PCPs, into experiments/results/paper
     python experiments/run_paper.py --authors DIR   # the authors' released PCPs, imported from
                                                     # DIR, into experiments/results/authors
-    python experiments/run_paper.py --phases train  # train only; "eval" evaluates and reports
+    python experiments/run_paper.py --deltas 10,20  # a subset (the DTI still needs all five)
 
-Logs: <store>/logs/<job>.out|.err and <store>/logs/jobs.log (one line per job: its exit
-status and wall time).
+Logs: <store>/logs/<job>.out|.err (plain progress lines every 30 s) and
+<store>/logs/jobs.log (one line per job: its exit status and wall time).
 """
 
 from __future__ import annotations
@@ -19,77 +22,95 @@ from __future__ import annotations
 import argparse
 import subprocess
 import sys
+import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-DELTAS = (1, 10, 20, 50, 100)  # δ = 1 costs 5 to 10 times the others: first, so it ends in time
+DELTAS = (1, 10, 20, 50, 100)
 VARIANTS = ("perp", "vrp", "tarp")
-BASELINES = "osl,human,fs,pi,pcp,vrp,tarp"
+BASELINES = "human,osl,fs,pi,pcp,vrp,tarp"
+
+
+def jobs(deltas: list[int], authors: Path | None) -> list[tuple[str, list[str], list[str]]]:
+    """(name, perp arguments, names of the jobs it needs), in priority order."""
+    graph: list[tuple[str, list[str], list[str]]] = []
+    if authors is not None:
+        graph.append(("import-pcp", ["import-pcp", str(authors)], []))
+        pcp = {d: ["import-pcp"] for d in DELTAS}
+    else:
+        graph += [(f"pcp-d{d}", ["train-pcp", "--delta", str(d)], []) for d in DELTAS]
+        pcp = {d: [f"pcp-d{d}"] for d in DELTAS}
+    graph += [(f"collect-d{d}", ["collect", "--delta", str(d)], pcp[d]) for d in DELTAS]
+    graph.append(("dti", ["train-dti"], [f"collect-d{d}" for d in DELTAS]))
+    # δ = 1 last: its three residuals alone take as long as all the other δ together.
+    for d in sorted(deltas, key=lambda d: d == 1):
+        for v in VARIANTS:
+            needs = pcp[d] + (["dti"] if v == "perp" else [])
+            graph.append((f"{v}-d{d}", ["train-perp", "--delta", str(d), "--variant", v], needs))
+        graph.append(
+            (
+                f"eval-d{d}",
+                ["eval", "--delta", str(d), "--policy", "perp", "--baselines", BASELINES],
+                [*pcp[d], *(f"{v}-d{d}" for v in VARIANTS)],
+            )
+        )
+    graph.append(("report", ["report", "--latest", "--compare-paper"], [
+        f"eval-d{d}" for d in deltas
+    ]))  # fmt: skip
+    return graph
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--authors", type=Path, help="the authors' release (hc_<δ>/model-N.pth)")
-    parser.add_argument("--phases", default="train,eval", help="train, eval or both")
     parser.add_argument("--lanes", type=int, default=2)
     parser.add_argument("--deltas", default=",".join(map(str, DELTAS)))
+    parser.add_argument("--store", type=Path, help="another store directory")
     args = parser.parse_args()
     deltas = [int(d) for d in args.deltas.split(",")]
-    store = ROOT / "experiments" / "results" / ("authors" if args.authors else "paper")
-    (store / "logs").mkdir(parents=True, exist_ok=True)
+    default = ROOT / "experiments" / "results" / ("authors" if args.authors else "paper")
+    store = args.store or default
+    logs = store / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
     common = ["--config", str(ROOT / "experiments" / "paper.toml"), "--artifacts", str(store)]
-    common += ["--no-progress", "--no-shipped"]
+    common += ["--no-shipped"]
     if args.authors:
         common += ["--set", "pcp.source=authors"]
 
-    def job(name: str, *argv: str) -> int:
+    graph = jobs(deltas, args.authors)
+    done: set[str] = set()
+    failed: set[str] = set()
+    running: set[str] = set()
+    lock = threading.Condition()
+
+    def work(name: str, argv: list[str]) -> None:
         started = time.time()
-        with (
-            open(store / "logs" / f"{name}.out", "w") as out,
-            open(store / "logs" / f"{name}.err", "w") as err,
-        ):
+        with open(logs / f"{name}.out", "w") as out, open(logs / f"{name}.err", "w") as err:
             rc = subprocess.call(["perp", *argv, *common], stdout=out, stderr=err, cwd=ROOT)
-        with open(store / "logs" / "jobs.log", "a") as log:
+        with open(logs / "jobs.log", "a") as log:
             log.write(f"{name} rc={rc} wall_s={time.time() - started:.0f}\n")
-        return rc
+        with lock:
+            running.discard(name)
+            (done if rc == 0 else failed).add(name)
+            lock.notify_all()
 
-    def phase(jobs: list[tuple[str, ...]]) -> None:
-        with ThreadPoolExecutor(args.lanes) as pool:
-            codes = list(pool.map(lambda j: job(*j), jobs))
-        failed = [j[0] for j, rc in zip(jobs, codes, strict=True) if rc != 0]
-        if failed:
-            sys.exit(f"failed: {', '.join(failed)} (see {store / 'logs'})")
-
-    phases = set(args.phases.split(","))
-    if "train" in phases:
-        if args.authors:
-            phase([("import-pcp", "import-pcp", str(args.authors))])
-        else:
-            phase([(f"pcp-d{d}", "train-pcp", "--delta", str(d)) for d in deltas])
-        phase([(f"collect-d{d}", "collect", "--delta", str(d)) for d in deltas])
-        phase([("dti", "train-dti")])
-        phase(
-            [
-                (f"{v}-d{d}", "train-perp", "--delta", str(d), "--variant", v)
-                for d in deltas
-                for v in VARIANTS
-            ]
-        )
-    if "eval" in phases:
-        phase(
-            [
-                (f"eval-d{d}", "eval", "--delta", str(d), "--policy", "perp",
-                 "--baselines", BASELINES)
-                for d in deltas
-            ]
-        )  # fmt: skip
-        evals = []
-        for d in deltas:
-            lines = (store / "logs" / f"eval-d{d}.err").read_text().splitlines()
-            evals += [ln.split()[-1] for ln in lines if ln.startswith(("evaluated:", "cached:"))]
-        phase([("report", "report", *evals, "--compare-paper")])
+    with lock:
+        while True:
+            while blocked := {n for n, _, needs in graph if failed & set(needs)} - failed:
+                failed |= blocked  # what stands on a failed job cannot run
+            todo = [j for j in graph if j[0] not in done | failed | running]
+            if not todo and not running:
+                break
+            ready = [j for j in todo if set(j[2]) <= done]
+            while ready and len(running) < args.lanes:
+                name, argv, _ = ready.pop(0)
+                running.add(name)
+                threading.Thread(target=work, args=(name, argv), daemon=True).start()
+            lock.wait()
+    if failed:
+        print(f"failed or not run: {', '.join(sorted(failed))} (see {logs})", file=sys.stderr)
+        return 1
     return 0
 
 
