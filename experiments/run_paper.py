@@ -32,7 +32,9 @@ VARIANTS = ("perp", "vrp", "tarp")
 BASELINES = "human,osl,fs,pi,pcp,vrp,tarp"
 
 
-def jobs(deltas: list[int], authors: Path | None) -> list[tuple[str, list[str], list[str]]]:
+def jobs(
+    deltas: list[int], authors: Path | None, dti_deltas: tuple[int, ...] = DELTAS
+) -> list[tuple[str, list[str], list[str]]]:
     """(name, perp arguments, names of the jobs it needs), in priority order."""
     graph: list[tuple[str, list[str], list[str]]] = []
     if authors is not None:
@@ -42,7 +44,7 @@ def jobs(deltas: list[int], authors: Path | None) -> list[tuple[str, list[str], 
         graph += [(f"pcp-d{d}", ["train-pcp", "--delta", str(d)], []) for d in DELTAS]
         pcp = {d: [f"pcp-d{d}"] for d in DELTAS}
     graph += [(f"collect-d{d}", ["collect", "--delta", str(d)], pcp[d]) for d in DELTAS]
-    graph.append(("dti", ["train-dti"], [f"collect-d{d}" for d in DELTAS]))
+    graph.append(("dti", ["train-dti"], [f"collect-d{d}" for d in dti_deltas]))
     # δ = 1 last: its three residuals alone take as long as all the other δ together.
     for d in sorted(deltas, key=lambda d: d == 1):
         for v in VARIANTS:
@@ -67,6 +69,10 @@ def main() -> int:
     parser.add_argument("--lanes", type=int, default=2)
     parser.add_argument("--deltas", default=",".join(map(str, DELTAS)))
     parser.add_argument("--store", type=Path, help="another store directory")
+    parser.add_argument(
+        "--dti-deltas",
+        help="hold lengths whose datasets the DTI trains on (dti.deltas) [all five]",
+    )
     args = parser.parse_args()
     deltas = [int(d) for d in args.deltas.split(",")]
     default = ROOT / "experiments" / "results" / ("authors" if args.authors else "paper")
@@ -77,8 +83,12 @@ def main() -> int:
     common += ["--no-shipped"]
     if args.authors:
         common += ["--set", "pcp.source=authors"]
+    dti_deltas = DELTAS
+    if args.dti_deltas:
+        dti_deltas = tuple(int(d) for d in args.dti_deltas.split(","))
+        common += ["--set", f"dti.deltas={list(dti_deltas)}"]
 
-    graph = jobs(deltas, args.authors)
+    graph = jobs(deltas, args.authors, dti_deltas)
     done: set[str] = set()
     failed: set[str] = set()
     running: set[str] = set()
