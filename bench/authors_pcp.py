@@ -1,13 +1,13 @@
 """The authors' released PCPs in perp's env: mean speed, ego speed std and collisions per δ.
 
-Checks perp's ring against the policies the paper's numbers came from (SPEC §1 'waves /
-initial state'): each of the authors' PCPs (δ = 1, 10, 20, 50, 100, actions sampled from
-their softmax as the authors ran them) and OSL, over rollouts of W = 600 and H = 4000 with the
-five traits cycled (rollout i: trait TRAITS[i % 5], ``reset(seed=100 + i)``), for each
-initial state asked for, then the paper's numbers on a labelled row. Prints figures; asserts
-nothing. The release is not part of perp (no licence): it is read from ``--release``
-(default ``../shared/reference/pcp`` beside the repository); without it this prints
-"skipped" and exits 0. Two processes by default (libsumo runs one simulation per process).
+Checks perp's ring against the policies the paper's numbers came from (design §1.5):
+each of the authors' PCPs (δ = 1, 10, 20, 50, 100, actions sampled from their softmax as the
+authors ran them) and OSL, over rollouts of W = 600 and H = 4000 with the five traits cycled
+(rollout i: trait TRAITS[i % 5], ``reset(seed=100 + i)``), for each initial state asked for,
+then the paper's numbers on a labelled row. Prints figures; asserts nothing. The release is
+not part of perp (no licence): it is read from ``--release`` (default
+``../shared/reference/pcp`` beside the repository); without it this prints "skipped" and
+exits 0. Two processes by default (libsumo runs one simulation per process).
 
     python bench/authors_pcp.py [--rollouts 20] [--deltas 1,10,20,50,100]
                                 [--initial-state platoons,random] [--processes 2]

@@ -1,4 +1,5 @@
-"""Sim steps per second of the ring env against bare libsumo (issue 3's figures).
+"""Sim steps per second of the ring env against bare libsumo (the throughput goals
+set when the env was built, design §1.6).
 
 Prints, measured in one run on the same scenario after the same 600-step warm-up:
 (a) bare ``libsumo.simulationStep()`` in a Python loop, (b) ``RingEnv`` with

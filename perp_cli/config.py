@@ -28,7 +28,7 @@ class _Model(BaseModel):
 
 
 class ScenarioConfig(_Model):
-    """The ring road and its vehicles (SPEC §1): the reference code's network and vTypes."""
+    """The ring road and its vehicles (design §1): the reference code's network and vTypes."""
 
     circumference: float = Field(640.0, gt=50, description="ring length in metres")
     num_vehicles: int = Field(40, ge=2, description="vehicles on the ring, the ego included")
@@ -50,7 +50,7 @@ class ScenarioConfig(_Model):
     # "reference" by default: under "sumo" no advice can cause a crash, so the paper-scale
     # PCPs learned to advise 18–23 m/s everywhere and let SUMO drive, the residuals had
     # nothing to correct and the driver's offset never showed (experiments/results/paper/
-    # NOTES.md). Mode 31 is what the reference code ran and what SPEC §1 means.
+    # NOTES.md). Mode 31 is what the reference code ran and design §1.2's default.
     ego_safety: Literal["sumo", "reference", "off"] = Field(
         "reference",
         description=(
@@ -60,12 +60,12 @@ class ScenarioConfig(_Model):
         ),
     )
     collision_penalty: float = Field(0.0, description="reward of a decision that collides")
-    # The authors' start by default (SPEC §1, 'waves / initial state'): two standing packed
-    # platoons, as SUMO 1.14.1 inserted the reference route file. Measured in perp's env, the
-    # authors' released PCPs reproduce the paper's speeds on it with no collision, while
-    # seeded random gaps plus a 5 s stop at step 100 (perp's earlier start, still available)
-    # gave 5.3–6.3 m/s and up to 16 collisions in 20 rollouts. The waves then come from the
-    # warm-up of IDM out of the platoons and SUMO's per-vehicle speed factors (speedDev).
+    # The authors' start by default (design §1.5): two standing packed platoons, as SUMO
+    # 1.14.1 inserted the reference route file. Measured in perp's env, the authors' released
+    # PCPs reproduce the paper's speeds on it with no collision, while seeded random gaps plus
+    # a 5 s stop at step 100 (perp's earlier start, still available) gave 5.3–6.3 m/s and up
+    # to 16 collisions in 20 rollouts. The waves then come from the warm-up of IDM out of the
+    # platoons and SUMO's per-vehicle speed factors (speedDev).
     initial_state: Literal["platoons", "random", "uniform"] = Field(
         "platoons",
         description=(
@@ -90,15 +90,17 @@ class ScenarioConfig(_Model):
 
 
 class PCPConfig(_Model):
-    """Piecewise-constant policy training (SPEC §4, the PCP row)."""
+    """Piecewise-constant policy training (design §4.2)."""
 
     iterations: int = Field(1000, ge=1, description="TRPO iterations; one = one episode per env")
     warmup_steps: int = Field(1000, ge=0, description="IDM warm-up W (sim steps)")
     horizon: int = Field(2000, ge=1, description="sim steps after warm-up H")
-    gamma: float = Field(0.99, gt=0, le=1)
+    gamma: float = Field(0.99, gt=0, le=1, description="TRPO discount factor per decision")
     learning_rate: float = Field(1e-4, gt=0, description="critic learning rate")
     net_arch: tuple[int, ...] = Field((64, 64), description="hidden layers of actor and critic")
-    activation: Literal["tanh", "relu"] = "tanh"
+    activation: Literal["tanh", "relu"] = Field(
+        "tanh", description="activation of the hidden layers of actor and critic"
+    )
     driver: Literal["perfect", "trait"] = Field(
         "perfect", description="'perfect' is the PC assumption; 'trait' trains with the 5 traits"
     )
@@ -116,21 +118,27 @@ class PCPConfig(_Model):
 
 
 class CollectConfig(_Model):
-    """The DTI dataset (SPEC §5): windows of ego states under PCP advice."""
+    """The DTI dataset (design §5.1): windows of ego states under PCP advice."""
 
     rollouts: int = Field(50, ge=1, description="rollouts per PCP, traits balanced")
-    warmup_steps: int = Field(600, ge=0)
-    horizon: int = Field(1000, ge=1)
+    warmup_steps: int = Field(600, ge=0, description="IDM warm-up W before recording (sim steps)")
+    horizon: int = Field(1000, ge=1, description="sim steps recorded per rollout after warm-up")
     window: int = Field(20, ge=2, description="window length T (sim steps)")
     # The paper reports 36,750 windows for its five PCPs: 147 per rollout of 1000 steps, so
     # its windows overlapped little. A stride of 7 gives 141 per rollout (35,250 in all).
     window_stride: int = Field(7, ge=1, description="sim steps between window starts")
     val_fraction: float = Field(0.2, gt=0, lt=1, description="rollouts held out for validation")
-    pcp_action: Literal["argmax", "sample"] = "argmax"
+    pcp_action: Literal["argmax", "sample"] = Field(
+        "argmax",
+        description=(
+            "how the PCP advises while collecting: its most likely speed or one drawn from its "
+            "softmax (an imported authors' PCP always samples)"
+        ),
+    )
 
 
 class DTIConfig(_Model):
-    """The LSTM variational autoencoder (SPEC §5)."""
+    """The LSTM variational autoencoder (design §5.2)."""
 
     # One DTI for all hold lengths, as in the paper: trained on the datasets of these δ (each
     # collected under this config's PCP, collect settings and seed), never on whatever
@@ -140,48 +148,60 @@ class DTIConfig(_Model):
         min_length=1,
         description="hold lengths whose datasets the DTI is trained on (one dataset each)",
     )
-    latent_dim: int = Field(2, ge=1)
-    hidden_size: int = Field(32, ge=1)
-    beta_recon: float = Field(1.0, ge=0)
-    beta_kl: float = Field(1e-4, ge=0)
-    learning_rate: float = Field(1e-4, gt=0)
-    batch_size: int = Field(16, ge=1)
-    epochs: int = Field(100, ge=1)
+    latent_dim: int = Field(2, ge=1, description="size l of the trait latent z that PeRP observes")
+    hidden_size: int = Field(32, ge=1, description="hidden and cell size of both LSTMs")
+    beta_recon: float = Field(1.0, ge=0, description="weight of the reconstruction MSE in the loss")
+    beta_kl: float = Field(1e-4, ge=0, description="weight of the KL term in the loss")
+    learning_rate: float = Field(1e-4, gt=0, description="Adam learning rate")
+    batch_size: int = Field(16, ge=1, description="windows per training batch")
+    epochs: int = Field(100, ge=1, description="most training epochs (fewer if patience stops it)")
     patience: int = Field(10, ge=1, description="epochs without val improvement before stopping")
     knn_k: int = Field(15, ge=1, description="k of the k-NN separability score")
 
 
 class ResidualConfig(_Model):
-    """Residual policies PeRP, V-RP, TA-RP (SPEC §4)."""
+    """Residual policies PeRP, V-RP, TA-RP (design §4.3)."""
 
-    iterations: int = Field(200, ge=1)
-    warmup_steps: int = Field(600, ge=0)
-    horizon: int = Field(4000, ge=1)
-    gamma: float = Field(0.99, gt=0, le=1)
-    learning_rate: float = Field(1e-4, gt=0)
-    net_arch: tuple[int, ...] = (64, 64)
-    activation: Literal["tanh", "relu"] = "tanh"
+    iterations: int = Field(200, ge=1, description="TRPO iterations; one = one episode per env")
+    warmup_steps: int = Field(600, ge=0, description="IDM warm-up W (sim steps)")
+    horizon: int = Field(4000, ge=1, description="sim steps after warm-up H")
+    gamma: float = Field(0.99, gt=0, le=1, description="TRPO discount factor per decision")
+    learning_rate: float = Field(1e-4, gt=0, description="critic learning rate")
+    net_arch: tuple[int, ...] = Field((64, 64), description="hidden layers of actor and critic")
+    activation: Literal["tanh", "relu"] = Field(
+        "tanh", description="activation of the hidden layers of actor and critic"
+    )
     residual_bound: float = Field(6.0, gt=0, description="residual action in [-b, b] m/s")
     reward: Literal["paper", "speed"] = Field(
         "paper", description="'paper': a_driver-|a_driver-a_PCP|; 'speed': the reference code's"
     )
-    pcp_action: Literal["argmax", "sample"] = "argmax"
-    n_envs: int = Field(1, ge=1)
-    target_kl: float = Field(0.01, gt=0)
+    pcp_action: Literal["argmax", "sample"] = Field(
+        "argmax",
+        description=(
+            "how the frozen PCP picks a_PCP in training and eval: its most likely speed or one "
+            "drawn from its softmax (an imported authors' PCP always samples)"
+        ),
+    )
+    n_envs: int = Field(1, ge=1, description="parallel SUMO processes")
+    target_kl: float = Field(0.01, gt=0, description="TRPO trust-region size")
 
 
 class EvalConfig(_Model):
-    """Paired evaluation protocol (SPEC §6)."""
+    """Paired evaluation protocol (design §6)."""
 
     rollouts: int = Field(100, ge=1, description="rollouts per (policy, δ); traits cycled evenly")
     deltas: tuple[int, ...] | None = Field(
         None, description="hold lengths evaluated (None: every δ with a PCP in the store)"
     )
-    warmup_steps: int = Field(600, ge=0)
-    horizon: int = Field(4000, ge=1)
+    warmup_steps: int = Field(600, ge=0, description="IDM warm-up W of every rollout (sim steps)")
+    horizon: int = Field(4000, ge=1, description="sim steps measured per rollout after warm-up H")
     jobs: int = Field(1, ge=1, description="processes running rollouts")
-    bootstrap_resamples: int = Field(2000, ge=100)
-    confidence: float = Field(0.95, gt=0, lt=1)
+    bootstrap_resamples: int = Field(
+        2000, ge=100, description="resamples of each bootstrap confidence interval in the report"
+    )
+    confidence: float = Field(
+        0.95, gt=0, lt=1, description="confidence level of the report's bootstrap intervals"
+    )
     trajectory_rollout: int = Field(0, ge=0, description="rollout whose trajectories are kept")
     trajectory_stride: int = Field(
         10, ge=1, description="sim steps between kept trajectory samples (10 = every 1 s)"
@@ -216,9 +236,12 @@ class PISaturationConfig(_Model):
 
 
 class PerpConfig(_Model):
-    """Everything an experiment sets. ``seed`` is the one root seed (STYLE §4)."""
+    """Everything an experiment sets. ``seed`` is the one root seed: every stage derives its
+    own seeds from it (``perp_cli.seeding``), so one number reproduces a run."""
 
-    seed: int = Field(0, ge=0)
+    seed: int = Field(
+        0, ge=0, description="root seed; every stage derives its seeds from it (below 2**31)"
+    )
     scenario: ScenarioConfig = ScenarioConfig()
     pcp: PCPConfig = PCPConfig()
     collect: CollectConfig = CollectConfig()

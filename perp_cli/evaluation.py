@@ -1,4 +1,4 @@
-"""Paired rollouts of advisory policies on the ring (SPEC §6): the library behind ``perp eval``.
+"""Paired rollouts of advisory policies on the ring (design §6): the library behind ``perp eval``.
 
 A ``PolicySpec`` is everything one rollout of a policy needs — the env's keyword arguments
 and how to turn an observation into the env's action — and pickles into worker processes,
@@ -62,7 +62,7 @@ class RolloutTask:
 
 
 def run_rollout(task: RolloutTask) -> tuple[dict[str, Any], dict[str, np.ndarray] | None]:
-    """One rollout: its SPEC §6 metrics and, if asked, every vehicle's trajectory."""
+    """One rollout: its design §6.2 metrics and, if asked, every vehicle's trajectory."""
     from perp_cli.seeding import derive_seed
     from perp_cli.sim import RingEnv
 

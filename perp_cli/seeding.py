@@ -1,4 +1,7 @@
-"""One root seed, expanded deterministically into every generator a stage needs (STYLE §4).
+"""One root seed, expanded deterministically into every generator a stage needs.
+
+One number then reproduces a whole run, and it is the one thing an artifact's id needs to
+know about randomness.
 
 ``derive_seed(root, "pcp", 20, "trial", 1)`` is a stable function of its arguments, so a
 stage's seeds never depend on the order in which other stages ran.

@@ -1,11 +1,11 @@
-"""The content-addressed artifact store (SPEC §8).
+"""The content-addressed artifact store (design §8).
 
 Every stage's result is an artifact: ``<root>/<kind>/<id>/`` holding ``manifest.json`` and
-the files it lists. The id is a hash of what made it (kind, resolved config, input ids), so
-the same inputs find the same artifact and nothing is rebuilt. Builds happen in a private
-temporary directory inside the store and are renamed into place only when complete, under a
-per-id lock, so a crash, a Ctrl-C or a concurrent build never leaves half an artifact.
-Every read verifies the files against the manifest's sha256.
+the files it lists. The id is a hash of what made it (kind, resolved config, code versions,
+input ids), so the same inputs find the same artifact and nothing is rebuilt. Builds happen
+in a private temporary directory inside the store and are renamed into place only when
+complete, under a per-id lock, so a crash, a Ctrl-C or a concurrent build never leaves half
+an artifact. Every read verifies the files against the manifest's sha256.
 
 This module must not import torch, libsumo or stable-baselines3.
 """

@@ -1,4 +1,4 @@
-"""The driver model (SPEC §2): pure numpy, no SUMO."""
+"""The driver model (design §2): pure numpy, no SUMO."""
 
 from __future__ import annotations
 

@@ -29,7 +29,7 @@ def standin_ego_states(trait_mu: float, steps: int, rng: np.random.Generator) ->
     """Stand-in for a recorded rollout under PCP advice (no SUMO): the leader drives a slow
     wave, the advice copies the leader's speed and is held 20 steps, and the ego drives
     ``advice + N(trait_mu, 1)`` as the driver model does; the headway integrates the speed
-    difference. States are scaled as SPEC §3 (v/35, headway/640)."""
+    difference. States are scaled as design §3 (v/35, headway/640)."""
     period = rng.uniform(250, 400)
     phase = rng.uniform(0, 2 * np.pi)
     base = rng.uniform(6.5, 7.5)
@@ -199,7 +199,7 @@ def test_on_epoch_reports_every_epoch(small_data) -> None:
 
 
 def test_latent_separates_standin_traits_better_than_chance() -> None:
-    # 10 rollouts per trait, as the issue's real-data check; chance is 0.2.
+    # 10 rollouts per trait, as the real-rollout check in test_collect_dti.py; chance is 0.2.
     data = standin_dataset(per_trait=10, steps=100, stride=4, seed=0)
     result = train_vae(*data, cfg=FAST, seed=0)
     assert result.metrics["knn_accuracy"] > 0.4

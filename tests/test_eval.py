@@ -162,3 +162,37 @@ def test_jobs_do_not_change_results():
     serial = [row for row, _ in run_rollouts(tasks, jobs=1)]
     parallel = [row for row, _ in run_rollouts(tasks, jobs=2)]
     assert serial == parallel
+
+
+def test_no_advice_leaves_the_ego_an_idm_human_whatever_the_trait():
+    """``human``: no speed is commanded, the ego keeps its minGap and speed mode, and the
+    driver's trait changes nothing (there is no advice to offset)."""
+    from perp_cli.sim import RingEnv
+    from perp_cli.sim.ring_env import libsumo
+
+    speeds = {}
+    for trait in (-5.0, 5.0):
+        env = RingEnv(hold_length=5, warmup_steps=300, horizon=200, trait_mu=trait, action="none")
+        try:
+            env.reset(seed=3)
+            assert libsumo.vehicle.getMinGap(env.ego_id) == pytest.approx(2.0)
+            assert libsumo.vehicle.getSpeedMode(env.ego_id) == 31  # SUMO's default
+            done, trace = False, []
+            while not done:
+                _, _, terminated, truncated, _ = env.step(0)
+                trace.append(libsumo.vehicle.getSpeed(env.ego_id))
+                done = terminated or truncated
+            speeds[trait] = trace
+        finally:
+            env.close()
+    assert speeds[-5.0] == speeds[5.0] and max(speeds[5.0]) > 0
+
+
+def test_quick_eval_prints_every_baseline_row(tmp_path):
+    argv = ["eval", "--quick", "--no-progress", "--no-shipped", "--artifacts", str(tmp_path)]
+    result = runner.invoke(app, [*argv, "--baselines", "osl,human,fs,pi"])
+    assert result.exit_code == 0, result.output
+    tables = result.stdout.split("Table I")[1]
+    for name in ("No advice", "OSL", "FollowerStopper", "PI-Sat", "PeRP"):
+        assert name in tables, name
+    assert "PeRP − No advice" in result.stdout

@@ -1,4 +1,4 @@
-"""OSL's equilibrium speed (SPEC §4): solved from the scenario, never hard-coded."""
+"""OSL's equilibrium speed (design §4.4): solved from the scenario, never hard-coded."""
 
 from __future__ import annotations
 

@@ -21,7 +21,7 @@ PERTURBED = ScenarioConfig(initial_state="random", perturbation_step=100)
         ("sumo", PERTURBED, False),
         ("reference", PERTURBED, True),
         # Out of the authors' platoons the waves are milder: capped at its IDM safe speed,
-        # the ego drives like a human and does not collide (SPEC §10, measured).
+        # the ego drives like a human and does not collide (design §10, measured).
         ("reference", ScenarioConfig(), False),
     ],
 )

@@ -1,4 +1,4 @@
-"""RingEnv on the real SUMO, short horizons (issue 3's "Must hold" list).
+"""RingEnv on the real SUMO, short horizons: what the env must guarantee (design §1–3).
 
 libsumo runs one simulation per process and the whole suite is one process, so every test
 closes its env (the ``ring`` fixture does it for you).
@@ -149,7 +149,7 @@ def test_trait_is_drawn_fixed_set_or_overridden(ring):
 # --------------------------------------------------------------------------- checkers
 
 
-# Box(-6, 6) is the paper's residual action (SPEC §4), not the checkers' advised [-1, 1].
+# Box(-6, 6) is the paper's residual action (design §4.3), not the checkers' advised [-1, 1].
 @pytest.mark.filterwarnings("ignore:.*symmetric and normalized.*:UserWarning")
 @pytest.mark.parametrize("action", ["pcp", "residual"])
 def test_gymnasium_and_sb3_check_env_pass(ring, action):

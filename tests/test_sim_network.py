@@ -1,4 +1,4 @@
-"""The ring network, its cache and the vehicles at t = 0 (SPEC §1)."""
+"""The ring network, its cache and the vehicles at t = 0 (design §1)."""
 
 from __future__ import annotations
 

@@ -1,19 +1,18 @@
-"""Write the results READMEs from the shipped stores: no number in them is typed.
+"""Write the results README from the shipped store: no number in it is typed.
 
-    python experiments/results/make_readme.py
+    python experiments/results/make_readme.py [--authors-store experiments/results/authors]
 
-``paper/README.md``: ``perp report EVAL_ID... --compare-paper --format markdown`` on the
-shipped store, once per ego safety mode evaluated. The report of the default mode writes a
-``report`` artifact whose figures the README shows (the script prints its path, to
-``git add -f``); the others are tables only. Then the wall time of every stage from the
-artifacts' manifests, and the hand-written account in ``paper/NOTES.md``.
-
-``variants/README.md``: the same for each store under ``variants/`` (one per config in
-``experiments/variants/``), around ``variants/NOTES.md``.
+``paper/README.md``: ``perp report EVAL_ID... --compare-paper --format markdown`` over the
+evals of the shipped store (whose figures it shows), then the same over the store of the
+authors' imported PCPs when it is there (never shipped: it holds their weights, so its
+tables are copied here), the initial-state table ``bench/authors_pcp.py`` printed
+(``paper/initial_state.md``), the wall time of every stage from the artifacts' manifests,
+and the hand-written account in ``paper/NOTES.md``.
 """
 
 from __future__ import annotations
 
+import argparse
 import re
 import subprocess
 import sys
@@ -23,73 +22,59 @@ from perp_cli.store import ArtifactStore
 
 RESULTS = Path(__file__).resolve().parent
 PAPER = RESULTS / "paper"
-VARIANTS = RESULTS / "variants"
-VARIANT_CONFIGS = RESULTS.parent / "variants"
-
-SAFETY_TITLES = {
-    "reference": 'ego_safety = "reference" (speed mode 31, the reference code\'s, the default)',
-    "sumo": 'ego_safety = "sumo" (speed mode 27)',
-    "off": 'ego_safety = "off" (speed mode 32)',
-}
+AUTHORS = RESULTS / "authors"
+CONFIG = RESULTS.parent / "paper.toml"
 
 
-def _stage_times(
-    store: ArtifactStore, kinds: tuple[str, ...] = ("pcp", "dti", "residual", "eval")
-) -> str:
-    """One row per shipped artifact of ``kinds`` (datasets and reports are never shipped)."""
+def stage_times(store: ArtifactStore, kinds: tuple[str, ...]) -> str:
+    """One row per artifact of ``kinds``: its wall time, throughput and key metric."""
     lines = [
-        "| stage | artifact | δ | ego safety | wall time (min) | sim steps/s | key metric |",
-        "|---|---|---|---|---|---|---|",
+        "| stage | artifact | δ | wall time (min) | sim steps/s | key metric |",
+        "|---|---|---|---|---|---|",
     ]
-    for manifest in store.manifests():
+    for manifest in sorted(
+        store.manifests(), key=lambda m: (kinds.index(m.kind) if m.kind in kinds else 9, m.id)
+    ):
         if manifest.kind not in kinds:
             continue
         m, config = manifest.metrics, manifest.config
         delta = config.get("delta", "–")
-        safety = config.get("scenario", {}).get("ego_safety", "(its dataset's)")
-        if manifest.kind in ("pcp", "residual"):
+        if manifest.kind in ("pcp", "residual") and "final_mean_ego_speed" in m:
             key = f"final mean ego speed {m['final_mean_ego_speed']:.3f} m/s"
+        elif manifest.kind == "pcp":
+            key = f"imported from {Path(m.get('source_file', '?')).parent.name}"
         elif manifest.kind == "dti":
             silhouette = m.get("silhouette")
             silhouette = "–" if silhouette is None else f"{silhouette:.3f}"
             key = (
                 f"k-NN accuracy {m['knn_accuracy']:.3f}, silhouette {silhouette}, "
-                f"{m['train_windows'] + m['val_windows']:,} windows of {m['datasets'][0]}"
+                f"{m['train_windows'] + m['val_windows']:,} windows"
             )
+        elif manifest.kind == "dataset":
+            key = f"{m['windows']:,} windows"
         else:
             key = f"{m.get('rollouts')} rollouts per policy"
         wall, rate = m.get("wall_seconds"), m.get("sim_steps_per_second")
         wall_text = f"{wall / 60:.1f}" if wall is not None else "–"
         rate_text = f"{rate:,.0f}" if rate else "–"
         lines.append(
-            f"| {manifest.kind} | `{manifest.id}` | {delta} | {safety} | {wall_text} | "
-            f"{rate_text} | {key} |"
+            f"| {manifest.kind} | `{manifest.id}` | {delta} | {wall_text} | {rate_text} | {key} |"
         )
     return "\n".join(lines)
 
 
-def _report(store: Path, eval_ids: list[str]) -> tuple[str, str]:
-    """(markdown tables, report id) of ``perp report`` over ``eval_ids`` in ``store``."""
+def report(store: Path, evals: list[str], *extra: str) -> tuple[str, str]:
+    """(markdown tables, report id) of ``perp report`` over ``evals`` in ``store``."""
     done = subprocess.run(
-        [
-            "perp",
-            "report",
-            *eval_ids,
-            "--compare-paper",
-            "--format",
-            "markdown",
-            "--artifacts",
-            str(store),
-        ],
-        check=True,
-        capture_output=True,
-        text=True,
-    )
+        ["perp", "report", *evals, "--compare-paper", "--format", "markdown",
+         "--artifacts", str(store), "--no-shipped", "--config", str(CONFIG), *extra],
+        check=True, capture_output=True, text=True,
+    )  # fmt: skip
     report_id = re.search(r"report (report-[0-9a-f]+)", done.stderr).group(1)
     return done.stdout, report_id
 
 
-def _figures(store: Path, report_id: str) -> list[str]:
+def figures(store: Path, report_id: str) -> list[str]:
     """Markdown images of a report's figures, linked relative to the store's README."""
     directory = store / "report" / report_id
     return [
@@ -97,119 +82,78 @@ def _figures(store: Path, report_id: str) -> list[str]:
     ]
 
 
-def _evals_by_safety(store: ArtifactStore) -> dict[str, list[str]]:
-    by_safety: dict[str, list[str]] = {}
+def evals_of(store: ArtifactStore) -> list[str]:
+    """The newest eval per δ (a rerun with --force keeps one id, so this is every δ once)."""
+    newest: dict[int, str] = {}
     for manifest in store.manifests("eval"):
-        by_safety.setdefault(manifest.config["scenario"]["ego_safety"], []).append(manifest.id)
-    return by_safety
+        newest[int(manifest.config["delta"])] = manifest.id
+    return [aid for _, aid in sorted(newest.items())]
 
 
-def _notes(directory: Path) -> str:
-    path = directory / "NOTES.md"
+def section(path: Path) -> str:
     return path.read_text() if path.exists() else ""
 
 
-def paper_readme() -> list[str]:
-    """Write paper/README.md; return the report directories it shows figures from."""
-    store = ArtifactStore(PAPER)
-    sections: list[str] = []
-    shown: list[str] = []
-    for safety, evals in sorted(
-        _evals_by_safety(store).items(), key=lambda item: list(SAFETY_TITLES).index(item[0])
-    ):
-        tables, report_id = _report(PAPER, evals)
-        sections += [f"## Tables: {SAFETY_TITLES[safety]}", "", f"From report `{report_id}`.", ""]
-        sections += [tables]
-        if safety == "reference":
-            sections += ["### Figures", "", *_figures(PAPER, report_id), ""]
-            shown.append(f"experiments/results/paper/report/{report_id}")
-    text = "\n".join(
-        [
-            "# The paper's protocol, run by perp on a 2-core machine",
-            "",
-            "Generated by `python experiments/results/make_readme.py` from the artifacts in",
-            "this store (`perp report EVAL_ID... --compare-paper --format markdown`). Rows",
-            "marked (paper) are the paper's numbers, printed beside ours.",
-            "",
-            *sections,
-            "## Wall time of each stage on this machine",
-            "",
-            "Two stages ran at a time on the 2 cores (`experiments/run_paper.sh` runs two",
-            "lanes), so each figure is under that load.",
-            "",
-            _stage_times(store),
-            "",
-            _notes(PAPER),
-        ]
-    )
-    (PAPER / "README.md").write_text(text)
-    print(f"wrote {PAPER / 'README.md'}", file=sys.stderr)
-    return shown
-
-
-def _variant_description(name: str) -> str:
-    """The leading comment of experiments/variants/NAME.toml, as a paragraph."""
-    path = VARIANT_CONFIGS / f"{name}.toml"
-    if not path.exists():
-        return ""
-    lines = []
-    for line in path.read_text().splitlines():
-        if not line.startswith("#"):
-            break
-        lines.append(line.removeprefix("#").removeprefix(" ").rstrip())
-    return "\n".join(lines).strip()
-
-
-def variants_readme() -> None:
-    """Write variants/README.md when there are variant stores."""
-    stores = sorted(p for p in VARIANTS.glob("*") if (p / "eval").is_dir())
-    if not stores:
-        return
-    sections: list[str] = []
-    for directory in stores:
-        store = ArtifactStore(directory)
-        evals = [m.id for m in store.manifests("eval")]
-        tables, report_id = _report(directory, evals)
-        sections += [
-            f"## Variant `{directory.name}`",
-            "",
-            "```",
-            _variant_description(directory.name),
-            "```",
-            "",
-            f"From report `{report_id}` of the store `{directory.name}/`.",
-            "",
-        ]
-        sections += [tables, "### Wall time of the eval", "", _stage_times(store, ("eval",)), ""]
-        sections += [
-            "The policies it evaluated are not shipped (the eval's manifest lists their ids);",
-            f"`logs/eval-d*.err` in `{directory.name}/` has each training stage's wall time.",
-            "",
-        ]
-    text = "\n".join(
-        [
-            "# Variants of the paper's protocol: one thing changed each",
-            "",
-            "Generated by `python experiments/results/make_readme.py` from the artifacts in",
-            "the stores below (one per config in `experiments/variants/`, made by",
-            "`bash experiments/run_variants.sh`). The protocol they change is in",
-            "`../paper/README.md`. Rows marked (paper) are the paper's numbers.",
-            "",
-            _notes(VARIANTS),
-            "",
-            *sections,
-        ]
-    )
-    (VARIANTS / "README.md").write_text(text)
-    print(f"wrote {VARIANTS / 'README.md'}", file=sys.stderr)
-
-
 def main() -> None:
-    shown = paper_readme()
-    variants_readme()
-    # The report artifacts whose figures the README shows are shipped; the stores ignore
-    # the others.
-    print(" ".join(shown))
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--authors-store", type=Path, default=AUTHORS)
+    args = parser.parse_args()
+    store = ArtifactStore(PAPER)
+    evals = evals_of(store)
+    tables, report_id = report(PAPER, evals)
+    parts = [
+        "# The paper's protocol, run by perp on a 2-core machine",
+        "",
+        "Generated by `python experiments/results/make_readme.py` from the artifacts in this",
+        "store (`perp report EVAL_ID... --compare-paper --format markdown`). Rows marked",
+        "(paper) are the paper's numbers, printed beside ours, never mixed with them.",
+        "",
+        section(PAPER / "NOTES.md"),
+        "",
+        "## Why the ring's start matters (`bench/authors_pcp.py`)",
+        "",
+        section(PAPER / "initial_state.md"),
+        "",
+        f"## Tables: our PCPs (report `{report_id}`)",
+        "",
+        tables,
+        "### Figures",
+        "",
+        *figures(PAPER, report_id),
+        "",
+    ]
+    authors = args.authors_store
+    if (authors / "eval").is_dir():
+        theirs = evals_of(ArtifactStore(authors))
+        authors_tables, authors_report = report(authors, theirs, "--set", "pcp.source=authors")
+        parts += [
+            f"## Tables: the authors' released PCPs, imported (report `{authors_report}`)",
+            "",
+            "The same protocol (DTI, three residuals, paired evaluation) on the authors'",
+            "PCPs, imported with `perp import-pcp` (sampled actions, their observation). Their",
+            "weights carry no licence, so this store is not shipped: rerun it with",
+            "`python experiments/run_paper.py --authors DIR`.",
+            "",
+            authors_tables,
+            "",
+            "### Wall time of each stage (authors' PCPs)",
+            "",
+            stage_times(ArtifactStore(authors), ("dataset", "dti", "residual", "eval")),
+            "",
+        ]
+    parts += [
+        "## Wall time of each stage on this machine",
+        "",
+        "Two jobs ran at a time on the 2 cores (`python experiments/run_paper.py`), with other",
+        "work beside them at times, so each figure is under that load.",
+        "",
+        stage_times(store, ("pcp", "dataset", "dti", "residual", "eval")),
+        "",
+    ]
+    (PAPER / "README.md").write_text("\n".join(parts))
+    print(f"wrote {PAPER / 'README.md'}", file=sys.stderr)
+    # The report whose figures the README shows is shipped.
+    print(f"experiments/results/paper/report/{report_id}")
 
 
 if __name__ == "__main__":

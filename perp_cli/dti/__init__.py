@@ -1,8 +1,8 @@
-"""Driver trait inference (SPEC §5): what PeRP calls to turn recent ego states into a trait z.
+"""Driver trait inference (design §5): what PeRP calls to turn recent ego states into a trait z.
 
 ``load(artifact)`` gives a ``TraitEncoder``: a window of the last T sim-step states
 ``(v_ego/35, v_leader/35, headway/circumference)`` in, ``z = mu`` out (deterministic, as
-SPEC §5 asks; the reference code's sampled z is not copied). ``save_model`` writes the
+design §5.3 asks; the reference code's sampled z is not copied). ``save_model`` writes the
 two files a ``dti`` artifact holds: ``model.pt`` (a torch state_dict) and ``model.json``
 (the network's shape).
 

@@ -1,4 +1,4 @@
-"""Training the trait VAE (SPEC §5) and scoring how well its latent separates the traits.
+"""Training the trait VAE (design §5.2) and scoring how well its latent separates the traits.
 
 ``train_vae`` fits on the train windows, stops early on the validation loss, keeps the
 best epoch's weights and reports the validation reconstruction MSE and KL, plus what the

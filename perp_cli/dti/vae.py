@@ -1,4 +1,4 @@
-"""The LSTM variational autoencoder of the driver trait inference (SPEC §5, paper §III-C).
+"""The LSTM variational autoencoder of the driver trait inference (design §5.2, paper §III-C).
 
 The encoder reads a window of T ego states and gives the mean and log-variance of a
 latent ``z ∈ R^l``; the decoder gets ``z`` at every step and reconstructs the window.

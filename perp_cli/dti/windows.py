@@ -1,4 +1,4 @@
-"""The DTI dataset (SPEC §5): windows of consecutive ego states, split by rollout, in Parquet.
+"""The DTI dataset (design §5.1): windows of consecutive ego states, split by rollout, in Parquet.
 
 One row per window of ``T`` consecutive sim-step states ``(v_ego/35, v_leader/35,
 headway/circumference)`` recorded after warm-up, with the rollout's trait label, hold length

@@ -1,8 +1,8 @@
 """The authors' released PCPs (GitHub ``thehcalab-uiuc/PeRP``) as frozen advisors on perp's ring.
 
 What it is for: checking perp's ring against the policies the paper's numbers came from
-(SPEC §1 'waves / initial state', §10), and letting ``perp import-pcp`` keep one in the store
-as a ``pcp`` artifact. A release is ``DIR/hc_<δ>/model-<N>.pth`` (+ ``config.yaml``); each
+(design §1.5 and §10), and letting ``perp import-pcp`` keep one in the store as a ``pcp``
+artifact. A release is ``DIR/hc_<δ>/model-<N>.pth`` (+ ``config.yaml``); each
 checkpoint is a dict ``{"step", "net", "opt"}`` whose ``net["p_head.*"]`` is the policy:
 Linear(3, 64)–Tanh–Linear(64, 64)–Tanh–Linear(64, 18), logits over 18 advised speeds
 ``i · 35/17`` m/s, trained on the observation ``clip([v_ego/35, v_leader/35, gap/654], 0, 1)

@@ -1,4 +1,4 @@
-"""OSL: the constant advice of the uniform-flow IDM equilibrium speed on the ring (SPEC §4).
+"""OSL: the constant advice of the uniform-flow IDM equilibrium speed on the ring (design §4.4).
 
 ``v_eq`` solves ``L/N − length = (s0 + v·T) / sqrt(1 − (v/v0)^δ)`` with the desired speed
 ``v0`` the lane limit; it is computed from the scenario, never hard-coded. Import-light

@@ -1,6 +1,6 @@
 """Residual advisors (PeRP, V-RP, TA-RP): a correction in [-b, b] m/s on the PCP's advice.
 
-What each variant observes (SPEC §4): the PCP state s and the PCP's advice for all three;
+What each variant observes (design §4.3): the PCP state s and the PCP's advice for all three;
 TA-RP also the true trait, PeRP the DTI latent z of the last T sim-step states.
 """
 

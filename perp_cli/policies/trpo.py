@@ -17,7 +17,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-#: The state's speed normaliser v_max (SPEC §3).
+#: The state's speed normaliser v_max (design §3).
 MAX_SPEED = 35.0
 #: Every TRPO artifact keeps its SB3 checkpoint under this name.
 MODEL_FILE = "model.zip"

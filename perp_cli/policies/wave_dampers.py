@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-#: perp's speed normalisation and advice cap (SPEC §3: v_max = 35 m/s).
+#: perp's speed normalisation and advice cap (design §3: v_max = 35 m/s).
 V_MAX = 35.0
 
 

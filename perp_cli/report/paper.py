@@ -1,4 +1,4 @@
-"""The numbers the PeRP paper prints, as plain data (SPEC §7).
+"""The numbers the PeRP paper prints, as plain data (design §7).
 
 Everything here is the *paper's* result, copied from the tables of its LaTeX source
 (``tab:quantitative`` = Table I for δ = 10, 20, 50, 100; ``tab:quantitative_1`` for δ = 1;

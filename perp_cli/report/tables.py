@@ -1,7 +1,7 @@
 """Aggregates of the per-rollout evaluation table: means, stds, bootstrap CIs, paired differences.
 
 Input is the rollouts table the eval stage writes, one row per (policy, delta, rollout) with
-the columns in ``ROLLOUT_COLUMNS`` (SPEC §6). Every policy is evaluated on the same episode
+the columns in ``ROLLOUT_COLUMNS`` (design §6.2). Every policy is evaluated on the same episode
 seeds at a δ (common random numbers), so rows pair by (delta, rollout, seed). ``COMPARISONS``
 says which paired differences the report shows (residuals − PCP, learned − OSL, learned − no
 advice, PeRP − its ablations); ``paired_comparisons`` computes them all.

@@ -1,4 +1,4 @@
-"""The advised human driver of SPEC §2: ``a_driver = clip(a_advised + k, 0, v_max)``.
+"""The advised human driver of design §2: ``a_driver = clip(a_advised + k, 0, v_max)``.
 
 ``k ~ N(trait_mu, 1)`` is drawn anew for every 0.1 s sim step from the episode's seeded
 generator; ``trait_mu`` stays fixed for the episode. A perfect driver (``k = 0``) is the

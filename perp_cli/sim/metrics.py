@@ -1,4 +1,4 @@
-"""Per-rollout metrics of SPEC §6, accumulated per sim step and reduced with numpy.
+"""Per-rollout metrics of design §6.2, accumulated per sim step and reduced with numpy.
 
 The env's per-step cost is what matters (about 40 million sim steps in the paper's
 protocol), so each sim step only appends the readings it needs to Python lists; the
@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-#: The keys of ``info["metrics"]`` (SPEC §6).
+#: The keys of ``info["metrics"]`` (design §6.2).
 METRIC_KEYS: tuple[str, ...] = (
     "avg_speed",
     "speed_std",
@@ -73,7 +73,7 @@ def rollout_metrics(
     collided: bool = False,
     collision_step: int = -1,
 ) -> dict[str, Any]:
-    """SPEC §6's metrics of one rollout over the H recorded sim steps after warm-up.
+    """design §6.2's metrics of one rollout over the H recorded sim steps after warm-up.
 
     ``speeds`` is (H, N) in m/s, ``co2_rate`` (H,) the fleet's CO2 rate in mg/s at each
     step. Units: ``avg_speed``, ``speed_std``, ``fleet_speed_std`` in m/s; ``co2_g`` and

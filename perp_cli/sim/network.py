@@ -1,4 +1,4 @@
-"""The ring road as SUMO files, and what stands on it at t = 0 (SPEC §1).
+"""The ring road as SUMO files, and what stands on it at t = 0 (design §1).
 
 The network (``netconvert`` from the eclipse-sumo wheel) and the vehicle-type file are pure
 functions of the scenario, so they are cached under a hash of the fields that change them and
@@ -233,7 +233,7 @@ def _vtype_attributes(scenario: ScenarioConfig) -> dict[str, Any]:
 
 def _vtype_xml(scenario: ScenarioConfig) -> str:
     human = _vtype_attributes(scenario)
-    # The ego is the human type without sigma during warm-up (SPEC §1); after warm-up its
+    # The ego is the human type without sigma during warm-up (design §1.1); after warm-up its
     # speed is commanded and its minGap lowered through libsumo.
     ego = {**human, "sigma": 0.0}
 
@@ -366,7 +366,7 @@ def populate(
 
 
 def sumo_command(files: RingFiles, scenario: ScenarioConfig, sumo_seed: int) -> list[str]:
-    """SUMO's command line for the ring (SPEC §1's options)."""
+    """SUMO's command line for the ring (design §1.1's options)."""
     command = [
         "sumo",
         "--net-file", str(files.net_file),

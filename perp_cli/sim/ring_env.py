@@ -3,7 +3,7 @@
 One ``reset`` builds an episode — 40 standing vehicles (by default the authors' two packed
 platoons), then a warm-up of pure IDM out of which stop-and-go waves grow — and one ``step``
 is one advice held for ``hold_length`` sim steps while the driver's noise is redrawn every
-0.1 s (SPEC §1–3). The observation returned is the one at the end of the hold.
+0.1 s (design §1–3). The observation returned is the one at the end of the hold.
 
 Speed is the point of how this module is written: a training step reads only the ego
 (set its speed, step, read its speed, check collisions); every vehicle is read only with
@@ -67,7 +67,7 @@ _live_env: weakref.ref[RingEnv] | None = None
 
 
 class RingEnv(gymnasium.Env):
-    """The ring road with one advised, imperfect driver (SPEC §1–4, §6).
+    """The ring road with one advised, imperfect driver (design §1–4, §6).
 
     Start (``scenario.initial_state``): ``"platoons"`` by default, the authors' — every
     vehicle standing, half packed from the start of arc 0 with the ego at its rear, half from

@@ -1,4 +1,4 @@
-"""``perp collect``: the DTI dataset — windows of ego states under a PCP's advice (SPEC §5).
+"""``perp collect``: the DTI dataset — windows of ego states under a PCP's advice (design §5.1).
 
 Rollouts cycle the five traits so that they stay balanced; every sim step's ego state after
 warm-up is recorded and cut into windows of T steps; rollouts (never windows) are split

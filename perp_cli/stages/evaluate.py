@@ -230,7 +230,8 @@ def _evaluate(run: Run, delta: int, specs: list[PolicySpec], directory: Path, ai
 
 def _trajectory_frame(task: RolloutTask, trajectory: dict, stride: int):
     """Every vehicle's position and speed every ``stride`` sim steps: waves last tens of
-    seconds, so 0.5 s samples draw the same diagram at a fifth of the bytes."""
+    seconds, so one sample a second (the default stride of 10) draws the same diagram at a
+    tenth of the bytes."""
     import numpy as np
     import pandas as pd
 

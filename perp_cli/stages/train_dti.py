@@ -1,4 +1,4 @@
-"""``perp train-dti``: the LSTM-VAE that infers the driver's trait (SPEC §5).
+"""``perp train-dti``: the LSTM-VAE that infers the driver's trait (design §5.2).
 
 Trains on the "train" windows of the datasets of the hold lengths ``dti.deltas`` (each
 collected under this config: the protocol's δ set at its scale and seed, never whatever

@@ -1,4 +1,4 @@
-"""``perp train-perp``: a residual policy on the frozen PCP of one hold length (SPEC §4).
+"""``perp train-perp``: a residual policy on the frozen PCP of one hold length (design §4.3).
 
 PeRP observes the DTI latent of the last T sim-step states (z = mu), TA-RP the true trait,
 V-RP neither. Traits are drawn per episode from the five. The artifact's inputs are the PCP

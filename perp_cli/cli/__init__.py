@@ -1,0 +1,279 @@
+"""The ``perp`` command line: Typer only, no science.
+
+Each command resolves the config, opens the store (the user's, with the shipped store as a
+read-only layer under it) and calls one stage in ``perp_cli.stages``. Stages (and torch,
+libsumo, stable-baselines3 behind them) are imported inside the commands so that
+``perp --help`` answers at once. A ``UserError`` becomes one sentence on stderr and a
+non-zero exit; anything else is a bug and keeps its traceback.
+
+The commands live in two modules that this one imports at its end, so that they register on
+``app``: ``stage_commands`` (one command per stage) and ``store_commands`` (``perp artifacts``
+and ``perp config``). This module holds the app, its callback, the options they share
+(``Common``, ``stage_command``) and the error handling.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import inspect
+import os
+import signal
+import typing
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from perp_cli import __version__
+from perp_cli.errors import UserError
+
+app = typer.Typer(
+    name="perp",
+    help="Reproduce and extend PeRP (personalized residual policies for traffic advisory) on SUMO.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_show_locals=False,
+)
+artifacts_app = typer.Typer(
+    help="List, show and verify the artifacts in the store.", no_args_is_help=True
+)
+app.add_typer(artifacts_app, name="artifacts")
+config_app = typer.Typer(help="Show the config: every key, its value and what it means.")
+app.add_typer(config_app, name="config")
+
+# ------------------------------------------------------------------ shared options
+
+ArtifactsOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--artifacts",
+        metavar="DIR",
+        help="Artifact store directory (env PERP_ARTIFACTS, default ./artifacts).",
+    ),
+]
+ConfigOpt = Annotated[
+    list[Path] | None,
+    typer.Option("--config", metavar="FILE", help="TOML config file (repeatable, later wins)."),
+]
+SetOpt = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--set",
+        metavar="KEY=VALUE",
+        help="Override one config value, e.g. pcp.iterations=5 (`perp config show` lists keys).",
+    ),
+]
+NoShippedOpt = Annotated[
+    bool,
+    typer.Option(
+        "--no-shipped",
+        help="Leave out the shipped store of paper-scale artifacts (a read-only layer).",
+    ),
+]
+ForceOpt = Annotated[bool, typer.Option("--force", help="Rebuild even if the artifact exists.")]
+BuildMissingOpt = Annotated[
+    bool,
+    typer.Option(
+        "--build-missing", help="Build missing or stale input artifacts instead of failing."
+    ),
+]
+DeltaOpt = Annotated[
+    int,
+    typer.Option("--delta", min=1, help="Hold length δ in sim steps (the paper: 1,10,20,50,100)."),
+]
+
+#: Options every stage command takes, gathered into ``Common`` by ``stage_command``.
+_COMMON: dict[str, tuple[object, object]] = {
+    "artifacts": (ArtifactsOpt, None),
+    "config": (ConfigOpt, None),
+    "set_": (SetOpt, None),
+    "seed": (Annotated[int | None, typer.Option("--seed", min=0, help="Root seed.")], None),
+    "quick": (
+        Annotated[bool, typer.Option("--quick", help="Tiny scale for CI: experiments/quick.toml.")],
+        False,
+    ),
+    "no_progress": (
+        Annotated[bool, typer.Option("--no-progress", help="No progress bars or lines.")],
+        False,
+    ),
+    "verbose": (Annotated[bool, typer.Option("--verbose", "-v", help="Say more.")], False),
+    "no_shipped": (NoShippedOpt, False),
+}
+
+
+@dataclass
+class Common:
+    """The options shared by every stage command."""
+
+    artifacts: Path | None = None
+    config: list[Path] | None = None
+    set_: list[str] | None = None
+    seed: int | None = None
+    quick: bool = False
+    no_progress: bool = False
+    verbose: bool = False
+    no_shipped: bool = False
+    extra_sets: list[str] = field(default_factory=list)
+
+
+def stage_command(name: str) -> Callable:
+    """``app.command(name)`` for a function taking ``common: Common``: adds the shared options
+    to its signature once, instead of eight copies per command."""
+
+    def decorate(func: Callable) -> Callable:
+        hints = typing.get_type_hints(func, include_extras=True)
+        signature = inspect.signature(func)
+        own = [
+            p.replace(annotation=hints[p.name])
+            for p in signature.parameters.values()
+            if p.name != "common"
+        ]
+        shared = [
+            inspect.Parameter(n, inspect.Parameter.KEYWORD_ONLY, default=d, annotation=a)
+            for n, (a, d) in _COMMON.items()
+        ]
+
+        @functools.wraps(func)
+        def wrapper(*args, **kwargs):
+            common = Common(**{n: kwargs.pop(n) for n in _COMMON})
+            return func(*args, common=common, **kwargs)
+
+        wrapper.__signature__ = signature.replace(parameters=[*own, *shared])
+        wrapper.__annotations__ = {p.name: p.annotation for p in [*own, *shared]}
+        del wrapper.__wrapped__  # Typer must read the new signature, not the function's
+        return app.command(name)(wrapper)
+
+    return decorate
+
+
+def _version_callback(value: bool) -> None:
+    if value:
+        typer.echo(f"perp {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def main(
+    ctx: typer.Context,
+    artifacts: ArtifactsOpt = None,
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
+    version: Annotated[
+        bool | None,
+        typer.Option(
+            "--version", callback=_version_callback, is_eager=True, help="Show the version."
+        ),
+    ] = None,
+) -> None:
+    """Options given before the command name apply to it as if given after."""
+    ctx.obj = {"artifacts": artifacts, "config": config or [], "set": set_ or []}
+    # `kill` (SIGTERM) then unwinds like Ctrl-C, so a build in progress removes its staging.
+    signal.signal(signal.SIGTERM, _interrupt)
+
+
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def _user_errors() -> Iterator[None]:
+    """One sentence and an exit code for a user's mistake; no traceback."""
+    try:
+        yield
+    except UserError as exc:
+        typer.secho(f"error: {exc}", err=True, fg="red")
+        raise typer.Exit(exc.exit_code) from None
+    except KeyboardInterrupt:
+        typer.secho(
+            "interrupted: the artifact being built was discarded; the ones finished before "
+            "stay in the store and are reused when you rerun the command.",
+            err=True,
+            fg="yellow",
+        )
+        raise typer.Exit(130) from None
+
+
+def _parent(ctx: typer.Context) -> dict:
+    node: typer.Context | None = ctx
+    while node is not None:
+        if isinstance(node.obj, dict) and "set" in node.obj:
+            return node.obj
+        node = node.parent
+    return {"artifacts": None, "config": [], "set": []}
+
+
+def _store_root(ctx: typer.Context, artifacts: Path | None) -> Path:
+    return (
+        artifacts
+        or _parent(ctx)["artifacts"]
+        or Path(os.environ.get("PERP_ARTIFACTS", "artifacts"))
+    )
+
+
+def _make_run(
+    ctx: typer.Context,
+    common: Common,
+    extra_sets: list[str] = (),  # type: ignore[assignment]
+    force: bool = False,
+    build_missing: bool = False,
+):
+    from perp_cli.config import resolve_config
+    from perp_cli.runtime import EXPERIMENTS_DIR, Run, open_store
+
+    parent = _parent(ctx)
+    files: list[Path] = []
+    if common.quick:
+        files.append(EXPERIMENTS_DIR / "quick.toml")
+    files += [*parent["config"], *(common.config or [])]
+    cfg = resolve_config(files, [*parent["set"], *(common.set_ or []), *extra_sets], common.seed)
+    store = open_store(_store_root(ctx, common.artifacts), shipped=not common.no_shipped)
+    return Run(
+        cfg=cfg,
+        store=store,
+        progress=not common.no_progress,
+        verbose=common.verbose,
+        force=force,
+        build_missing=build_missing,
+    )
+
+
+def _parse_int_list(raw: str, option: str) -> list[int]:
+    values = []
+    for part in raw.split(","):
+        part = part.strip()
+        if not part.isdigit() or int(part) < 1:
+            raise UserError(
+                f"{option} {raw!r}: each value must be a positive integer, e.g. {option} 10,20."
+            )
+        values.append(int(part))
+    return values
+
+
+def _parse_names(raw: str, option: str, valid: tuple[str, ...]) -> list[str]:
+    names = [n.strip().lower() for n in raw.split(",") if n.strip()]
+    unknown = [n for n in names if n not in valid]
+    if unknown:
+        raise UserError(
+            f"{option}: unknown name(s) {', '.join(unknown)}; valid: {', '.join(valid)}."
+        )
+    return names
+
+
+def _one_of(raw: str, option: str, valid: tuple[str, ...]) -> str:
+    value = raw.strip().lower()
+    if value not in valid:
+        raise UserError(f"{option} {raw!r} is not one of: {', '.join(valid)}.")
+    return value
+
+
+def _flag_sets(*pairs: tuple[str, object]) -> list[str]:
+    """Dedicated flags are shorthands for ``--set``; they win over files and earlier --set."""
+    return [f"{key}={value}" for key, value in pairs if value is not None]
+
+
+# The commands register themselves on `app` (and its sub-apps) as they are imported; they import
+# the names above, so they come last.
+from perp_cli.cli import stage_commands, store_commands  # noqa: E402, F401

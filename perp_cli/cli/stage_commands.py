@@ -1,0 +1,258 @@
+"""The stage commands of ``perp``: one per stage in ``perp_cli.stages``, each a thin call.
+
+A command turns its own options into ``--set`` overrides (``_flag_sets``), makes the ``Run``
+(``_make_run``: config, store, progress) and calls its stage, imported inside the command so
+that ``perp --help`` loads no stage, torch or libsumo. No science here.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from perp_cli.cli import (
+    BuildMissingOpt,
+    Common,
+    DeltaOpt,
+    ForceOpt,
+    _flag_sets,
+    _make_run,
+    _one_of,
+    _parse_int_list,
+    _parse_names,
+    _user_errors,
+    stage_command,
+)
+from perp_cli.names import FORMATS, POLICIES, VARIANTS
+
+
+@stage_command("train-pcp")
+def train_pcp(
+    ctx: typer.Context,
+    common: Common,
+    delta: DeltaOpt = 20,
+    iterations: Annotated[
+        int | None, typer.Option(min=1, help="TRPO iterations [pcp.iterations: 1000].")
+    ] = None,
+    n_envs: Annotated[
+        int | None, typer.Option("--n-envs", min=1, help="SUMO processes [pcp.n_envs: 1].")
+    ] = None,
+    trials: Annotated[
+        int | None, typer.Option(min=1, help="Seeds to train; keep the best [pcp.trials: 1].")
+    ] = None,
+    force: ForceOpt = False,
+) -> None:
+    """Train the piecewise-constant policy (PCP) for one hold length with TRPO."""
+    from perp_cli.stages import train_pcp as stage
+
+    extra = _flag_sets(
+        ("pcp.iterations", iterations), ("pcp.n_envs", n_envs), ("pcp.trials", trials)
+    )
+    with _user_errors():
+        run = _make_run(ctx, common, extra, force=force)
+        typer.echo(stage.run(run, delta).id)
+
+
+@stage_command("import-pcp")
+def import_pcp(
+    ctx: typer.Context,
+    common: Common,
+    directory: Annotated[
+        Path, typer.Argument(help="The authors' release: hc_<δ>/model-<N>.pth and config.yaml.")
+    ],
+    delta: Annotated[
+        str | None,
+        typer.Option("--delta", help="Hold lengths to import, comma-separated [all in DIR]."),
+    ] = None,
+    force: ForceOpt = False,
+) -> None:
+    """Import the authors' released PCPs as pcp artifacts (used with --set pcp.source=authors)."""
+    from perp_cli.stages import import_pcp as stage
+
+    with _user_errors():
+        deltas = _parse_int_list(delta, "--delta") if delta else None
+        run = _make_run(ctx, common, ["pcp.source=authors"], force=force)
+        for artifact in stage.run(run, directory, deltas):
+            typer.echo(artifact.id)
+
+
+@stage_command("collect")
+def collect(
+    ctx: typer.Context,
+    common: Common,
+    delta: DeltaOpt = 20,
+    rollouts: Annotated[
+        int | None,
+        typer.Option(min=1, help="Rollouts, traits balanced [collect.rollouts: 50]."),
+    ] = None,
+    force: ForceOpt = False,
+    build_missing: BuildMissingOpt = False,
+) -> None:
+    """Collect the DTI dataset: windows of ego states under the PCP's advice, five traits."""
+    from perp_cli.stages import collect as stage
+
+    with _user_errors():
+        run = _make_run(
+            ctx,
+            common,
+            _flag_sets(("collect.rollouts", rollouts)),
+            force=force,
+            build_missing=build_missing,
+        )
+        typer.echo(stage.run(run, delta).id)
+
+
+@stage_command("train-dti")
+def train_dti(
+    ctx: typer.Context,
+    common: Common,
+    deltas: Annotated[
+        str | None,
+        typer.Option(
+            "--deltas",
+            help="Hold lengths whose datasets it trains on, comma-separated "
+            "[dti.deltas: 1,10,20,50,100].",
+        ),
+    ] = None,
+    epochs: Annotated[
+        int | None, typer.Option(min=1, help="Maximum epochs [dti.epochs: 100].")
+    ] = None,
+    force: ForceOpt = False,
+    build_missing: BuildMissingOpt = False,
+) -> None:
+    """Train the driver-trait-inference LSTM-VAE on the datasets of the config's hold lengths."""
+    from perp_cli.stages import train_dti as stage
+
+    with _user_errors():
+        extra = _flag_sets(("dti.epochs", epochs))
+        if deltas:
+            extra.append(f"dti.deltas={_parse_int_list(deltas, '--deltas')}")
+        run = _make_run(ctx, common, extra, force=force, build_missing=build_missing)
+        if build_missing:
+            from perp_cli.stages import plan
+
+            plan.announce(run, plan.dti(run)[:-1])
+        typer.echo(stage.run(run).id)
+
+
+@stage_command("train-perp")
+def train_perp(
+    ctx: typer.Context,
+    common: Common,
+    delta: DeltaOpt = 20,
+    variant: Annotated[str, typer.Option(help=" | ".join(VARIANTS))] = "perp",
+    iterations: Annotated[
+        int | None, typer.Option(min=1, help="TRPO iterations [residual.iterations: 200].")
+    ] = None,
+    reward: Annotated[
+        str | None, typer.Option(help="paper | speed [residual.reward: paper].")
+    ] = None,
+    n_envs: Annotated[
+        int | None, typer.Option("--n-envs", min=1, help="SUMO processes [residual.n_envs: 1].")
+    ] = None,
+    force: ForceOpt = False,
+    build_missing: BuildMissingOpt = False,
+) -> None:
+    """Train a residual policy (PeRP, V-RP or TA-RP) on the frozen PCP of a hold length."""
+    from perp_cli.stages import train_perp as stage
+
+    extra = _flag_sets(
+        ("residual.iterations", iterations),
+        ("residual.reward", reward),
+        ("residual.n_envs", n_envs),
+    )
+    with _user_errors():
+        variant = _one_of(variant, "--variant", VARIANTS)
+        run = _make_run(ctx, common, extra, force=force, build_missing=build_missing)
+        if build_missing:
+            from perp_cli.stages import plan
+
+            plan.announce(run, plan.residual(run, delta, variant)[:-1])
+        typer.echo(stage.run(run, delta, variant).id)
+
+
+@stage_command("eval")
+def evaluate(
+    ctx: typer.Context,
+    common: Common,
+    delta: Annotated[
+        str | None,
+        typer.Option(
+            "--delta", help="Hold lengths, comma-separated [eval.deltas, else every δ with a PCP]."
+        ),
+    ] = None,
+    policy: Annotated[
+        str, typer.Option(help=f"The policy under test: {' | '.join(POLICIES)}.")
+    ] = "perp",
+    baselines: Annotated[str, typer.Option(help="Baselines, comma-separated.")] = (
+        "osl,pcp,vrp,tarp"
+    ),
+    rollouts: Annotated[
+        int | None, typer.Option(min=1, help="Rollouts per policy and δ [eval.rollouts: 100].")
+    ] = None,
+    jobs: Annotated[
+        int | None, typer.Option(min=1, help="Processes running rollouts [eval.jobs: 1].")
+    ] = None,
+    force: ForceOpt = False,
+    build_missing: BuildMissingOpt = False,
+) -> None:
+    """Evaluate policies with paired rollouts and print the paper's tables."""
+    from perp_cli.stages import evaluate as stage
+    from perp_cli.stages import report
+
+    with _user_errors():
+        deltas = _parse_int_list(delta, "--delta") if delta else None
+        names = _parse_names(policy, "--policy", POLICIES)
+        names += [b for b in _parse_names(baselines, "--baselines", POLICIES) if b not in names]
+        run = _make_run(
+            ctx,
+            common,
+            _flag_sets(("eval.rollouts", rollouts), ("eval.jobs", jobs)),
+            force=force,
+            build_missing=build_missing or common.quick,
+        )
+        if run.build_missing:
+            from perp_cli.stages import plan
+
+            for d in deltas or list(run.cfg.eval.deltas or []):
+                plan.announce(run, plan.evaluation(run, d, names))
+        evals = stage.run(run, deltas, names)
+        # The report of what was just evaluated: its own artifact, never forced.
+        report.run(dataclasses_replace(run, force=False), evals, fmt="rich", compare_paper=True)
+
+
+def dataclasses_replace(run, **changes):
+    import dataclasses
+
+    return dataclasses.replace(run, **changes)
+
+
+@stage_command("report")
+def report(
+    ctx: typer.Context,
+    common: Common,
+    eval_ids: Annotated[
+        list[str] | None, typer.Argument(help="Eval artifact ids (or unique prefixes).")
+    ] = None,
+    latest: Annotated[bool, typer.Option(help="This config's newest eval of each δ.")] = False,
+    fmt: Annotated[str, typer.Option("--format", help=" | ".join(FORMATS))] = "rich",
+    out: Annotated[Path | None, typer.Option(help="Also write tables and figures here.")] = None,
+    compare_paper: Annotated[
+        bool, typer.Option("--compare-paper", help="Print the paper's numbers beside ours.")
+    ] = False,
+    mixed: Annotated[
+        bool,
+        typer.Option("--mixed", help="Allow evals of different configs or seeds in one report."),
+    ] = False,
+    force: ForceOpt = False,
+) -> None:
+    """Render the tables and figures of evaluated policies (reads artifacts, never simulates)."""
+    from perp_cli.stages import report as stage
+
+    with _user_errors():
+        fmt = _one_of(fmt, "--format", FORMATS)
+        run = _make_run(ctx, common, force=force)
+        evals = stage.select_evals(run, eval_ids or [], latest=latest, mixed=mixed)
+        stage.run(run, evals, fmt=fmt, out=out, compare_paper=compare_paper)

@@ -1,0 +1,187 @@
+"""``perp artifacts`` (list, show, verify) and ``perp config show``: they read, never build.
+
+The artifact commands open an existing store (``_open_store`` refuses a missing one rather
+than create it); ``config show`` resolves the config as a stage command would. No science here.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from perp_cli.cli import (
+    ArtifactsOpt,
+    ConfigOpt,
+    NoShippedOpt,
+    SetOpt,
+    _one_of,
+    _parent,
+    _store_root,
+    _user_errors,
+    artifacts_app,
+    config_app,
+)
+from perp_cli.errors import UserError
+
+# ------------------------------------------------------------------ config
+
+
+@config_app.command("show")
+def config_show(
+    ctx: typer.Context,
+    defaults: Annotated[
+        bool, typer.Option("--defaults", help="The built-in defaults, ignoring files and --set.")
+    ] = False,
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
+    quick: Annotated[bool, typer.Option("--quick", help="Apply experiments/quick.toml.")] = False,
+) -> None:
+    """Every config key with its value and what it means (the keys `--set` takes)."""
+    from perp_cli.config import describe, resolve_config
+    from perp_cli.runtime import EXPERIMENTS_DIR
+
+    with _user_errors():
+        parent = _parent(ctx)
+        files = (
+            []
+            if defaults
+            else [
+                *([EXPERIMENTS_DIR / "quick.toml"] if quick else []),
+                *parent["config"],
+                *(config or []),
+            ]
+        )
+        sets = [] if defaults else [*parent["set"], *(set_ or [])]
+        for key, value, description in describe(resolve_config(files, sets)):
+            typer.echo(f"{key} = {value}" + (f"    # {description}" if description else ""))
+
+
+# ------------------------------------------------------------------ artifacts
+
+
+def _open_store(ctx: typer.Context, artifacts: Path | None, no_shipped: bool):
+    from perp_cli.runtime import open_store
+
+    root = _store_root(ctx, artifacts)
+    if root.exists() and not root.is_dir():
+        raise UserError(f"artifact store {root} is a file, not a directory.")
+    if not root.exists():
+        raise UserError(
+            f"artifact store {root} does not exist: check the path given to --artifacts or "
+            "PERP_ARTIFACTS (a command that builds something creates it)."
+        )
+    return open_store(root, shipped=not no_shipped)
+
+
+@artifacts_app.command("list")
+def artifacts_list(
+    ctx: typer.Context,
+    kind: Annotated[str | None, typer.Option(help="Only this kind.")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="JSON lines instead of a table.")] = (
+        False
+    ),
+    artifacts: ArtifactsOpt = None,
+    no_shipped: NoShippedOpt = False,
+) -> None:
+    """The artifacts: full id, kind, created, where (yours or shipped), inputs, size."""
+    import json
+
+    from rich.console import Console
+    from rich.table import Table
+
+    from perp_cli.store import KINDS
+
+    with _user_errors():
+        if kind is not None:
+            kind = _one_of(kind, "--kind", KINDS)
+        store = _open_store(ctx, artifacts, no_shipped)
+        rows = []
+        for manifest in store.manifests(kind):
+            path = store._dir(manifest.kind, manifest.id)
+            rows.append(
+                {
+                    "id": manifest.id,
+                    "kind": manifest.kind,
+                    "created_utc": manifest.created_utc,
+                    "store": "shipped" if store.layer_of(path) else "yours",
+                    "inputs": [i.id for i in manifest.inputs],
+                    "bytes": store.size_bytes(manifest),
+                }
+            )
+        if as_json:
+            for row in rows:
+                typer.echo(json.dumps(row))
+            return
+        table = Table(title=f"artifacts in {store.root}")
+        for column in ("id", "kind", "created (UTC)", "store", "inputs", "size"):
+            table.add_column(column, no_wrap=column == "id", overflow="fold")
+        for row in rows:
+            table.add_row(
+                row["id"],
+                row["kind"],
+                row["created_utc"].replace("+00:00", ""),
+                row["store"],
+                ", ".join(row["inputs"]) or "—",
+                _human_bytes(row["bytes"]),
+            )
+        # Ids are never cut, whatever the terminal's width or a pipe.
+        Console(width=max(200, Console().width)).print(table)
+
+
+@artifacts_app.command("show")
+def artifacts_show(
+    ctx: typer.Context,
+    artifact_id: Annotated[str, typer.Argument(help="Artifact id (or a unique prefix).")],
+    as_json: Annotated[bool, typer.Option("--json", help="Plain JSON.")] = False,
+    artifacts: ArtifactsOpt = None,
+    no_shipped: NoShippedOpt = False,
+) -> None:
+    """The manifest of one artifact, pretty-printed."""
+    from rich.console import Console
+    from rich.json import JSON
+
+    with _user_errors():
+        artifact = _open_store(ctx, artifacts, no_shipped).get(artifact_id, verify=False)
+        text = artifact.manifest.model_dump_json(indent=2)
+        if as_json:
+            typer.echo(text)
+        else:
+            Console().print(JSON(text))
+
+
+@artifacts_app.command("verify")
+def artifacts_verify(
+    ctx: typer.Context,
+    artifact_id: Annotated[str | None, typer.Argument(help="One artifact [all].")] = None,
+    artifacts: ArtifactsOpt = None,
+    no_shipped: NoShippedOpt = False,
+) -> None:
+    """Check every file against its manifest's sha256; exit 1 naming each failure. Stale
+    artifacts (an input rebuilt since) are listed too: intact, but never served."""
+    with _user_errors():
+        store = _open_store(ctx, artifacts, no_shipped)
+        checked, problems = store.verify(artifact_id)
+        stale = store.stale() if artifact_id is None else []
+    for problem in problems:
+        typer.secho(f"FAIL {problem}", err=True, fg="red")
+    for line in stale:
+        typer.secho(f"STALE {line}", err=True, fg="yellow")
+    if problems:
+        typer.echo(f"{len(problems)} problem(s) in {checked} artifact(s).")
+        raise typer.Exit(1)
+    note = (
+        f"; {len(stale)} stale (never served; rebuilt when a command next asks for them)"
+        if stale
+        else ""
+    )
+    typer.echo(f"ok: {checked} artifact(s) verified{note}.")
+
+
+def _human_bytes(size: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if size < 1024 or unit == "GiB":
+            return f"{size:.0f} {unit}" if unit == "B" else f"{size:.1f} {unit}"
+        size /= 1024
+    return f"{size} B"
