@@ -89,8 +89,9 @@ class ScenarioConfig(_Model):
     )
 
 
-class PCPConfig(_Model):
-    """Piecewise-constant policy training (design §4.2)."""
+class TRPOConfig(_Model):
+    """What one TRPO training run takes: shared by the PCP and the residuals, which differ
+    in their defaults (the paper's per policy), not in their settings."""
 
     iterations: int = Field(1000, ge=1, description="TRPO iterations; one = one episode per env")
     warmup_steps: int = Field(1000, ge=0, description="IDM warm-up W (sim steps)")
@@ -101,13 +102,18 @@ class PCPConfig(_Model):
     activation: Literal["tanh", "relu"] = Field(
         "tanh", description="activation of the hidden layers of actor and critic"
     )
+    n_envs: int = Field(1, ge=1, description="parallel SUMO processes")
+    target_kl: float = Field(0.01, gt=0, description="TRPO trust-region size")
+
+
+class PCPConfig(TRPOConfig):
+    """Piecewise-constant policy training (design §4.2): 1000 iterations, W = 1000, H = 2000."""
+
     driver: Literal["perfect", "trait"] = Field(
         "perfect", description="'perfect' is the PC assumption; 'trait' trains with the 5 traits"
     )
-    n_envs: int = Field(1, ge=1, description="parallel SUMO processes")
     trials: int = Field(1, ge=1, description="seeds trained; the best by mean ego speed is kept")
     trial_rollouts: int = Field(5, ge=1, description="rollouts (five traits) to score a trial")
-    target_kl: float = Field(0.01, gt=0, description="TRPO trust-region size")
     source: Literal["trained", "authors"] = Field(
         "trained",
         description=(
@@ -159,18 +165,12 @@ class DTIConfig(_Model):
     knn_k: int = Field(15, ge=1, description="k of the k-NN separability score")
 
 
-class ResidualConfig(_Model):
-    """Residual policies PeRP, V-RP, TA-RP (design §4.3)."""
+class ResidualConfig(TRPOConfig):
+    """Residual policies PeRP, V-RP, TA-RP (design §4.3): 200 iterations, W = 600, H = 4000."""
 
     iterations: int = Field(200, ge=1, description="TRPO iterations; one = one episode per env")
     warmup_steps: int = Field(600, ge=0, description="IDM warm-up W (sim steps)")
     horizon: int = Field(4000, ge=1, description="sim steps after warm-up H")
-    gamma: float = Field(0.99, gt=0, le=1, description="TRPO discount factor per decision")
-    learning_rate: float = Field(1e-4, gt=0, description="critic learning rate")
-    net_arch: tuple[int, ...] = Field((64, 64), description="hidden layers of actor and critic")
-    activation: Literal["tanh", "relu"] = Field(
-        "tanh", description="activation of the hidden layers of actor and critic"
-    )
     residual_bound: float = Field(6.0, gt=0, description="residual action in [-b, b] m/s")
     reward: Literal["paper", "speed"] = Field(
         "paper", description="'paper': a_driver-|a_driver-a_PCP|; 'speed': the reference code's"
@@ -182,8 +182,6 @@ class ResidualConfig(_Model):
             "drawn from its softmax (an imported authors' PCP always samples)"
         ),
     )
-    n_envs: int = Field(1, ge=1, description="parallel SUMO processes")
-    target_kl: float = Field(0.01, gt=0, description="TRPO trust-region size")
 
 
 class EvalConfig(_Model):

@@ -13,9 +13,12 @@ import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from perp_cli.config import TRPOConfig
 
 #: The state's speed normaliser v_max (design §3).
 MAX_SPEED = 35.0
@@ -70,22 +73,9 @@ def make_training_env(n_envs: int, seed: int, **env_kwargs: Any):
     return VecMonitor(venv)
 
 
-class TRPOSettings(Protocol):
-    """What ``PCPConfig`` and ``ResidualConfig`` share: one TRPO run's settings."""
-
-    iterations: int
-    warmup_steps: int
-    horizon: int
-    gamma: float
-    learning_rate: float
-    net_arch: tuple[int, ...]
-    activation: str
-    target_kl: float
-
-
 def train_trpo(
     venv,
-    settings: TRPOSettings,
+    settings: TRPOConfig,
     *,
     hold_length: int,
     seed: int,
