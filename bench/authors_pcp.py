@@ -38,13 +38,22 @@ def _init_worker(release: dict[int, Path]) -> None:
     _release.update(release)
 
 
+def _scenario(initial_state: str):
+    """``platoons``, ``random``, ``uniform``, or ``random+stop``: random gaps with the 5 s
+    stop at warm-up step 100 (perp's start before the authors' platoons)."""
+    from perp_cli.config import ScenarioConfig
+
+    if initial_state == "random+stop":
+        return ScenarioConfig(initial_state="random", perturbation_step=100)
+    return ScenarioConfig(initial_state=initial_state)
+
+
 def _make_env(key: tuple[str, int, str]):
     """One env per worker process, rebuilt only when the policy, δ or start changes."""
     global _env, _env_key
     if key != _env_key:
         import gymnasium
 
-        from perp_cli.config import ScenarioConfig
         from perp_cli.sim import ENV_ID
 
         if _env is not None:
@@ -58,7 +67,7 @@ def _make_env(key: tuple[str, int, str]):
             driver="trait",
             action="pcp" if policy == "pcp" else "speed",
             record="all",
-            scenario=ScenarioConfig(initial_state=initial_state),
+            scenario=_scenario(initial_state),
         )
         _env_key = key
     return _env
@@ -68,14 +77,14 @@ def rollout(task: tuple[str, int, str, int]) -> dict:
     """One rollout: ``task = (policy, δ, initial_state, i)``."""
     import numpy as np
 
-    from perp_cli.config import TRAITS, ScenarioConfig
+    from perp_cli.config import TRAITS
     from perp_cli.policies import authors
     from perp_cli.policies.osl import equilibrium_speed
 
     policy, delta, initial_state, i = task
     started = time.perf_counter()
     env = _make_env((policy, delta, initial_state))
-    scenario = ScenarioConfig(initial_state=initial_state)
+    scenario = _scenario(initial_state)
     if policy == "pcp":
         if delta not in _weights:
             _weights[delta] = authors.read_checkpoint(_release[delta])
@@ -116,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rollouts", type=int, default=20)
     parser.add_argument("--deltas", type=_ints, default=[1, 10, 20, 50, 100])
     parser.add_argument("--initial-state", default="platoons",
-                        help="comma-separated: platoons, random, uniform")  # fmt: skip
+                        help="comma-separated: platoons, random, uniform, random+stop")  # fmt: skip
     parser.add_argument("--processes", type=int, default=2)
     parser.add_argument("--no-osl", action="store_true", help="leave out the OSL column")
     args = parser.parse_args(argv)

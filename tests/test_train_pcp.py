@@ -58,6 +58,8 @@ def test_same_seed_same_policy_parameters(make_run, tmp_path):
     a = pcp_policy.load_model(first).policy.state_dict()
     b = pcp_policy.load_model(second).policy.state_dict()
     assert all(np.array_equal(a[k].numpy(), b[k].numpy()) for k in a)
+    # And the same bytes: no wall-clock time, staging path or zip mtime in the checkpoint.
+    assert first.file("model.zip").read_bytes() == second.file("model.zip").read_bytes()
     other = train_pcp.run(make_run("seed=1", root=tmp_path / "c"), 20)
     c = pcp_policy.load_model(other).policy.state_dict()
     assert other.id != first.id

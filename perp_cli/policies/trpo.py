@@ -55,6 +55,29 @@ def load_model(artifact, rebuild: str):
         ) from None
 
 
+#: What SB3 would save that says when or where a model was trained, not what it is.
+_UNSTABLE = ("start_time", "tensorboard_log", "ep_info_buffer", "ep_success_buffer")
+#: The timestamp of every member of a saved zip (zip's epoch).
+_ZIP_TIME = (1980, 1, 1, 0, 0, 0)
+
+
+def save_model(model, path: Path) -> None:
+    """``model.save(path)``, byte for byte the same for the same weights: SB3 stamps the
+    wall-clock start time, the staging directory's TensorBoard path, the episodes' times
+    and every zip member's mtime into its zip, so two identical trainings differed."""
+    import zipfile
+
+    model.save(path, exclude=list(_UNSTABLE))
+    with zipfile.ZipFile(path) as source:
+        members = [(info, source.read(info.filename)) for info in source.infolist()]
+    with zipfile.ZipFile(path, "w") as target:
+        for info, data in members:
+            stable = zipfile.ZipInfo(info.filename, date_time=_ZIP_TIME)
+            stable.compress_type = info.compress_type
+            stable.external_attr = info.external_attr
+            target.writestr(stable, data)
+
+
 def decisions_per_episode(horizon: int, hold_length: int) -> int:
     return math.ceil(horizon / hold_length)
 

@@ -94,7 +94,7 @@ def _train(run: Run, delta: int, directory: Path) -> dict:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from perp_cli.policies.trpo import make_training_env, train_trpo
+    from perp_cli.policies.trpo import make_training_env, save_model, train_trpo
 
     cfg = run.cfg
     pcp = cfg.pcp
@@ -146,7 +146,7 @@ def _train(run: Run, delta: int, directory: Path) -> dict:
         run.debug(f"trial {trial}: seed {seed}, score {score}")
     assert best is not None
     best_trial, trained = best
-    trained.model.save(directory / "model.zip")
+    save_model(trained.model, directory / "model.zip")
     pq.write_table(pa.Table.from_pylist(rows), directory / CURVE_FILE)
     wall = sum(t["wall_seconds"] for t in trials)
     sim_steps = trained.sim_steps * pcp.trials

@@ -133,7 +133,7 @@ def _train(run: Run, delta: int, variant: str, inputs: list[Artifact], directory
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from perp_cli.policies.trpo import make_training_env, train_trpo
+    from perp_cli.policies.trpo import make_training_env, save_model, train_trpo
 
     r = run.cfg.residual
     seed = derive_seed(run.cfg.seed, "residual", delta, variant)
@@ -161,7 +161,7 @@ def _train(run: Run, delta: int, variant: str, inputs: list[Artifact], directory
             )
     finally:
         venv.close()
-    trained.model.save(directory / "model.zip")
+    save_model(trained.model, directory / "model.zip")
     pq.write_table(pa.Table.from_pylist(trained.curve), directory / CURVE_FILE)
     return {
         "final_mean_ego_speed": trained.final_mean_ego_speed,
