@@ -104,6 +104,15 @@ class TRPOConfig(_Model):
     )
     n_envs: int = Field(1, ge=1, description="parallel SUMO processes")
     target_kl: float = Field(0.01, gt=0, description="TRPO trust-region size")
+    # How a training runs, not what it makes: left out of the artifact id (NOT_HASHED).
+    checkpoint_every: int = Field(
+        50,
+        ge=1,
+        description=(
+            "iterations between the resume checkpoints an interrupted training continues from "
+            "(not part of the artifact id)"
+        ),
+    )
 
 
 class PCPConfig(TRPOConfig):
@@ -365,14 +374,29 @@ def _validate(tree: dict[str, Any], source: str) -> PerpConfig:
         raise UserError(_describe_error(exc, source)) from None
 
 
+#: Settings of a section that change how a stage runs but never what it makes: left out of
+#: every ``stage_config``, so that (say) checkpointing more often keeps the PCP's id.
+NOT_HASHED: dict[str, tuple[str, ...]] = {
+    "pcp": ("checkpoint_every",),
+    "residual": ("checkpoint_every",),
+}
+
+
 def stage_config(cfg: PerpConfig, *sections: str) -> dict[str, Any]:
     """The parts of the config a stage depends on, as plain JSON data for its artifact id.
 
     A stage hashes only what changes its output, so that (say) a new eval rollout count
-    does not retrain the PCP.
+    does not retrain the PCP; the ``NOT_HASHED`` settings are left out.
     """
     dumped = cfg.model_dump(mode="json")
-    return {name: dumped[name] for name in sections}
+    return {
+        name: {
+            key: value for key, value in dumped[name].items() if key not in NOT_HASHED.get(name, ())
+        }
+        if isinstance(dumped[name], dict)
+        else dumped[name]
+        for name in sections
+    }
 
 
 def describe(cfg: PerpConfig) -> list[tuple[str, Any, str]]:

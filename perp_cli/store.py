@@ -43,6 +43,9 @@ MANIFEST = "manifest.json"
 #: Scratch space inside the store: on the same filesystem, so the final rename is atomic.
 _TMP = ".tmp"
 _LOCKS = ".locks"
+#: Resume checkpoints of interrupted trainings, one directory per artifact id: apart from
+#: the staging directories, which a failure or a Ctrl-C removes.
+_RESUME = ".resume"
 
 
 class FileRecord(BaseModel):
@@ -480,6 +483,11 @@ class ArtifactStore:
                 f"or pass another path with --artifacts or PERP_ARTIFACTS."
             ) from None
 
+    def resume_dir(self, artifact_id: str) -> Path:
+        """Where a build of ``artifact_id`` keeps what an interrupted run resumes from (design
+        §8.3): it outlives a failed build and is removed when the artifact is published."""
+        return self.root / _RESUME / artifact_id
+
     @contextlib.contextmanager
     def _lock(self, artifact_id: str) -> Iterator[None]:
         with (self.root / _LOCKS / f"{artifact_id}.lock").open("a") as handle:
@@ -506,7 +514,8 @@ class ArtifactStore:
 
         Returns ``(artifact, cached)``. ``make`` writes the artifact's files into the
         directory it is given. Whatever happens inside ``make`` (an exception, a
-        KeyboardInterrupt), the temporary directory is removed and nothing is published.
+        KeyboardInterrupt), the temporary directory is removed and nothing is published;
+        ``resume_dir(artifact_id)`` stays for the next build, and is removed once published.
         """
         if kind not in KINDS:
             raise ValueError(f"unknown artifact kind {kind!r}")
@@ -529,6 +538,8 @@ class ArtifactStore:
             except BaseException:
                 shutil.rmtree(staging, ignore_errors=True)
                 raise
+            # Published: nothing is left to resume.
+            shutil.rmtree(self.resume_dir(artifact_id), ignore_errors=True)
         return self.open(kind, artifact_id), False
 
     def _servable(self, kind: str, artifact_id: str) -> Artifact | None:

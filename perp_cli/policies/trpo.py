@@ -3,11 +3,24 @@
 One iteration is one episode per environment (``n_steps`` = decisions in a horizon), as in
 the paper. The callback records a training curve row per iteration and drives the progress
 bar; Ctrl-C propagates so that the store discards the half-built artifact.
+
+With ``Checkpoints`` (one env only) the training also writes, every ``every`` iterations,
+everything it needs to go on as if it had never stopped (design §8.3): the SB3 zip, the
+python, numpy and torch RNG states, the env's (the entropy its current episode was reset
+with, the state of its ``np_random`` and the actions of that episode so far), the curve rows
+and the TensorBoard files. A rerun loads it, rebuilds the env's episode, and trains the
+remaining iterations: the same ``model.zip`` bytes and curve as an uninterrupted run.
 """
 
 from __future__ import annotations
 
+import hashlib
+import io
 import math
+import os
+import pickle
+import random
+import re
 import time
 import warnings
 from collections.abc import Callable
@@ -59,12 +72,18 @@ def load_model(artifact, rebuild: str):
 _UNSTABLE = ("start_time", "tensorboard_log", "ep_info_buffer", "ep_success_buffer")
 #: The timestamp of every member of a saved zip (zip's epoch).
 _ZIP_TIME = (1980, 1, 1, 0, 0, 0)
+#: A memory address in a repr (`<function f at 0x7f…>`): never in a base64 pickle.
+_ADDRESS = re.compile(rb" at 0x[0-9a-f]+")
 
 
 def save_model(model, path: Path) -> None:
     """``model.save(path)``, byte for byte the same for the same weights: SB3 stamps the
     wall-clock start time, the staging directory's TensorBoard path, the episodes' times
-    and every zip member's mtime into its zip, so two identical trainings differed."""
+    and every zip member's mtime into its zip, so two identical trainings differed; and
+    beside each pickled class (the policy's, the rollout buffer's) it writes a readable
+    listing of the class whose functions carry their memory address (``<function
+    ActorCriticPolicy.forward at 0x7f…>``), which differs from process to process. Loading
+    reads the pickle alone, so the addresses are dropped from the listing."""
     import zipfile
 
     model.save(path, exclude=list(_UNSTABLE))
@@ -75,7 +94,127 @@ def save_model(model, path: Path) -> None:
             stable = zipfile.ZipInfo(info.filename, date_time=_ZIP_TIME)
             stable.compress_type = info.compress_type
             stable.external_attr = info.external_attr
+            if info.filename == "data":
+                data = _ADDRESS.sub(b"", data)
             target.writestr(stable, data)
+
+
+#: The first bytes of a checkpoint file, then the sha256 of the pickle that follows.
+_CHECKPOINT_MAGIC = b"PERPCKP1"
+_CHECKPOINT_FORMAT = 1
+
+
+@dataclass
+class Checkpoints:
+    """Resume checkpoints of one training: ``path`` is rewritten atomically every ``every``
+    iterations (and once at the end); ``label`` names the training in log lines ("pcp
+    pcp-d20-…"); ``code`` is a fingerprint of the code a checkpoint must have been written
+    by to be resumed (``perp_cli.versions.fingerprint``)."""
+
+    path: Path
+    every: int
+    label: str
+    log: Callable[[str], None]
+    code: dict[str, str] = field(default_factory=dict)
+
+
+class _Unusable(Exception):
+    """A checkpoint that cannot be resumed from; the message says why."""
+
+
+def _write_checkpoint(path: Path, payload: dict[str, Any]) -> None:
+    data = pickle.dumps(payload, protocol=pickle.HIGHEST_PROTOCOL)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_name(path.name + ".partial")
+    with partial.open("wb") as handle:
+        handle.write(_CHECKPOINT_MAGIC + hashlib.sha256(data).digest() + data)
+        handle.flush()
+        os.fsync(handle.fileno())
+    os.replace(partial, path)
+    fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _read_checkpoint(path: Path) -> dict[str, Any]:
+    """The payload of a checkpoint file; ``_Unusable`` if it is not one, or not intact."""
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise _Unusable(f"unreadable ({exc.strerror or exc})") from None
+    head = len(_CHECKPOINT_MAGIC)
+    if raw[:head] != _CHECKPOINT_MAGIC or len(raw) < head + 32:
+        raise _Unusable("not a perp checkpoint")
+    digest, data = raw[head : head + 32], raw[head + 32 :]
+    if hashlib.sha256(data).digest() != digest:
+        raise _Unusable("corrupted: its sha256 does not match")
+    try:
+        # Written by perp into the user's own store (a model.zip unpickles too, design §8.5).
+        payload = pickle.loads(data)
+    except Exception as exc:
+        raise _Unusable(f"corrupted ({type(exc).__name__})") from None
+    if not isinstance(payload, dict) or payload.get("format") != _CHECKPOINT_FORMAT:
+        raise _Unusable("of another format")
+    return payload
+
+
+class _EpisodeTracker:
+    """What the one env's current episode is, to rebuild it on resume: the entropy its reset
+    drew, the state of ``np_random`` since, and the actions taken in it so far.
+
+    A reset draws its entropy with ``np_random.integers(0, 2**63)`` (``RingEnv.reset``); the
+    draw is replayed on a copy of the state before it, and checked against the state after.
+    An env whose ``np_random`` moves any other way cannot be tracked: no checkpoint then.
+    """
+
+    def __init__(self, env, entropy: int | None = None, actions: list | None = None) -> None:
+        self.env = env
+        self.entropy = entropy
+        self.actions: list[np.ndarray] = list(actions or [])
+        self.rng_state = env.np_random.bit_generator.state
+        self.trackable = True
+
+    def step(self, action: np.ndarray, done: bool) -> None:
+        if not done:
+            self.actions.append(np.array(action, copy=True))
+            return
+        replay = np.random.Generator(type(self.env.np_random.bit_generator)())
+        replay.bit_generator.state = self.rng_state
+        entropy = int(replay.integers(0, 2**63))
+        now = self.env.np_random.bit_generator.state
+        if replay.bit_generator.state != now:
+            self.trackable = False
+        self.entropy, self.rng_state, self.actions = entropy, now, []
+
+    def state(self) -> dict[str, Any] | None:
+        if not self.trackable or self.entropy is None:
+            return None
+        return {"entropy": self.entropy, "np_random": self.rng_state, "actions": self.actions}
+
+
+def _restore_env(venv, state: dict[str, Any]):
+    """Put the one env where the checkpointed run had it; its last observation."""
+    env = venv.unwrapped.envs[0]
+    venv.seed(state["entropy"])
+    obs = venv.reset()
+    env.np_random.bit_generator.state = state["np_random"]
+    for action in state["actions"]:
+        obs, _, dones, _ = venv.step(action)
+        if dones.any():
+            raise _Unusable("not for this env: its episode ended early when replayed")
+    return obs
+
+
+def _tensorboard_files(directory: Path | None) -> dict[str, bytes]:
+    if directory is None or not directory.is_dir():
+        return {}
+    return {
+        path.relative_to(directory).as_posix(): path.read_bytes()
+        for path in sorted(directory.rglob("*"))
+        if path.is_file()
+    }
 
 
 def decisions_per_episode(horizon: int, hold_length: int) -> int:
@@ -105,12 +244,14 @@ def train_trpo(
     tensorboard_dir: Path | None,
     on_iteration: Callable[[dict[str, float]], None] | None = None,
     speed_of_reward: Callable[[np.ndarray], np.ndarray] | None = None,
+    checkpoints: Checkpoints | None = None,
 ) -> TrainingRun:
     """Train TRPO for ``settings.iterations`` episodes per env; the model and its curve.
 
     ``speed_of_reward`` turns a decision's rewards into the ego's mean speed over the hold
     (for the PCP the reward *is* v_ego/35); without it the ego's speed at the end of each
-    hold (observation[0] · 35) is averaged instead.
+    hold (observation[0] · 35) is averaged instead. With ``checkpoints`` (one env only) an
+    interrupted training resumes from its last checkpoint (the module docstring).
     """
     import torch
     from sb3_contrib import TRPO
@@ -121,10 +262,35 @@ def train_trpo(
     iterations, warmup_steps = settings.iterations, settings.warmup_steps
     run = TrainingRun(model=None)
     started = time.perf_counter()
+    if checkpoints is not None and n_envs > 1:
+        checkpoints.log(
+            f"{checkpoints.label}: no resume checkpoints with n_envs = {n_envs} (only with 1): "
+            "if this training is interrupted, it starts again from scratch."
+        )
+        checkpoints = None
+    # What a checkpoint must have been written for, besides the artifact id of its directory.
+    identity = {
+        "code": checkpoints.code if checkpoints is not None else {},
+        "n_steps": n_steps,
+        "n_envs": n_envs,
+        "iterations": iterations,
+        "seed": seed,
+    }
 
     class _Curve(BaseCallback):
+        tracker: _EpisodeTracker | None = None
+        resumed_at = 0
+        warned = False
+
+        def _on_training_start(self) -> None:
+            if checkpoints is not None and self.tracker is None:
+                self.tracker = _EpisodeTracker(venv.unwrapped.envs[0])
+
         def _on_rollout_start(self) -> None:
             self._speeds: list[float] = []
+            done = len(run.curve)
+            if 0 < done < iterations and done % checkpoints_every == 0:
+                self._checkpoint(done)
 
         def _on_step(self) -> bool:
             if speed_of_reward is not None:
@@ -132,6 +298,8 @@ def train_trpo(
             else:
                 speeds = np.asarray(self.locals["new_obs"])[:, 0] * MAX_SPEED
             self._speeds.extend(float(v) for v in speeds)
+            if self.tracker is not None:
+                self.tracker.step(self.locals["clipped_actions"], bool(self.locals["dones"][0]))
             return True
 
         def _on_rollout_end(self) -> None:
@@ -147,6 +315,49 @@ def train_trpo(
             if on_iteration is not None:
                 on_iteration(row)
 
+        def _on_training_end(self) -> None:
+            # The last one too: a rerun interrupted after training (scoring the trials, say)
+            # then only loads the model.
+            if len(run.curve) == iterations:
+                self._checkpoint(iterations)
+
+        def _checkpoint(self, done: int) -> None:
+            """Between two iterations: the previous one's update is done, the next one's
+            rollout has not begun."""
+            if self.tracker is None or done == self.resumed_at:
+                return
+            env_state = self.tracker.state()
+            if env_state is None:
+                if not self.tracker.trackable and not self.warned:
+                    self.warned = True
+                    checkpoints.log(
+                        f"{checkpoints.label}: the env's np_random moved outside its resets, so "
+                        "its episodes cannot be rebuilt: no more resume checkpoints."
+                    )
+                return
+            saved = io.BytesIO()
+            self.model.save(saved)
+            _write_checkpoint(
+                checkpoints.path,
+                {
+                    "format": _CHECKPOINT_FORMAT,
+                    "identity": identity,
+                    "iteration": done,
+                    "model": saved.getvalue(),
+                    "curve": [dict(row) for row in run.curve],
+                    "wall_seconds": time.perf_counter() - started,
+                    "rng": {
+                        "python": random.getstate(),
+                        "numpy": np.random.get_state(),
+                        "torch": torch.get_rng_state().numpy(),
+                    },
+                    "env": env_state,
+                    "tensorboard": _tensorboard_files(tensorboard_dir),
+                },
+            )
+
+    checkpoints_every = checkpoints.every if checkpoints is not None else iterations + 1
+    callback = _Curve()
     # A (64, 64) MLP gains nothing from intra-op threads, which only oversubscribe the cores
     # that SUMO needs; one thread also makes the float reductions, and so the trained
     # weights, the same on a machine with any number of cores.
@@ -155,28 +366,99 @@ def train_trpo(
     # SB3 warns when the critic's minibatch (128) does not divide the rollout; the last
     # minibatch is then smaller, which is what the paper's setup did too.
     warnings.filterwarnings("ignore", message="You have specified a mini-batch size")
-    model = TRPO(
-        "MlpPolicy",
-        venv,
-        learning_rate=settings.learning_rate,
-        n_steps=n_steps,
-        batch_size=min(128, n_steps * n_envs),
-        gamma=settings.gamma,
-        target_kl=settings.target_kl,
-        policy_kwargs={"net_arch": list(settings.net_arch), "activation_fn": activation_fn},
-        tensorboard_log=str(tensorboard_dir) if tensorboard_dir is not None else None,
-        seed=seed,
-        device="cpu",
-        verbose=0,
-    )
-    model.learn(
-        total_timesteps=iterations * n_steps * n_envs,
-        callback=_Curve(),
-        tb_log_name="trpo",
-        progress_bar=False,
-    )
+    model, done = None, 0
+    if checkpoints is not None and checkpoints.path.is_file():
+        try:
+            payload = _read_checkpoint(checkpoints.path)
+            if payload.get("identity") != identity:
+                raise _Unusable("written by other code or for another training")
+            model = _resume(TRPO, venv, payload, tensorboard_dir)
+        except _Unusable as exc:
+            checkpoints.log(
+                f"{checkpoints.label}: the checkpoint {checkpoints.path} is {exc}: "
+                "training from scratch."
+            )
+            checkpoints.path.unlink(missing_ok=True)
+        else:
+            done = payload["iteration"]
+            run.curve = payload["curve"]
+            started -= payload["wall_seconds"]
+            env = payload["env"]
+            callback.tracker = _EpisodeTracker(
+                venv.unwrapped.envs[0], env["entropy"], env["actions"]
+            )
+            callback.resumed_at = done
+            checkpoints.log(
+                f"resuming {checkpoints.label} from iteration {done} of {iterations} "
+                f"(checkpoint in {checkpoints.path.parent})"
+            )
+            if on_iteration is not None:
+                for row in run.curve:
+                    on_iteration(row)
+    if model is None:
+        model = TRPO(
+            "MlpPolicy",
+            venv,
+            learning_rate=settings.learning_rate,
+            n_steps=n_steps,
+            batch_size=min(128, n_steps * n_envs),
+            gamma=settings.gamma,
+            target_kl=settings.target_kl,
+            policy_kwargs={"net_arch": list(settings.net_arch), "activation_fn": activation_fn},
+            tensorboard_log=str(tensorboard_dir) if tensorboard_dir is not None else None,
+            seed=seed,
+            device="cpu",
+            verbose=0,
+        )
+    if done < iterations:
+        model.learn(
+            total_timesteps=(iterations - done) * n_steps * n_envs,
+            callback=callback,
+            tb_log_name="trpo",
+            reset_num_timesteps=done == 0,
+            progress_bar=False,
+        )
+    # What an uninterrupted run leaves, so that the saved zip is the same.
+    model._num_timesteps_at_start = 0
     run.model = model
     run.wall_seconds = time.perf_counter() - started
     # Every episode simulates its warm-up too: that is real cost, so it is counted.
     run.sim_steps = iterations * n_envs * (warmup_steps + n_steps * hold_length)
     return run
+
+
+def _resume(trpo, venv, payload: dict[str, Any], tensorboard_dir: Path | None):
+    """The checkpointed model on ``venv``, the env and the RNGs as they were at the
+    checkpoint; ``_Unusable`` if that cannot be done."""
+    import torch
+
+    try:
+        model = trpo.load(
+            io.BytesIO(payload["model"]),
+            env=venv,
+            device="cpu",
+            force_reset=False,
+            tensorboard_log=str(tensorboard_dir) if tensorboard_dir is not None else None,
+        )
+    except Exception as exc:  # zipfile, pickle or torch errors
+        raise _Unusable(f"not loadable ({type(exc).__name__})") from None
+    # The env's own spaces, as an uninterrupted run has them (and its action space seeded
+    # the same way): unpickled ones pickle to other bytes in the saved zip.
+    model.observation_space, model.action_space = venv.observation_space, venv.action_space
+    model.action_space.seed(model.seed)
+    # Loading seeded every RNG and the env from the training seed: put back the
+    # checkpoint's, after the env's episode is rebuilt (the replay draws none of them).
+    obs = _restore_env(venv, payload["env"])
+    if model._last_obs is None or not np.array_equal(obs, model._last_obs):
+        raise _Unusable("not for this env: its episode did not come back the same")
+    model._last_obs = obs
+    rng = payload["rng"]
+    random.setstate(rng["python"])
+    np.random.set_state(rng["numpy"])
+    torch.set_rng_state(torch.from_numpy(rng["torch"]))
+    if tensorboard_dir is not None:
+        for name, data in payload["tensorboard"].items():
+            target = tensorboard_dir / name
+            target.parent.mkdir(parents=True, exist_ok=True)
+            target.write_bytes(data)
+    return model

@@ -10,11 +10,14 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from perp_cli.errors import UserError
 from perp_cli.runtime import Run
 from perp_cli.store import Artifact, Kind
+
+if TYPE_CHECKING:
+    from perp_cli.policies.trpo import Checkpoints
 
 
 def require(
@@ -79,3 +82,20 @@ def existing(run: Run, kind: str, artifact_id: str) -> Artifact | None:
         return None
     artifact = run.store.open(kind, artifact_id)
     return None if run.store.stale_inputs(artifact) else artifact
+
+
+def checkpoints(
+    run: Run, kind: Kind, artifact_id: str, name: str, label: str, every: int
+) -> Checkpoints:
+    """Resume checkpoints of one training of ``artifact_id`` (design §8.3): the file ``name``
+    in the id's resume directory, usable only by the same code (the components of ``kind``)."""
+    from perp_cli.policies.trpo import Checkpoints
+    from perp_cli.versions import KIND_COMPONENTS, fingerprint
+
+    return Checkpoints(
+        path=run.store.resume_dir(artifact_id) / name,
+        every=every,
+        label=label,
+        log=run.log,
+        code={component: fingerprint(component) for component in KIND_COMPONENTS[kind]},
+    )

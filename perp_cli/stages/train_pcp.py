@@ -17,7 +17,7 @@ from perp_cli.policies.trpo import decisions_per_episode
 from perp_cli.progress import progress_bar
 from perp_cli.runtime import Run
 from perp_cli.seeding import derive_seed, episode_seeds
-from perp_cli.stages.common import build, existing, require
+from perp_cli.stages.common import build, checkpoints, existing, require
 from perp_cli.store import Artifact, artifact_id
 
 CURVE_FILE = "training_curve.parquet"
@@ -73,7 +73,7 @@ def run(run: Run, delta: int) -> Artifact:
     config = pcp_config(run, delta)
     aid = pcp_id(run, delta)
     artifact, cached = build(
-        run, "pcp", aid, config, [], lambda directory: _train(run, delta, directory)
+        run, "pcp", aid, config, [], lambda directory: _train(run, delta, aid, directory)
     )
     if cached:
         run.log(f"cached: pcp {aid}")
@@ -90,7 +90,7 @@ def run(run: Run, delta: int) -> Artifact:
 run_stage = run
 
 
-def _train(run: Run, delta: int, directory: Path) -> dict:
+def _train(run: Run, delta: int, aid: str, directory: Path) -> dict:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -113,7 +113,8 @@ def _train(run: Run, delta: int, directory: Path) -> dict:
             record="ego",
             scenario=cfg.scenario,
         )
-        label = f"pcp δ={delta}" + (f" trial {trial + 1}/{pcp.trials}" if pcp.trials > 1 else "")
+        of_trials = f" trial {trial + 1}/{pcp.trials}" if pcp.trials > 1 else ""
+        label = f"pcp δ={delta}{of_trials}"
         try:
             with progress_bar(
                 run.progress, label, pcp.iterations, fields="ego {mean_ego_speed:.2f} m/s"
@@ -127,6 +128,14 @@ def _train(run: Run, delta: int, directory: Path) -> dict:
                     on_iteration=lambda row: advance(mean_ego_speed=row["mean_ego_speed"]),
                     # The PCP's reward is v_ego/35 averaged over the hold: its mean ego speed.
                     speed_of_reward=lambda rewards: np.asarray(rewards) * cfg.scenario.max_speed,
+                    checkpoints=checkpoints(
+                        run,
+                        "pcp",
+                        aid,
+                        f"trial-{trial}.ckpt",
+                        f"pcp {aid}{of_trials}",
+                        pcp.checkpoint_every,
+                    ),
                 )
         finally:
             venv.close()

@@ -17,7 +17,7 @@ from perp_cli.progress import progress_bar
 from perp_cli.runtime import Run
 from perp_cli.seeding import derive_seed
 from perp_cli.stages import train_dti, train_pcp
-from perp_cli.stages.common import build, existing, require
+from perp_cli.stages.common import build, checkpoints, existing, require
 from perp_cli.store import Artifact, artifact_id
 
 CURVE_FILE = "training_curve.parquet"
@@ -82,7 +82,7 @@ def run(run: Run, delta: int, variant: str) -> Artifact:
         aid,
         residual_config(run, delta, variant),
         inputs,
-        lambda directory: _train(run, delta, variant, inputs, directory),
+        lambda directory: _train(run, delta, variant, inputs, aid, directory),
     )
     if cached:
         run.log(f"cached: residual {aid}")
@@ -129,7 +129,9 @@ def env_kwargs(run: Run, delta: int, variant: str, inputs: list[Artifact]) -> di
     return kwargs
 
 
-def _train(run: Run, delta: int, variant: str, inputs: list[Artifact], directory: Path) -> dict:
+def _train(
+    run: Run, delta: int, variant: str, inputs: list[Artifact], aid: str, directory: Path
+) -> dict:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -137,12 +139,9 @@ def _train(run: Run, delta: int, variant: str, inputs: list[Artifact], directory
 
     r = run.cfg.residual
     seed = derive_seed(run.cfg.seed, "residual", delta, variant)
+    kwargs = env_kwargs(run, delta, variant, inputs)
     venv = make_training_env(
-        r.n_envs,
-        seed,
-        warmup_steps=r.warmup_steps,
-        horizon=r.horizon,
-        **env_kwargs(run, delta, variant, inputs),
+        r.n_envs, seed, warmup_steps=r.warmup_steps, horizon=r.horizon, **kwargs
     )
     try:
         with progress_bar(
@@ -158,6 +157,7 @@ def _train(run: Run, delta: int, variant: str, inputs: list[Artifact], directory
                 seed=seed,
                 tensorboard_dir=directory / "tensorboard",
                 on_iteration=lambda row: advance(mean_ego_speed=row["mean_ego_speed"]),
+                checkpoints=_checkpoints(run, aid, sampling=kwargs["base_policy"].sample),
             )
     finally:
         venv.close()
@@ -172,3 +172,18 @@ def _train(run: Run, delta: int, variant: str, inputs: list[Artifact], directory
         "sim_steps_per_second": trained.sim_steps / trained.wall_seconds,
         "seed": seed,
     }
+
+
+def _checkpoints(run: Run, aid: str, sampling: bool):
+    """Resume checkpoints, unless the frozen PCP samples (``residual.pcp_action = "sample"``,
+    or an imported authors' PCP, which always does): its sampling stream moves with every
+    decision and is not part of what a checkpoint rebuilds."""
+    if sampling:
+        run.log(
+            f"residual {aid}: no resume checkpoints while the frozen PCP samples its advice: "
+            "if this training is interrupted, it starts again from scratch."
+        )
+        return None
+    return checkpoints(
+        run, "residual", aid, "train.ckpt", f"residual {aid}", run.cfg.residual.checkpoint_every
+    )
