@@ -80,6 +80,18 @@ def train_vae(
         raise ValueError("every window needs exactly one trait label")
     _, window, input_dim = train_x.shape
 
+    # One thread, as TRPO: a 32-unit LSTM gains nothing from intra-op threads, and beside
+    # SUMO on every core two of them made an epoch four times slower (14 s against 55 s on
+    # this 2-core machine); one thread also fixes the float reductions, so the weights.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return _train(train_x, train_y, val_x, val_y, cfg, seed, on_epoch, window, input_dim)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _train(train_x, train_y, val_x, val_y, cfg, seed, on_epoch, window, input_dim):
     with torch.random.fork_rng(devices=[]), _deterministic_algorithms():
         torch.manual_seed(seed)
         model = TraitVAE(input_dim, cfg.hidden_size, cfg.latent_dim, window)
