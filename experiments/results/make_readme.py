@@ -97,10 +97,14 @@ def section(path: Path) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--authors-store", type=Path, default=AUTHORS)
+    parser.add_argument(
+        "--evals", help="comma-separated eval ids to report [the newest eval of each δ]"
+    )
     args = parser.parse_args()
     store = ArtifactStore(PAPER)
-    evals = evals_of(store)
+    evals = args.evals.split(",") if args.evals else evals_of(store)
     tables, report_id = report(PAPER, evals)
+    rollouts = sorted({store.open("eval", e).config["eval"]["rollouts"] for e in evals})
     parts = [
         "# The paper's protocol, run by perp on a 2-core machine",
         "",
@@ -115,6 +119,9 @@ def main() -> None:
         section(PAPER / "initial_state.md"),
         "",
         f"## Tables: our PCPs (report `{report_id}`)",
+        "",
+        f"Evals {', '.join(f'`{e}`' for e in evals)}: {', '.join(map(str, rollouts))} rollouts "
+        "per policy and δ.",
         "",
         tables,
         "### Figures",
