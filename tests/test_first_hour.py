@@ -148,3 +148,13 @@ def test_a_build_missing_chain_says_its_plan(tmp_path):
         app, ["eval", "--quick", "--no-progress", "--artifacts", str(tmp_path), "--no-shipped"]
     )
     assert "plan:" not in again.stderr and "cached: eval" in again.stderr
+
+
+@pytest.mark.parametrize("command", ["eval", "train-pcp", "train-dti", "report", "collect"])
+def test_help_shows_defaults_and_no_bool_placeholders(command):
+    """Once, rich markup ate "[eval.deltas, ...]" ("comma-separated .") and every flag
+    read "<bool>"."""
+    text = runner.invoke(app, [command, "--help"]).output
+    assert "<bool>" not in text and " ." not in text
+    if command in ("eval", "train-pcp", "train-dti"):
+        assert "[" in text and "]" in text  # the defaults in brackets survive

@@ -36,6 +36,9 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_show_locals=False,
+    # Plain help: rich markup would eat the "[default: ...]" brackets of the help texts and
+    # print a "<bool>" placeholder after every flag.
+    rich_markup_mode=None,
 )
 artifacts_app = typer.Typer(
     help="List, show and verify the artifacts in the store.", no_args_is_help=True
