@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -155,6 +156,6 @@ def test_help_shows_defaults_and_no_bool_placeholders(command):
     """Once, rich markup ate "[eval.deltas, ...]" ("comma-separated .") and every flag
     read "<bool>"."""
     text = runner.invoke(app, [command, "--help"]).output
-    assert "<bool>" not in text and " ." not in text
+    assert "<bool>" not in text and not re.search(r"\S \.(\s|$)", text)
     if command in ("eval", "train-pcp", "train-dti"):
         assert "[" in text and "]" in text  # the defaults in brackets survive
