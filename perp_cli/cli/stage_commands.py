@@ -7,6 +7,7 @@ that ``perp --help`` loads no stage, torch or libsumo. No science here.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Annotated
 
@@ -220,13 +221,7 @@ def evaluate(
                 plan.announce(run, plan.evaluation(run, d, names))
         evals = stage.run(run, deltas, names)
         # The report of what was just evaluated: its own artifact, never forced.
-        report.run(dataclasses_replace(run, force=False), evals, fmt="rich", compare_paper=True)
-
-
-def dataclasses_replace(run, **changes):
-    import dataclasses
-
-    return dataclasses.replace(run, **changes)
+        report.run(dataclasses.replace(run, force=False), evals, fmt="rich", compare_paper=True)
 
 
 @stage_command("report")

@@ -61,7 +61,8 @@ def build(
 ) -> tuple[Artifact, bool]:
     """``run.store.build`` with the run's root seed, ``--force`` and command line."""
     if not run.force and run.store.exists(kind, artifact_id):
-        stale = run.store.stale_inputs(run.store.open(kind, artifact_id))
+        # The manifest alone says whether it is stale; store.build verifies the files once.
+        stale = run.store.stale_inputs(run.store.open(kind, artifact_id, verify=False))
         if stale:
             run.log(f"rebuilding {artifact_id}: {stale[0]}")
     return run.store.build(
