@@ -73,6 +73,13 @@ def main() -> int:
         "--dti-deltas",
         help="hold lengths whose datasets the DTI trains on (dti.deltas) [all five]",
     )
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a config override for every stage, e.g. eval.rollouts=50 (repeatable)",
+    )
     args = parser.parse_args()
     deltas = [int(d) for d in args.deltas.split(",")]
     default = ROOT / "experiments" / "results" / ("authors" if args.authors else "paper")
@@ -87,6 +94,9 @@ def main() -> int:
     if args.dti_deltas:
         dti_deltas = tuple(int(d) for d in args.dti_deltas.split(","))
         common += ["--set", f"dti.deltas={list(dti_deltas)}"]
+
+    for override in args.set:
+        common += ["--set", override]
 
     graph = jobs(deltas, args.authors, dti_deltas)
     done: set[str] = set()
