@@ -106,7 +106,13 @@ def main() -> int:
 
     def work(name: str, argv: list[str]) -> None:
         started = time.time()
-        with open(logs / f"{name}.out", "w") as out, open(logs / f"{name}.err", "w") as err:
+        # Appended, never truncated: a rerun that finds the artifact cached must not erase
+        # the log of the run that built it.
+        with open(logs / f"{name}.out", "a") as out, open(logs / f"{name}.err", "a") as err:
+            header = f"== {time.strftime('%Y-%m-%d %H:%M:%S')} perp {' '.join(argv)}\n"
+            for log in (out, err):
+                log.write(header)
+                log.flush()
             rc = subprocess.call(["perp", *argv, *common], stdout=out, stderr=err, cwd=ROOT)
         with open(logs / "jobs.log", "a") as log:
             log.write(f"{name} rc={rc} wall_s={time.time() - started:.0f}\n")

@@ -60,6 +60,10 @@ class InputRecord(BaseModel):
     kind: Kind
     id: str
     manifest_sha256: str
+    #: ``content_sha256`` of the input when it was used: a rebuild that made the same files
+    #: (a dataset re-collected on a fresh machine) leaves what stands on it valid. None in
+    #: records made before it was kept; for those any rebuild counts.
+    content_sha256: str | None = None
 
 
 class GitInfo(BaseModel):
@@ -136,7 +140,19 @@ class Artifact:
         return self.path / name
 
     def ref(self) -> InputRecord:
-        return InputRecord(kind=self.kind, id=self.id, manifest_sha256=self.manifest_sha256)
+        return InputRecord(
+            kind=self.kind,
+            id=self.id,
+            manifest_sha256=self.manifest_sha256,
+            content_sha256=content_sha256(self.manifest),
+        )
+
+
+def content_sha256(manifest: Manifest) -> str:
+    """One hash of an artifact's files (each path and sha256): what it holds, not when or
+    by which command it was made."""
+    lines = sorted(f"{record.path}\t{record.sha256}\n" for record in manifest.files)
+    return hashlib.sha256("".join(lines).encode()).hexdigest()
 
 
 def artifact_id(
@@ -426,9 +442,10 @@ class ArtifactStore:
 
     def stale_inputs(self, artifact: Artifact) -> list[str]:
         """Why ``artifact`` is stale: one line per input, direct or further upstream, that was
-        rebuilt (``--force``) after what stands on it was made from it. A stale artifact is
-        never served. An input that is absent (the shipped store leaves out the DTI's
-        datasets) cannot be checked and is not counted."""
+        rebuilt (``--force``) with different files after what stands on it was made from
+        it. A stale artifact is never served; a rebuild that made the same files (same
+        ``content_sha256``) leaves it valid. An input that is absent (the shipped store
+        leaves out the DTI's datasets) cannot be checked and is not counted."""
         return self._stale(artifact.manifest, {})
 
     def _stale(self, manifest: Manifest, seen: dict[str, list[str]]) -> list[str]:
@@ -441,16 +458,17 @@ class ArtifactStore:
             path = directory / MANIFEST
             if not path.is_file():
                 continue
-            if _sha256_file(path) != record.manifest_sha256:
-                problems.append(
-                    f"{manifest.kind} artifact {manifest.id}: input {record.kind} {record.id} "
-                    f"was rebuilt after it was used (manifest sha256 differs)."
-                )
-                continue
+            rebuilt = _sha256_file(path) != record.manifest_sha256
             try:
                 upstream = self._read_manifest(directory, record.kind, record.id)
             except ArtifactError as exc:
                 problems.append(str(exc))
+                continue
+            if rebuilt and record.content_sha256 != content_sha256(upstream):
+                problems.append(
+                    f"{manifest.kind} artifact {manifest.id}: input {record.kind} {record.id} "
+                    f"was rebuilt after it was used, with different files."
+                )
                 continue
             if self._stale(upstream, seen):
                 problems.append(

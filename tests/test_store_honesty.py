@@ -13,6 +13,7 @@ from typer.testing import CliRunner
 from perp_cli.cli import app
 from perp_cli.errors import UserError
 from perp_cli.stages import collect, evaluate, train_dti, train_pcp, train_perp
+from perp_cli.store import ArtifactStore
 
 pytestmark = [pytest.mark.sumo, pytest.mark.slow]
 runner = CliRunner()
@@ -177,16 +178,24 @@ def test_markdown_csv_and_latex_name_their_eval_ids(built):
 # --------------------------------------------------------------------------- stale caches
 
 
-def test_a_forced_pcp_makes_everything_on_it_stale(built, tmp_path):
+def test_a_forced_pcp_with_other_weights_makes_everything_on_it_stale(built, tmp_path, monkeypatch):
     """Once, after `train-pcp --force` the eval was still served from cache."""
     root = tmp_path / "forced"
     shutil.copytree(built, root)
     store = ["--artifacts", str(root), "--no-progress", "--no-shipped", *_sets()]
+    # Other weights under the same id: what an accepted code change that did change the
+    # results would make (training is otherwise deterministic, see the next test).
+    from perp_cli.stages import train_pcp
+
+    seed = train_pcp.derive_seed
+    monkeypatch.setattr(train_pcp, "derive_seed", lambda *parts: seed(*parts) + 1)
     assert runner.invoke(app, ["train-pcp", "--delta", "20", "--force", *store]).exit_code == 0
+    monkeypatch.undo()
     refused = runner.invoke(app, ["eval", "--delta", "20", *store])
     assert (
         refused.exit_code == 2 and "stale" in refused.output and "--build-missing" in refused.output
     )
+    assert "different files" in refused.output
     rebuilt = runner.invoke(app, ["eval", "--delta", "20", "--build-missing", *store])
     assert rebuilt.exit_code == 0, rebuilt.output
     assert "cached: eval" not in rebuilt.stderr and "rebuilding" in rebuilt.stderr
@@ -195,6 +204,25 @@ def test_a_forced_pcp_makes_everything_on_it_stale(built, tmp_path):
     # What the chain rebuilt is fresh; only reports nobody asked for again may stay stale.
     stale = [line for line in verify.stderr.splitlines() if line.startswith("STALE")]
     assert all(line.startswith("STALE report artifact") for line in stale), stale
+
+
+def test_a_rebuild_that_makes_the_same_files_leaves_what_stands_on_it_valid(built, tmp_path):
+    """A fresh machine re-collects the datasets the shipped store leaves out; the DTI, the
+    PeRPs and the evals made from the first copies stay valid, because the files match."""
+    root = tmp_path / "recollected"
+    shutil.copytree(built, root)
+    store = ["--artifacts", str(root), "--no-progress", "--no-shipped", *_sets()]
+    (dataset,) = ArtifactStore(root).find("dataset")
+    before = (dataset.path / "manifest.json").read_bytes()
+    collected = runner.invoke(app, ["collect", "--delta", "20", "--force", *store])
+    assert collected.exit_code == 0, collected.output
+    (again,) = ArtifactStore(root).find("dataset")
+    assert again.id == dataset.id and (again.path / "manifest.json").read_bytes() != before
+    served = runner.invoke(app, ["eval", "--delta", "20", *store])
+    assert served.exit_code == 0, served.output
+    assert "cached: eval" in served.stderr and "stale" not in served.output
+    verify = runner.invoke(app, ["artifacts", "verify", "--artifacts", str(root), "--no-shipped"])
+    assert verify.exit_code == 0 and "STALE" not in verify.stderr, verify.stderr
 
 
 # --------------------------------------------------------------------------- the shipped layer
