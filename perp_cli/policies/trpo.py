@@ -10,6 +10,9 @@ python, numpy and torch RNG states, the env's (the entropy its current episode w
 with, the state of its ``np_random`` and the actions of that episode so far), the curve rows
 and the TensorBoard files. A rerun loads it, rebuilds the env's episode, and trains the
 remaining iterations: the same ``model.zip`` bytes and curve as an uninterrupted run.
+
+Over 400 lines on purpose: training, the byte-stable save and the resume checkpoint share
+one model, one callback and one RNG story; apart, each would have to restate the others.
 """
 
 from __future__ import annotations

@@ -13,6 +13,8 @@ bootstrap intervals of the mean (``scipy.stats.bootstrap``), seeded per cell fro
 seed so that a cell's interval does not depend on which other cells are in the table.
 
 This module only aggregates numbers; it never simulates and never formats text.
+Over 400 lines on purpose: the summaries and the paired differences share the pairing, the
+collision rule and the seeded bootstrap, which must be one code path for both.
 """
 
 from __future__ import annotations

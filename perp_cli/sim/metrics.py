@@ -62,6 +62,41 @@ class FleetRecorder:
     def __len__(self) -> int:
         return len(self.co2)
 
+    def episode(
+        self,
+        *,
+        step_length: float,
+        fuel_per_co2: float,
+        collided: bool,
+        collision_step: int,
+        start: np.ndarray | None = None,
+        circumference: float | None = None,
+    ) -> dict[str, Any]:
+        """The episode's ``metrics`` (``rollout_metrics``, the ego at index 0) and, when
+        positions were recorded (``start`` and ``circumference`` given), its
+        ``trajectory``: front bumpers along the ring and speeds, (H, N) float32 each."""
+        speeds = np.asarray(self.speeds, dtype=np.float64).reshape(len(self), -1)
+        out: dict[str, Any] = {
+            "metrics": rollout_metrics(
+                speeds,
+                np.asarray(self.co2),
+                step_length=step_length,
+                fuel_per_co2=fuel_per_co2,
+                ego_index=0,
+                collided=collided,
+                collision_step=collision_step,
+            )
+        }
+        if self._get_distance is not None and start is not None:
+            odometer = np.asarray(self.distances, dtype=np.float64)
+            position = np.mod(start + odometer, circumference)
+            out["trajectory"] = {
+                "position": position.astype(np.float32),
+                "speed": speeds.astype(np.float32),
+                "ego_index": 0,
+            }
+        return out
+
 
 def rollout_metrics(
     speeds: np.ndarray,

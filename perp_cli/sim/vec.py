@@ -36,7 +36,7 @@ def make_vec_env(n: int, seed: int | None = None, **env_kwargs: Any):
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
     from perp_cli.sim import network
-    from perp_cli.sim.ring_env import check_env_kwargs
+    from perp_cli.sim.options import check_env_kwargs
 
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise UserError(f"make_vec_env needs n ≥ 1 processes, got {n!r}.")
