@@ -41,9 +41,11 @@ def jobs(
         graph.append(("import-pcp", ["import-pcp", str(authors)], []))
         pcp = {d: ["import-pcp"] for d in DELTAS}
     else:
-        graph += [(f"pcp-d{d}", ["train-pcp", "--delta", str(d)], []) for d in DELTAS]
-        pcp = {d: [f"pcp-d{d}"] for d in DELTAS}
-    graph += [(f"collect-d{d}", ["collect", "--delta", str(d)], pcp[d]) for d in DELTAS]
+        needed = sorted(set(deltas) | set(dti_deltas))  # a δ no stage reads is not trained
+        graph += [(f"pcp-d{d}", ["train-pcp", "--delta", str(d)], []) for d in needed]
+        pcp = {d: [f"pcp-d{d}"] for d in needed}
+    # Datasets only for the DTI's hold lengths: nothing else reads them.
+    graph += [(f"collect-d{d}", ["collect", "--delta", str(d)], pcp[d]) for d in dti_deltas]
     graph.append(("dti", ["train-dti"], [f"collect-d{d}" for d in dti_deltas]))
     # δ = 1 last: its three residuals alone take as long as all the other δ together.
     for d in sorted(deltas, key=lambda d: d == 1):
