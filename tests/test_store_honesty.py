@@ -147,6 +147,27 @@ def test_report_refuses_evals_of_two_seeds_unless_mixed(built, tmp_path):
     assert ids[0] in pooled.stdout and ids[1] in pooled.stdout  # every table names its evals
 
 
+def test_report_takes_evals_of_other_policies_at_other_deltas(built, tmp_path):
+    """Once, an eval of the PCP and the baselines at δ = 50 beside the full eval at δ = 20
+    was refused as another config: a policy only one eval has is a row, not a pooled cell."""
+    root = tmp_path / "policies"
+    shutil.copytree(built, root)
+    argv = ["eval", "--delta", "50", "--build-missing", "--no-progress", "--no-shipped"]
+    argv += ["--policy", "pcp", "--baselines", "osl", "--artifacts", str(root)]
+    assert runner.invoke(app, [*argv, *_sets()]).exit_code == 0
+    ids = [a.id for a in ArtifactStore(root).find("eval")]
+    assert len(ids) == 2
+    both = runner.invoke(app, ["report", *ids, "--artifacts", str(root), "--no-shipped"])
+    assert both.exit_code == 0, both.output
+    # A difference both evals share is still refused: another root seed.
+    other = [*argv, "--seed", "1", *_sets()]
+    assert runner.invoke(app, other).exit_code == 0
+    seed1 = next(a.id for a in ArtifactStore(root).find("eval") if a.id not in ids)
+    at_20 = next(i for i in ids if i.startswith("eval-d20-"))
+    refused = runner.invoke(app, ["report", at_20, seed1, "--artifacts", str(root)])
+    assert refused.exit_code == 2 and "--mixed" in refused.output
+
+
 def test_latest_takes_this_configs_evals_only(built):
     run = _run(built)
     (own,) = evaluate.latest(run)

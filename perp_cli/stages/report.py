@@ -95,7 +95,14 @@ def _refuse_mixed(run: Run, evals: list[Artifact]) -> None:
         )
     first = _provenance(run, evals[0])
     for other in evals[1:]:
-        difference = _first_difference(first, _provenance(run, other))
+        theirs = _provenance(run, other)
+        # A policy only one of the two evaluated is a row of its own, not a pooled cell:
+        # only the inputs both evaluated must agree.
+        shared = set(first["inputs"]) & set(theirs["inputs"])
+        difference = _first_difference(
+            {"eval": first["eval"], "inputs": {k: first["inputs"][k] for k in shared}},
+            {"eval": theirs["eval"], "inputs": {k: theirs["inputs"][k] for k in shared}},
+        )
         if difference:
             raise UserError(
                 f"evals {evals[0].id} and {other.id} were made under different configs "
