@@ -37,7 +37,7 @@ from perp_cli.sim.options import (
     EnvOptions,
     check_env_kwargs,
 )
-from perp_cli.sim.sumo import SumoSlot, libsumo
+from perp_cli.sim.sumo import SumoSlot, libsumo, native
 
 __all__ = [
     "EXTRAS",
@@ -226,11 +226,11 @@ class RingEnv(gymnasium.Env):
         self._states: list[State] | None = [] if self.options.record_states else None
         self._recorder = None
         if self.options.record == "all":
-            get_distance = libsumo.vehicle.getDistance if self.options.trajectory else None
+            get_distance = native("vehicle", "getDistance") if self.options.trajectory else None
             self._recorder = FleetRecorder(
                 self.vehicle_ids,
-                libsumo.vehicle.getSpeed,
-                libsumo.vehicle.getCO2Emission,
+                native("vehicle", "getSpeed"),
+                native("vehicle", "getCO2Emission"),
                 get_distance,
             )
             self._fuel_per_co2 = self._calibrate_fuel()
@@ -262,10 +262,10 @@ class RingEnv(gymnasium.Env):
         n = min(self.hold_length, self.horizon - self._t)
         driver_speeds = self._driver.speeds(advised, n)
 
-        set_speed = libsumo.vehicle.setSpeed if self._advice.applies else _no_advice
-        get_speed = libsumo.vehicle.getSpeed
+        set_speed = native("vehicle", "setSpeed") if self._advice.applies else _no_advice
+        get_speed = native("vehicle", "getSpeed")
         advance = libsumo.simulationStep
-        colliding = libsumo.simulation.getCollidingVehiclesNumber
+        colliding = native("simulation", "getCollidingVehiclesNumber")
         ego = self.ego_id
         track_speed = self._reward.reads_ego_speed
         ego_speeds: list[float] = []
