@@ -131,15 +131,24 @@ def main() -> None:
     ]
     authors = args.authors_store
     if (authors / "eval").is_dir():
-        theirs = evals_of(ArtifactStore(authors))
+        their_store = ArtifactStore(authors)
+        theirs = evals_of(their_store)
         authors_tables, authors_report = report(authors, theirs, "--set", "pcp.source=authors")
+        configs = [their_store.open("eval", e).config for e in theirs]
+        deltas = ", ".join(str(c["delta"]) for c in sorted(configs, key=lambda c: c["delta"]))
+        n = sorted({c["eval"]["rollouts"] for c in configs})
+        dtis = sorted({tuple(m.config["dti"]["deltas"]) for m in their_store.manifests("dti")})
         parts += [
             f"## Tables: the authors' released PCPs, imported (report `{authors_report}`)",
             "",
-            "The same protocol (DTI, three residuals, paired evaluation) on the authors'",
-            "PCPs, imported with `perp import-pcp` (sampled actions, their observation). Their",
-            "weights carry no licence, so this store is not shipped: rerun it with",
-            "`python experiments/run_paper.py --authors DIR`.",
+            "A smaller protocol on the authors' PCPs, imported with `perp import-pcp` (sampled",
+            f"actions, their observation): δ = {deltas}, a DTI on the datasets of δ = "
+            f"{', '.join(', '.join(map(str, d)) for d in dtis)}, the three residuals, and "
+            f"{', '.join(map(str, n))} paired rollouts per policy. Their weights carry no",
+            "licence, so this store is not shipped: rerun it with `python",
+            f"experiments/run_paper.py --authors DIR --deltas {deltas.replace(', ', ',')} "
+            f"--dti-deltas {','.join(','.join(map(str, d)) for d in dtis)} --set "
+            f"eval.rollouts={n[0]}`.",
             "",
             authors_tables,
             "",
