@@ -208,3 +208,9 @@ def _wait_for_job(store, command: str) -> int:
             return int(found[0])
         time.sleep(0.2)
     raise AssertionError(f"no perp {command} started within 300 s")
+
+
+def test_ray_without_ray_says_how_to_get_it(monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # what `import ray` sees where it is absent
+    with pytest.raises(UserError, match=r"pip install -e '\.\[ray\]'"):
+        sweep.ray_executor(None, 2)
