@@ -156,17 +156,8 @@ class RingEnv(gymnasium.Env):
             options = EnvOptions.of(**kwargs)
         self.options = options
         self.scenario = options.scenario
-        self.hold_length = options.hold_length
-        self.warmup_steps = options.warmup_steps
-        self.horizon = options.horizon
-        self.driver = options.driver
         # Mutable: the trait of every later episode (train-pcp cycles it per worker).
         self.trait_mu = options.trait_mu
-        self.traits = options.traits
-        self.ego_safety = options.safety
-        self.action = options.action
-        self.base_policy = options.base_policy
-        self.observe = options.observe
         self.v_max = options.v_max
 
         self._advice = advice_for(options)
@@ -178,7 +169,11 @@ class RingEnv(gymnasium.Env):
         self.vehicle_ids = network.vehicle_ids(self.scenario.num_vehicles)
         self.ego_id = network.EGO_ID
         self._leader_id = self.vehicle_ids[1]
-        self._needs_window = options.return_window or "latent" in self.observe
+        self._needs_window = options.return_window or "latent" in options.observe
+        # The step loop's libsumo calls, looked up once (sumo.native).
+        self._set_speed = native("vehicle", "setSpeed") if self._advice.applies else _no_advice
+        self._get_speed = native("vehicle", "getSpeed")
+        self._colliding = native("simulation", "getCollidingVehiclesNumber")
         self._running = False
         self._sumo = SumoSlot()
 
@@ -194,7 +189,7 @@ class RingEnv(gymnasium.Env):
         sumo_seq, gaps_seq, driver_seq, trait_seq = np.random.SeedSequence(entropy).spawn(4)
         trait_mu = self._episode_trait(options or {}, np.random.default_rng(trait_seq))
         self._driver = DriverModel(
-            self.driver, trait_mu, np.random.default_rng(driver_seq), self.v_max
+            self.options.driver, trait_mu, np.random.default_rng(driver_seq), self.v_max
         )
         gaps_rng = np.random.default_rng(gaps_seq)
         positions = network.initial_positions(self.scenario, gaps_rng)
@@ -209,7 +204,8 @@ class RingEnv(gymnasium.Env):
         self._sumo.start(
             network.sumo_command(self.files, self.scenario, sumo_seed), self.files.net_file.parent
         )
-        laps = network.route_laps(self.scenario, max(self.warmup_steps, 1) + self.horizon)
+        steps = max(self.options.warmup_steps, 1) + self.options.horizon
+        laps = network.route_laps(self.scenario, steps)
         try:
             network.populate(libsumo, self.files, self.scenario, positions, laps)
             self._warm_up(perturbed)
@@ -244,7 +240,7 @@ class RingEnv(gymnasium.Env):
             "sim_step": 0,
             "trait_mu": self._driver.trait_mu,
         }
-        if self.base_policy is not None:
+        if self.options.base_policy is not None:
             info["base_speed"] = self._base
         if self.options.return_window:
             info["window"] = self._window_array()
@@ -259,13 +255,11 @@ class RingEnv(gymnasium.Env):
             )
         base = self._base
         advised = self._advice.speed(action, base)
-        n = min(self.hold_length, self.horizon - self._t)
+        n = min(self.options.hold_length, self.options.horizon - self._t)
         driver_speeds = self._driver.speeds(advised, n)
 
-        set_speed = native("vehicle", "setSpeed") if self._advice.applies else _no_advice
-        get_speed = native("vehicle", "getSpeed")
+        set_speed, get_speed, colliding = self._set_speed, self._get_speed, self._colliding
         advance = libsumo.simulationStep
-        colliding = native("simulation", "getCollidingVehiclesNumber")
         ego = self.ego_id
         track_speed = self._reward.reads_ego_speed
         ego_speeds: list[float] = []
@@ -329,7 +323,7 @@ class RingEnv(gymnasium.Env):
 
         state = self._state()
         terminated = collided
-        truncated = not collided and self._t >= self.horizon
+        truncated = not collided and self._t >= self.options.horizon
         self._base = self._base_speed(state)
         obs = self._observe(state)
         info: dict[str, Any] = {
@@ -340,7 +334,7 @@ class RingEnv(gymnasium.Env):
             "driver_speed": float(driver_speeds[steps - 1]),
             "collided": collided,
         }
-        if self.base_policy is not None:
+        if self.options.base_policy is not None:
             info["base_speed"] = base
         if self.options.return_window:
             info["window"] = self._window_array()
@@ -386,8 +380,8 @@ class RingEnv(gymnasium.Env):
     # ----------------------------------------------------------------- episode building
 
     def _episode_trait(self, options: dict[str, Any], rng: np.random.Generator) -> float:
-        drawn = self.traits[int(rng.integers(len(self.traits)))]
-        if self.driver == "perfect":
+        drawn = self.options.traits[int(rng.integers(len(self.options.traits)))]
+        if self.options.driver == "perfect":
             return 0.0
         if options.get("trait_mu") is not None:
             return float(options["trait_mu"])
@@ -397,7 +391,7 @@ class RingEnv(gymnasium.Env):
 
     def _warm_up(self, perturbed: str) -> None:
         dt = self.scenario.step_length
-        total = max(self.warmup_steps, 1)
+        total = max(self.options.warmup_steps, 1)
 
         def run_until(step: int) -> None:
             if step > done[0]:
@@ -432,9 +426,9 @@ class RingEnv(gymnasium.Env):
             self._window.append(self._raw_state())
 
     def _configure_ego(self) -> None:
-        if self.action == "none":
+        if self.options.action == "none":
             return  # no advice: the ego stays the IDM human it was in warm-up
-        libsumo.vehicle.setSpeedMode(self.ego_id, SPEED_MODES[self.ego_safety])
+        libsumo.vehicle.setSpeedMode(self.ego_id, SPEED_MODES[self.options.safety])
         libsumo.vehicle.setMinGap(self.ego_id, self.scenario.ego_min_gap)
 
     def _calibrate_fuel(self) -> float:
@@ -464,10 +458,10 @@ class RingEnv(gymnasium.Env):
         return self._observation.window(self._window)
 
     def _base_speed(self, state: State) -> float | None:
-        if self.base_policy is None:
+        if self.options.base_policy is None:
             return None
         normalised = self._observation.normalise(state)
-        value = scalar(self.base_policy(normalised), "base_policy(s)")
+        value = scalar(self.options.base_policy(normalised), "base_policy(s)")
         return min(max(value, 0.0), self.v_max)
 
     def _observe(self, state: State) -> np.ndarray:
