@@ -24,7 +24,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from perp_cli.errors import UserError
@@ -48,8 +48,6 @@ class Job:
 
 def seed_run(run: Run, seed: int) -> Run:
     """``run`` with the root seed ``seed`` (what ``--seed`` sets)."""
-    from dataclasses import replace
-
     return replace(run, cfg=run.cfg.model_copy(update={"seed": seed}))
 
 
@@ -225,7 +223,8 @@ def execute(
         for key in sorted(blocked):
             failed.add(key)
             progress.failed.append(f"{key} (needs a failed job)")
-        waiting = [j for j in jobs if j.key not in done | failed and j.key not in progress.running]
+        settled = done | failed | progress.running
+        waiting = [j for j in jobs if j.key not in settled]
         ready = [j for j in waiting if set(j.needs) <= done]
         while ready and len(futures) < lanes:
             job = ready.pop(0)
