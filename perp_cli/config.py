@@ -103,6 +103,22 @@ class TRPOConfig(_Model):
         "tanh", description="activation of the hidden layers of actor and critic"
     )
     n_envs: int = Field(1, ge=1, description="parallel SUMO processes")
+    # The twin (design §1.6) trains on B numpy rings at once; SUMO stays the judge (eval).
+    backend: Literal["sumo", "twin"] = Field(
+        "sumo",
+        description=(
+            "'sumo': train on SUMO through libsumo; 'twin': on perp's numpy copy of this "
+            "scenario's SUMO physics (perp_cli/twin), many rings per process"
+        ),
+    )
+    twin_rings: int = Field(
+        16,
+        ge=1,
+        description=(
+            "with backend 'twin': rings stepped together; an iteration still collects "
+            "n_envs episodes' worth of decisions, spread over the rings"
+        ),
+    )
     target_kl: float = Field(0.01, gt=0, description="TRPO trust-region size")
     # How a training runs, not what it makes: left out of the artifact id (NOT_HASHED).
     checkpoint_every: int = Field(
@@ -380,6 +396,14 @@ NOT_HASHED: dict[str, tuple[str, ...]] = {
     "pcp": ("checkpoint_every",),
     "residual": ("checkpoint_every",),
 }
+#: Settings added after artifacts were shipped: in the id only away from their default, so
+#: that every id made before they existed (which is what the default does) still holds.
+HASHED_UNLESS_DEFAULT: dict[str, dict[str, Any]] = {
+    "pcp": {"backend": "sumo"},
+    "residual": {"backend": "sumo"},
+}
+#: Settings that change nothing unless another has a value: in the id only then.
+HASHED_ONLY_WITH: dict[str, tuple[str, Any]] = {"twin_rings": ("backend", "twin")}
 
 
 def stage_config(cfg: PerpConfig, *sections: str) -> dict[str, Any]:
@@ -389,10 +413,19 @@ def stage_config(cfg: PerpConfig, *sections: str) -> dict[str, Any]:
     does not retrain the PCP; the ``NOT_HASHED`` settings are left out.
     """
     dumped = cfg.model_dump(mode="json")
+
+    def hashed(name: str, key: str, value: Any) -> bool:
+        if key in NOT_HASHED.get(name, ()):
+            return False
+        if key in HASHED_ONLY_WITH:
+            other, needed = HASHED_ONLY_WITH[key]
+            if dumped[name].get(other) != needed:
+                return False
+        defaults = HASHED_UNLESS_DEFAULT.get(name, {})
+        return key not in defaults or value != defaults[key]
+
     return {
-        name: {
-            key: value for key, value in dumped[name].items() if key not in NOT_HASHED.get(name, ())
-        }
+        name: {key: value for key, value in dumped[name].items() if hashed(name, key, value)}
         if isinstance(dumped[name], dict)
         else dumped[name]
         for name in sections

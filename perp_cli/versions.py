@@ -43,6 +43,9 @@ COMPONENTS: dict[str, tuple[str, ...]] = {
     "residual": ("stages/train_perp.py",),
     "eval": ("stages/evaluate.py", "evaluation.py"),
     "report": ("stages/report.py", "report/*.py"),
+    # The numpy twin of the ring: in the id of what it trained only (``component_version``),
+    # so a twin change never touches a SUMO-trained artifact.
+    "twin": ("twin/*.py",),
 }
 
 #: The components whose code makes an artifact of each kind.
@@ -65,6 +68,11 @@ def code_versions(kind: str) -> dict[str, int]:
     """``{component: version}`` for the components an artifact of ``kind`` is made by."""
     recorded = _recorded()
     return {name: int(recorded[name]["version"]) for name in KIND_COMPONENTS[kind]}
+
+
+def component_version(name: str) -> int:
+    """One component's version (for a stage that depends on it only under some config)."""
+    return int(_recorded()[name]["version"])
 
 
 # --------------------------------------------------------------------------- fingerprints

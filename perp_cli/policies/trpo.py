@@ -224,18 +224,51 @@ def decisions_per_episode(horizon: int, hold_length: int) -> int:
     return math.ceil(horizon / hold_length)
 
 
-def make_training_env(n_envs: int, seed: int, **env_kwargs: Any):
-    """One env in-process (no IPC cost), or ``n_envs`` SUMO processes."""
+def twin_code(backend: str) -> dict[str, int]:
+    """What a twin-trained artifact's id adds: the twin's code version (none for SUMO)."""
+    if backend != "twin":
+        return {}
+    from perp_cli.versions import component_version
+
+    return {"twin_code": component_version("twin")}
+
+
+def make_training_env(settings: TRPOConfig, seed: int, **env_kwargs: Any):
+    """The training envs of ``settings``: on SUMO one env in-process (no IPC cost) or
+    ``n_envs`` SUMO processes; on the twin, ``twin_rings`` rings in this process."""
     from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
 
     from perp_cli.sim import RingEnv, make_vec_env
 
-    if n_envs == 1:
+    if settings.backend == "twin":
+        from perp_cli.twin import TwinVecEnv
+
+        venv = TwinVecEnv(twin_rings(settings, env_kwargs["hold_length"]), **env_kwargs)
+    elif settings.n_envs == 1:
         venv = DummyVecEnv([lambda: RingEnv(**env_kwargs)])
     else:
-        venv = make_vec_env(n_envs, seed=seed, **env_kwargs)
+        venv = make_vec_env(settings.n_envs, seed=seed, **env_kwargs)
     venv.seed(seed)
     return VecMonitor(venv)
+
+
+def twin_rings(settings: TRPOConfig, hold_length: int) -> int:
+    """Rings the twin steps: ``twin_rings``, but no more than an iteration's decisions."""
+    decisions = settings.n_envs * decisions_per_episode(settings.horizon, hold_length)
+    return min(settings.twin_rings, decisions)
+
+
+def decisions_per_iteration(settings: TRPOConfig, hold_length: int) -> int:
+    """The decisions one TRPO update learns from (every env's ``n_steps``)."""
+    envs = twin_rings(settings, hold_length) if settings.backend == "twin" else settings.n_envs
+    return rollout_steps(settings, hold_length, envs) * envs
+
+
+def rollout_steps(settings: TRPOConfig, hold_length: int, num_envs: int) -> int:
+    """TRPO's ``n_steps`` per env: one episode per env on SUMO; on the twin, the same
+    ``n_envs`` episodes' worth of decisions per iteration, spread over its rings."""
+    decisions = settings.n_envs * decisions_per_episode(settings.horizon, hold_length)
+    return math.ceil(decisions / num_envs)
 
 
 def train_trpo(
@@ -261,11 +294,17 @@ def train_trpo(
     from stable_baselines3.common.callbacks import BaseCallback
 
     n_envs = venv.num_envs
-    n_steps = decisions_per_episode(settings.horizon, hold_length)
+    n_steps = rollout_steps(settings, hold_length, n_envs)
     iterations, warmup_steps = settings.iterations, settings.warmup_steps
     run = TrainingRun(model=None)
     started = time.perf_counter()
-    if checkpoints is not None and n_envs > 1:
+    if checkpoints is not None and settings.backend == "twin":
+        checkpoints.log(
+            f"{checkpoints.label}: no resume checkpoints on the twin (a twin training takes "
+            "minutes): if it is interrupted, it starts again from scratch."
+        )
+        checkpoints = None
+    elif checkpoints is not None and n_envs > 1:
         checkpoints.log(
             f"{checkpoints.label}: no resume checkpoints with n_envs = {n_envs} (only with 1): "
             "if this training is interrupted, it starts again from scratch."
@@ -426,7 +465,9 @@ def train_trpo(
     run.model = model
     run.wall_seconds = time.perf_counter() - started
     # Every episode simulates its warm-up too: that is real cost, so it is counted.
-    run.sim_steps = iterations * n_envs * (warmup_steps + n_steps * hold_length)
+    decisions = iterations * n_envs * n_steps
+    episodes = decisions // decisions_per_episode(settings.horizon, hold_length)
+    run.sim_steps = episodes * warmup_steps + decisions * hold_length
     return run
 
 

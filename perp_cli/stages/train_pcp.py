@@ -13,7 +13,7 @@ import numpy as np
 
 from perp_cli.config import TRAITS, stage_config
 from perp_cli.errors import UserError
-from perp_cli.policies.trpo import decisions_per_episode
+from perp_cli.policies.trpo import decisions_per_iteration, twin_code
 from perp_cli.progress import progress_bar
 from perp_cli.runtime import Run
 from perp_cli.seeding import derive_seed, episode_seeds
@@ -32,7 +32,8 @@ def pcp_config(run: Run, delta: int) -> dict:
     """
     if run.cfg.pcp.source == "authors":
         return {"delta": delta, "source": "authors"}
-    return {"delta": delta, "seed": run.cfg.seed, **stage_config(run.cfg, "scenario", "pcp")}
+    config = {"delta": delta, "seed": run.cfg.seed, **stage_config(run.cfg, "scenario", "pcp")}
+    return config | twin_code(run.cfg.pcp.backend)
 
 
 def pcp_id(run: Run, delta: int) -> str:
@@ -98,12 +99,11 @@ def _train(run: Run, delta: int, aid: str, directory: Path) -> dict:
 
     cfg = run.cfg
     pcp = cfg.pcp
-    n_steps = decisions_per_episode(pcp.horizon, delta)
     trials, rows, best = [], [], None
     for trial in range(pcp.trials):
         seed = derive_seed(cfg.seed, "pcp", delta, "trial", trial)
         venv = make_training_env(
-            pcp.n_envs,
+            pcp,
             seed,
             hold_length=delta,
             warmup_steps=pcp.warmup_steps,
@@ -165,7 +165,8 @@ def _train(run: Run, delta: int, aid: str, directory: Path) -> dict:
         "sim_steps": sim_steps,
         "wall_seconds": wall,
         "sim_steps_per_second": sim_steps / wall if wall > 0 else None,
-        "decisions_per_iteration": n_steps * pcp.n_envs,
+        "decisions_per_iteration": decisions_per_iteration(pcp, delta),
+        "backend": pcp.backend,
         "best_trial": best_trial,
         "trials": trials,
     }

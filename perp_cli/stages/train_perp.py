@@ -13,6 +13,7 @@ from perp_cli.config import stage_config
 from perp_cli.errors import UserError
 from perp_cli.names import VARIANTS
 from perp_cli.policies.residual import OBSERVE
+from perp_cli.policies.trpo import twin_code
 from perp_cli.progress import progress_bar
 from perp_cli.runtime import Run
 from perp_cli.seeding import derive_seed
@@ -29,7 +30,7 @@ def residual_config(run: Run, delta: int, variant: str) -> dict:
         "variant": variant,
         "seed": run.cfg.seed,
         **stage_config(run.cfg, "scenario", "residual"),
-    }
+    } | twin_code(run.cfg.residual.backend)
 
 
 def input_ids(run: Run, delta: int, variant: str) -> list[str]:
@@ -140,9 +141,7 @@ def _train(
     r = run.cfg.residual
     seed = derive_seed(run.cfg.seed, "residual", delta, variant)
     kwargs = env_kwargs(run, delta, variant, inputs)
-    venv = make_training_env(
-        r.n_envs, seed, warmup_steps=r.warmup_steps, horizon=r.horizon, **kwargs
-    )
+    venv = make_training_env(r, seed, warmup_steps=r.warmup_steps, horizon=r.horizon, **kwargs)
     try:
         with progress_bar(
             run.progress,
@@ -171,6 +170,7 @@ def _train(
         "wall_seconds": trained.wall_seconds,
         "sim_steps_per_second": trained.sim_steps / trained.wall_seconds,
         "seed": seed,
+        "backend": r.backend,
     }
 
 

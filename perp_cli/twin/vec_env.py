@@ -1,0 +1,235 @@
+"""``TwinVecEnv``: ``RingEnv``'s decision problem on B twin rings, as one SB3 ``VecEnv``.
+
+The decision problem is RingEnv's own objects (``perp_cli.sim.mdp``: the advice, the
+observation, the reward; ``perp_cli.sim.driver``), built from the same ``EnvOptions``; only
+the simulation under them is the twin (``perp_cli.twin.ring``). Episodes are seeded as
+RingEnv seeds them (``reset(seed)`` expanded by ``SeedSequence`` into the start, the
+driver's noise and the trait; the speed factors come from the stream RingEnv gives SUMO's
+``--seed``), so env i of a ``TwinVecEnv`` and of a ``DummyVecEnv`` of RingEnvs, seeded
+alike, play the same episode sequence up to the speed factors, which SUMO draws from its
+own generator.
+
+All rings hold their advice together: one ``step`` is one decision of every env, ``δ`` sim
+steps of the whole batch (a ring that collides stops there, as RingEnv does). An env whose
+episode ends is reset at once, warm-up included, as SB3's ``DummyVecEnv`` does, with the
+last observation in ``info["terminal_observation"]``. Only what training reads is built:
+``record="ego"``, no trajectories. ``perp eval`` never runs on the twin: SUMO is the judge.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import Any
+
+import numpy as np
+from gymnasium.utils import seeding
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+
+from perp_cli.errors import UserError
+from perp_cli.sim import network
+from perp_cli.sim.driver import DriverModel
+from perp_cli.sim.mdp import Observation, advice_for, reward_for, scalar
+from perp_cli.sim.options import SPEED_MODES, EnvOptions
+from perp_cli.twin.ring import TwinRing, speed_factors
+
+
+class _Episode:
+    """One env's episode: its driver, its clock, its base advice and its state window."""
+
+    def __init__(self, driver: DriverModel, window: deque | None) -> None:
+        self.driver = driver
+        self.t = 0
+        self.base: float | None = None
+        self.window = window
+
+
+class TwinVecEnv(VecEnv):
+    """``n`` envs of ``options`` on one ``TwinRing`` of ``n`` rings (see the module)."""
+
+    def __init__(self, n: int, options: EnvOptions | None = None, **kwargs: Any) -> None:
+        if options is None:
+            options = EnvOptions.of(**kwargs)
+        if options.record != "ego" or options.trajectory or options.record_states:
+            raise UserError(
+                "the twin is for training: it records the ego only (record='ego', no "
+                "trajectory or states); evaluate on SUMO."
+            )
+        self.options = options
+        self.scenario = options.scenario
+        self.v_max = options.v_max
+        self._advice = advice_for(options)
+        self._observation = Observation(options)
+        self._reward = reward_for(options)
+        self.ring = TwinRing(self.scenario, n)
+        self._mode = SPEED_MODES[options.safety]
+        self._needs_window = options.return_window or "latent" in options.observe
+        self._np_random = [seeding.np_random()[0] for _ in range(n)]
+        self._episodes: list[_Episode | None] = [None] * n
+        self._actions: np.ndarray | None = None
+        #: Mutable like RingEnv's: the trait of every later episode (None draws one).
+        self.trait_mu = [options.trait_mu] * n
+        self.render_mode = None
+        super().__init__(n, self._observation.space, self._advice.space)
+
+    # ----------------------------------------------------------------- VecEnv API
+
+    def reset(self) -> np.ndarray:
+        obs = [self._reset(i, self._seeds[i]) for i in range(self.num_envs)]
+        self._reset_seeds()
+        self._reset_options()
+        return np.stack(obs)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = actions
+
+    def step_wait(self):
+        n_envs, ring = self.num_envs, self.ring
+        hold = self.options.hold_length
+        actions = self._actions
+        episodes = self._episodes
+        advised = [self._advice.speed(actions[i], episodes[i].base) for i in range(n_envs)]
+        lengths = np.array([min(hold, self.options.horizon - e.t) for e in episodes])
+        commands = np.zeros((n_envs, hold))
+        for i, e in enumerate(episodes):
+            commands[i, : lengths[i]] = e.driver.speeds(advised[i], int(lengths[i]))
+        ego_speeds = np.zeros((n_envs, hold))
+        steps = np.zeros(n_envs, dtype=np.int64)
+        collided = np.zeros(n_envs, dtype=bool)
+        windows = self._needs_window
+        for k in range(int(lengths.max())):
+            live = (k < lengths) & ~collided
+            if live.all():
+                hit = ring.step(commands[:, k])
+                rings = None
+            else:
+                rings = np.flatnonzero(live)
+                hit = ring.step(commands[rings, k], rings)
+            steps[live] += 1
+            ego_speeds[live, k] = ring.v[live, 0]
+            collided[live] |= hit
+            if windows:
+                for i in np.flatnonzero(live):
+                    episodes[i].window.append(self._raw_state(i))
+
+        obs, rewards, dones, infos = [], np.zeros(n_envs, np.float32), np.zeros(n_envs, bool), []
+        for i, e in enumerate(episodes):
+            n = int(steps[i])
+            e.t += n
+            base = e.base
+            if collided[i]:
+                rewards[i] = float(self.scenario.collision_penalty)
+            else:
+                rewards[i] = self._reward(list(ego_speeds[i, :n]), commands[i, :n], base)
+            terminated = bool(collided[i])
+            truncated = not terminated and e.t >= self.options.horizon
+            state = self._state(i)
+            e.base = self._base_speed(state)
+            observation = self._observe(i, state)
+            info: dict[str, Any] = {
+                "sim_step": e.t,
+                "trait_mu": e.driver.trait_mu,
+                "advised_speed": advised[i],
+                "driver_speed": float(commands[i, n - 1]),
+                "collided": terminated,
+            }
+            if base is not None:
+                info["base_speed"] = base
+            if terminated or truncated:
+                info["terminal_observation"] = observation
+                info["TimeLimit.truncated"] = truncated
+                observation = self._reset(i, None)
+            dones[i] = terminated or truncated
+            obs.append(observation)
+            infos.append(info)
+        return np.stack(obs), rewards, dones, infos
+
+    def close(self) -> None:
+        self._episodes = [None] * self.num_envs
+
+    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+        if attr_name == "trait_mu":
+            return [self.trait_mu[i] for i in self._get_indices(indices)]
+        return [getattr(self, attr_name) for _ in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        if attr_name != "trait_mu":
+            raise AttributeError(f"TwinVecEnv sets only trait_mu, not {attr_name}")
+        for i in self._get_indices(indices):
+            self.trait_mu[i] = value
+
+    def env_method(self, method_name: str, *args, indices=None, **kwargs) -> list[Any]:
+        raise AttributeError(f"TwinVecEnv has no per-env method {method_name}")
+
+    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
+
+    # ----------------------------------------------------------------- one env
+
+    def _reset(self, i: int, seed: int | None) -> np.ndarray:
+        """RingEnv.reset for env i: the same seed expansion, start and warm-up."""
+        if seed is not None:
+            self._np_random[i] = seeding.np_random(seed)[0]
+            entropy = seed
+        else:
+            entropy = int(self._np_random[i].integers(0, 2**63))
+        sumo_seq, gaps_seq, driver_seq, trait_seq = np.random.SeedSequence(entropy).spawn(4)
+        trait_mu = self._episode_trait(i, np.random.default_rng(trait_seq))
+        driver = DriverModel(
+            self.options.driver, trait_mu, np.random.default_rng(driver_seq), self.v_max
+        )
+        positions = network.initial_positions(self.scenario, np.random.default_rng(gaps_seq))
+        factors = speed_factors(
+            self.scenario.speed_dev, (self.scenario.num_vehicles,), np.random.default_rng(sumo_seq)
+        )
+        window = deque(maxlen=self.options.window_length) if self._needs_window else None
+        episode = _Episode(driver, window)
+        self._episodes[i] = episode
+        rings = np.array([i])
+        self.ring.start(rings, positions[None], factors[None])
+        total = max(self.options.warmup_steps, 1)
+        for step in range(2, total + 1):  # step 1 was the insertion
+            self.ring.step(None, rings)
+            if window is not None and step > total - self.options.window_length:
+                window.append(self._raw_state(i))
+        if window is not None and not window:
+            window.append(self._raw_state(i))
+        if self._advice.applies:
+            self.ring.advise(rings, self._mode)
+        state = self._state(i)
+        episode.base = self._base_speed(state)
+        return self._observe(i, state)
+
+    def _episode_trait(self, i: int, rng: np.random.Generator) -> float:
+        drawn = self.options.traits[int(rng.integers(len(self.options.traits)))]
+        if self.options.driver == "perfect":
+            return 0.0
+        if self.trait_mu[i] is not None:
+            return float(self.trait_mu[i])
+        return drawn
+
+    def _raw_state(self, i: int) -> tuple[float, float, float]:
+        x, v = self.ring.x[i], self.ring.v[i]
+        headway = (x[1] - x[0]) % self.scenario.circumference - self.scenario.vehicle_length
+        return float(v[0]), float(v[1]), float(headway)
+
+    def _state(self, i: int) -> tuple[float, float, float]:
+        episode = self._episodes[i]
+        if episode.window:
+            return episode.window[-1]
+        return self._raw_state(i)
+
+    def _base_speed(self, state) -> float | None:
+        if self.options.base_policy is None:
+            return None
+        normalised = self._observation.normalise(state)
+        value = scalar(self.options.base_policy(normalised), "base_policy(s)")
+        return min(max(value, 0.0), self.v_max)
+
+    def _observe(self, i: int, state) -> np.ndarray:
+        episode = self._episodes[i]
+        return self._observation(
+            state,
+            episode.base,
+            episode.driver.trait_mu,
+            lambda: self._observation.window(episode.window),
+        )

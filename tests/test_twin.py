@@ -1,0 +1,173 @@
+"""The numpy twin (``perp_cli.twin``) against the real SUMO, and training on it.
+
+SUMO runs through libsumo on short horizons; the twin must give every vehicle SUMO's speed
+to 1e-6 m/s (it gives ~1e-12), and its VecEnv the same observations and rewards as RingEnv.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from perp_cli.config import ScenarioConfig
+from perp_cli.errors import UserError
+from perp_cli.sim import network
+from perp_cli.twin.ring import TwinRing, speed_factors
+
+pytestmark = pytest.mark.sumo
+
+
+def _sumo_speeds(scenario, steps, sumo_seed, commands=None, advise_at=None, mode=31):
+    """Every vehicle's speed after each sim step in SUMO (raw libsumo), and the speed
+    factors SUMO drew; the ego takes ``commands[t]`` from step ``advise_at`` on."""
+    from perp_cli.sim.sumo import SumoSlot, libsumo
+
+    files = network.build_ring(scenario)
+    positions = network.initial_positions(scenario, np.random.default_rng(0))
+    slot = SumoSlot()
+    slot.start(network.sumo_command(files, scenario, sumo_seed), files.net_file.parent)
+    try:
+        ids = network.populate(
+            libsumo, files, scenario, positions, network.route_laps(scenario, steps)
+        )
+        speeds, collisions = np.zeros((steps + 1, len(ids))), []
+        for t in range(1, steps + 1):
+            if t == advise_at:
+                libsumo.vehicle.setSpeedMode(network.EGO_ID, mode)
+                libsumo.vehicle.setMinGap(network.EGO_ID, scenario.ego_min_gap)
+            if advise_at is not None and t >= advise_at:
+                libsumo.vehicle.setSpeed(network.EGO_ID, float(commands[t]))
+            libsumo.simulationStep()
+            speeds[t] = [libsumo.vehicle.getSpeed(v) for v in ids]
+            if libsumo.simulation.getCollidingVehiclesNumber():
+                collisions.append(t)
+        factors = np.array([libsumo.vehicle.getSpeedFactor(v) for v in ids])
+    finally:
+        slot.close()
+    return speeds, factors, positions, collisions
+
+
+def _twin_speeds(scenario, positions, factors, steps, commands=None, advise_at=None, mode=31):
+    ring = TwinRing(scenario, 1)
+    ring.start(np.array([0]), positions[None], factors[None])
+    speeds, collisions = np.zeros((steps + 1, len(positions))), []
+    for t in range(2, steps + 1):
+        if t == advise_at:
+            ring.advise(np.array([0]), mode)
+        command = None if advise_at is None or t < advise_at else np.array([commands[t]])
+        if ring.step(command)[0]:
+            collisions.append(t)
+        speeds[t] = ring.v[0]
+    return speeds, collisions
+
+
+def test_warm_up_matches_sumo_vehicle_by_vehicle():
+    # The authors' start with SUMO's own speed factors: the platoons' fronts, the second
+    # leader on the next arc and the braking bounds all show in the first 600 steps.
+    scenario = ScenarioConfig()
+    sumo, factors, positions, _ = _sumo_speeds(scenario, 600, sumo_seed=3)
+    assert len(set(factors.round(4))) > 10  # speedDev 0.1: real per-vehicle factors
+    twin, _ = _twin_speeds(scenario, positions, factors, 600)
+    assert sumo[1:].max() > 5.0  # the platoons did get going
+    assert np.abs(twin - sumo).max() < 1e-6
+
+
+@pytest.mark.parametrize("mode", [31, 27])
+def test_advised_ego_matches_sumo_under_its_speed_mode(mode):
+    scenario = ScenarioConfig(speed_dev=0.0)
+    rng = np.random.default_rng(4)
+    advice = np.repeat(rng.uniform(0.0, 20.0, 40), 20)
+    commands = np.concatenate([np.zeros(301), np.clip(advice + rng.normal(0, 1, 800), 0, 35)])
+    steps = 900
+    sumo, factors, positions, _ = _sumo_speeds(scenario, steps, 1, commands, 301, mode)
+    assert np.all(factors == 1.0)
+    twin, _ = _twin_speeds(scenario, positions, factors, steps, commands, 301, mode)
+    # The advice did steer the ego: it differs from what IDM alone would have driven.
+    idm_only, _ = _twin_speeds(scenario, positions, factors, steps)
+    assert np.abs(idm_only[:, 0] - sumo[:, 0]).max() > 0.5
+    assert np.abs(twin - sumo).max() < 1e-6
+
+
+def test_first_collision_at_the_step_sumo_reports_it():
+    scenario = ScenarioConfig()
+    commands = np.full(501, 15.0)  # mode 32: the exact speed, into the car ahead
+    sumo, factors, positions, sumo_hits = _sumo_speeds(scenario, 500, 5, commands, 301, 32)
+    twin, twin_hits = _twin_speeds(scenario, positions, factors, 500, commands, 301, 32)
+    assert sumo_hits and twin_hits and twin_hits[0] == sumo_hits[0]
+    first = sumo_hits[0]
+    assert np.abs(twin[:first] - sumo[:first]).max() < 1e-6
+
+
+def test_speed_factors_are_drawn_like_sumo_draws_them():
+    factors = speed_factors(0.1, (20000,), np.random.default_rng(0))
+    assert abs(factors.mean() - 1.0) < 0.005 and abs(factors.std() - 0.1) < 0.005
+    assert np.array_equal(factors, factors.round(4))  # SUMO's 4 decimals
+    wide = speed_factors(1.0, (20000,), np.random.default_rng(0))
+    assert wide.min() >= 0.2 and wide.max() <= 2.0  # normc's cut-offs
+    assert np.all(speed_factors(0.0, (3,), np.random.default_rng(0)) == 1.0)
+
+
+def test_vec_env_plays_ringenv_episodes_exactly_without_speed_factors():
+    from perp_cli.sim import RingEnv
+    from perp_cli.twin import TwinVecEnv
+
+    kwargs = dict(
+        hold_length=10, warmup_steps=300, horizon=300, action="pcp",
+        scenario=ScenarioConfig(speed_dev=0.0),
+    )  # fmt: skip
+    twin = TwinVecEnv(2, **kwargs)
+    twin.seed(11)
+    twin_obs = twin.reset()
+    env = RingEnv(**kwargs)
+    try:
+        obs, info = env.reset(seed=11)
+        assert np.array_equal(twin_obs[0], obs)
+        actions = np.random.default_rng(0).integers(0, 18, 30)
+        other_driver = []
+        for k, action in enumerate(actions):
+            twin_obs, rewards, dones, infos = twin.step(np.array([action, action]))
+            obs, reward, _, truncated, info = env.step(action)
+            mine = twin_obs[0]
+            if dones[0]:
+                assert truncated and k == len(actions) - 1
+                mine = infos[0]["terminal_observation"]
+            np.testing.assert_allclose(mine, obs, atol=1e-6)
+            assert rewards[0] == pytest.approx(reward, abs=1e-6)
+            assert infos[0]["driver_speed"] == info["driver_speed"]
+            other_driver.append(infos[1]["driver_speed"] != infos[0]["driver_speed"])
+        # Env 1 had another seed (SB3's seed + i): its driver drew other offsets.
+        assert all(other_driver)
+    finally:
+        env.close()
+
+
+def test_vec_env_refuses_what_only_sumo_does():
+    from perp_cli.twin import TwinVecEnv
+
+    with pytest.raises(UserError, match="records the ego only"):
+        TwinVecEnv(2, record="all")
+    with pytest.raises(UserError, match="perturbation"):
+        TwinVecEnv(2, scenario=ScenarioConfig(perturbation_step=100))
+
+
+@pytest.mark.slow
+def test_train_pcp_on_the_twin_is_its_own_artifact(make_run):
+    from perp_cli.stages import train_pcp
+
+    sumo_run = make_run()
+    twin_run = make_run("pcp.backend=twin", "pcp.twin_rings=4", "pcp.iterations=3")
+    # backend 'sumo' is the default and leaves the id as it was before the setting existed.
+    assert "backend" not in train_pcp.pcp_config(sumo_run, 20)["pcp"]
+    assert "twin_rings" not in train_pcp.pcp_config(make_run("pcp.twin_rings=8"), 20)["pcp"]
+    config = train_pcp.pcp_config(twin_run, 20)
+    assert config["pcp"]["backend"] == "twin" and config["twin_code"] >= 1
+    assert train_pcp.pcp_id(twin_run, 20) != train_pcp.pcp_id(sumo_run, 20)
+    artifact = train_pcp.run(twin_run, 20)
+    metrics = artifact.manifest.metrics
+    assert metrics["backend"] == "twin" and metrics["iterations"] == 3
+    # An iteration is one episode's decisions (200 steps / δ 20 = 10) over 4 rings: 3 each.
+    assert metrics["decisions_per_iteration"] == 12
+    assert 1.0 < metrics["final_mean_ego_speed"] < 20.0
+    again = train_pcp.run(make_run("pcp.backend=twin", "pcp.twin_rings=4", "pcp.iterations=3"), 20)
+    assert again.id == artifact.id
+    assert again.file("model.zip").read_bytes() == artifact.file("model.zip").read_bytes()
