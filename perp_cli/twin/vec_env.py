@@ -66,6 +66,7 @@ class TwinVecEnv(VecEnv):
         self._np_random = [seeding.np_random()[0] for _ in range(n)]
         self._episodes: list[_Episode | None] = [None] * n
         self._actions: np.ndarray | None = None
+        self._warm_x = np.zeros((n, self.scenario.num_vehicles))
         #: Mutable like RingEnv's: the trait of every later episode (None draws one).
         self.trait_mu = [options.trait_mu] * n
         self.render_mode = None
@@ -135,6 +136,11 @@ class TwinVecEnv(VecEnv):
             if base is not None:
                 info["base_speed"] = base
             if terminated or truncated:
+                # Every vehicle's mean speed since warm-up: the paper's average speed.
+                travelled = ring.x[i] - self._warm_x[i]
+                info["fleet_mean_speed"] = float(travelled.mean()) / (
+                    e.t * self.scenario.step_length
+                )
                 info["terminal_observation"] = observation
                 info["TimeLimit.truncated"] = truncated
                 observation = self._reset(i, None)
@@ -195,6 +201,7 @@ class TwinVecEnv(VecEnv):
             window.append(self._raw_state(i))
         if self._advice.applies:
             self.ring.advise(rings, self._mode)
+        self._warm_x[i] = self.ring.x[i]
         state = self._state(i)
         episode.base = self._base_speed(state)
         return self._observe(i, state)

@@ -1,0 +1,238 @@
+"""The twin (``perp_cli.twin``) against SUMO: how close, and how much faster (design §1.6).
+
+Prints, measured in one run:
+
+1. **Deterministic.** speedDev 0, no driver noise, the authors' start, a fixed advice
+   sequence (seeded PCP levels held ``--hold`` steps) from step ``--warmup`` on: the largest
+   per-vehicle speed error over the first 600 steps, the step at which any vehicle first
+   differs by more than 1e-6 and 1e-3 m/s, and the fleet's mean speed over all steps in
+   both. With ``--sumo-factors`` the same once more with speedDev 0.1, the twin given
+   SUMO's own speed factors.
+2. **With noise.** ``--rollouts`` rollouts (traits cycled) of OSL and of a frozen PCP
+   (``--pcp DIR``, an artifact directory; the shipped δ = 20 one by default) in both,
+   seeded alike (the speed factors are each simulator's own draws): the fleet's average
+   speed per trait and collisions.
+3. **Throughput.** Sim steps per second: RingEnv's training path, and the twin's kernel at
+   batch 1, 16 and 64 (ring steps/s), with the ratios to SUMO.
+
+    python bench/twin_fidelity.py [--rollouts 100] [--horizon 4000] [--pcp DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from perp_cli.config import TRAITS, ScenarioConfig
+from perp_cli.names import pcp_speed
+from perp_cli.policies.osl import equilibrium_speed
+from perp_cli.sim import RingEnv, network
+from perp_cli.sim.sumo import SumoSlot, libsumo
+from perp_cli.twin import TwinRing, TwinVecEnv
+
+ROOT = Path(__file__).resolve().parent.parent
+SHIPPED_PCP = ROOT / "experiments" / "results" / "paper" / "pcp"
+
+
+def sumo_trace(scenario, steps, advise_at, commands, seed):
+    """Every vehicle's speed after each step in SUMO, and SUMO's speed factors."""
+    files = network.build_ring(scenario)
+    positions = network.initial_positions(scenario, np.random.default_rng(0))
+    slot = SumoSlot()
+    slot.start(network.sumo_command(files, scenario, seed), files.net_file.parent)
+    try:
+        ids = network.populate(
+            libsumo, files, scenario, positions, network.route_laps(scenario, steps)
+        )
+        speeds = np.zeros((steps + 1, len(ids)))
+        for t in range(1, steps + 1):
+            if t == advise_at:
+                libsumo.vehicle.setSpeedMode(network.EGO_ID, 31)
+                libsumo.vehicle.setMinGap(network.EGO_ID, scenario.ego_min_gap)
+            if t >= advise_at:
+                libsumo.vehicle.setSpeed(network.EGO_ID, float(commands[t]))
+            libsumo.simulationStep()
+            speeds[t] = [libsumo.vehicle.getSpeed(v) for v in ids]
+        factors = np.array([libsumo.vehicle.getSpeedFactor(v) for v in ids])
+    finally:
+        slot.close()
+    return speeds, factors, positions
+
+
+def twin_trace(scenario, positions, factors, steps, advise_at, commands):
+    ring = TwinRing(scenario, 1)
+    ring.start(np.array([0]), positions[None], factors[None])
+    speeds = np.zeros((steps + 1, len(positions)))
+    for t in range(2, steps + 1):
+        if t == advise_at:
+            ring.advise(np.array([0]), 31)
+        ring.step(np.array([commands[t]]) if t >= advise_at else None)
+        speeds[t] = ring.v[0]
+    return speeds
+
+
+def deterministic(args, speed_dev: float, label: str) -> None:
+    scenario = ScenarioConfig(speed_dev=speed_dev)
+    steps = args.warmup + args.horizon
+    rng = np.random.default_rng(args.seed)
+    levels = np.repeat(rng.integers(0, 18, steps // args.hold + 1), args.hold)[: steps + 1]
+    commands = np.array([pcp_speed(int(level), scenario.max_speed) for level in levels])
+    sumo, factors, positions = sumo_trace(scenario, steps, args.warmup + 1, commands, args.seed)
+    twin = twin_trace(scenario, positions, factors, steps, args.warmup + 1, commands)
+    error = np.abs(twin - sumo).max(axis=1)
+
+    def first_over(threshold: float) -> str:
+        over = np.flatnonzero(error > threshold)
+        return str(int(over[0])) if over.size else f"none in {steps}"
+
+    relative = twin[1:].mean() / sumo[1:].mean() - 1
+    print(f"  {label}")
+    print(f"    max |v_twin - v_sumo| over the first 600 steps: {error[:601].max():.2e} m/s")
+    print(f"    first step any vehicle differs > 1e-6 m/s: {first_over(1e-6)}; > 1e-3: "
+          f"{first_over(1e-3)}")  # fmt: skip
+    print(f"    fleet mean speed over {steps} steps: SUMO {sumo[1:].mean():.4f}, twin "
+          f"{twin[1:].mean():.4f} m/s ({relative:+.2e})")  # fmt: skip
+
+
+def _osl_action(obs, speed):
+    return np.full((len(obs), 1), speed, dtype=np.float32)
+
+
+def noisy(args, scenario, name, action_kind, policy) -> None:
+    """Per-trait fleet speed and collisions of ``policy`` in SUMO and in the twin."""
+    kwargs = dict(
+        hold_length=args.delta, warmup_steps=args.warmup, horizon=args.horizon,
+        action=action_kind, scenario=scenario,
+    )  # fmt: skip
+    traits = [TRAITS[i % len(TRAITS)] for i in range(args.rollouts)]
+    seeds = [10_000 + i for i in range(args.rollouts)]
+    sumo_speed, sumo_hits = np.zeros(args.rollouts), 0
+    env = RingEnv(**kwargs)
+    started = time.perf_counter()
+    try:
+        for i, (trait, seed) in enumerate(zip(traits, seeds, strict=True)):
+            env.trait_mu = trait
+            obs, _ = env.reset(seed=seed)
+            before = np.array([libsumo.vehicle.getDistance(v) for v in env.vehicle_ids])
+            done = False
+            while not done:
+                obs, _, terminated, truncated, info = env.step(policy(obs[None])[0])
+                done = terminated or truncated
+            after = np.array([libsumo.vehicle.getDistance(v) for v in env.vehicle_ids])
+            sumo_speed[i] = (after - before).mean() / (info["sim_step"] * scenario.step_length)
+            sumo_hits += bool(info["collided"])
+    finally:
+        env.close()
+    sumo_wall = time.perf_counter() - started
+    started = time.perf_counter()
+    twin = TwinVecEnv(args.rollouts, **kwargs)
+    for i, trait in enumerate(traits):
+        twin.trait_mu[i] = trait
+    for i, seed in enumerate(seeds):
+        twin._seeds[i] = seed  # each rollout its own seed, as the SUMO loop gave it
+    obs = twin.reset()
+    twin_speed = np.full(args.rollouts, np.nan)
+    twin_hits = 0
+    while np.isnan(twin_speed).any():
+        obs, _, dones, infos = twin.step(policy(obs))
+        for i in np.flatnonzero(dones):
+            if np.isnan(twin_speed[i]):
+                twin_speed[i] = infos[i]["fleet_mean_speed"]
+                twin_hits += bool(infos[i]["collided"])
+    twin_wall = time.perf_counter() - started
+    print(f"  {name} (δ = {args.delta}, {args.rollouts} rollouts; SUMO {sumo_wall:.0f} s, twin "
+          f"{twin_wall:.1f} s)")  # fmt: skip
+    print("    trait   SUMO m/s   twin m/s   twin/SUMO - 1")
+    for trait in TRAITS:
+        mask = np.array(traits) == trait
+        s, w = sumo_speed[mask].mean(), twin_speed[mask].mean()
+        print(f"    {trait:+5.0f}   {s:8.4f}   {w:8.4f}   {w / s - 1:+.4f}")
+    s, w = sumo_speed.mean(), twin_speed.mean()
+    print(f"    all     {s:8.4f}   {w:8.4f}   {w / s - 1:+.4f}")
+    print(f"    collisions per 100: SUMO {100 * sumo_hits / args.rollouts:.1f}, twin "
+          f"{100 * twin_hits / args.rollouts:.1f}")  # fmt: skip
+
+
+def throughput(args) -> None:
+    scenario = ScenarioConfig()
+    steps = args.throughput_steps
+    env = RingEnv(hold_length=args.delta, warmup_steps=args.warmup, horizon=steps)
+    try:
+        env.reset(seed=1)
+        started = time.perf_counter()
+        done = False
+        while not done:
+            _, _, terminated, truncated, _ = env.step(4)
+            done = terminated or truncated
+        sumo_rate = steps / (time.perf_counter() - started)
+    finally:
+        env.close()
+    print(f"  RingEnv, record='ego', δ = {args.delta}: {sumo_rate:,.0f} sim steps/s")
+    positions = network.initial_positions(scenario, np.random.default_rng(0))
+    for batch in (1, 16, 64):
+        ring = TwinRing(scenario, batch)
+        ring.start(np.arange(batch), np.tile(positions, (batch, 1)), np.ones((batch, 40)))
+        ring.step(None)  # compiled (numba caches it on disk after the first run)
+        n = max(steps // batch, 200)
+        started = time.perf_counter()
+        for _ in range(n):
+            ring.step(None)
+        rate = n * batch / (time.perf_counter() - started)
+        print(f"  twin kernel, batch {batch:2d}: {rate:,.0f} ring steps/s "
+              f"({rate / sumo_rate:.1f}× RingEnv)")  # fmt: skip
+    twin = TwinVecEnv(16, hold_length=args.delta, warmup_steps=args.warmup, horizon=steps)
+    twin.seed(1)
+    twin.reset()
+    action = np.full(16, 4)
+    started = time.perf_counter()
+    for _ in range(steps // args.delta):
+        twin.step(action)
+    rate = 16 * steps / (time.perf_counter() - started)
+    print(f"  TwinVecEnv, 16 rings, δ = {args.delta}: {rate:,.0f} sim steps/s "
+          f"({rate / sumo_rate:.1f}× RingEnv)")  # fmt: skip
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--rollouts", type=int, default=100)
+    parser.add_argument("--warmup", type=int, default=600)
+    parser.add_argument("--horizon", type=int, default=4000)
+    parser.add_argument("--delta", type=int, default=20)
+    parser.add_argument("--hold", type=int, default=20, help="advice hold, deterministic part")
+    parser.add_argument("--seed", type=int, default=7)
+    parser.add_argument("--pcp", type=Path, help="a pcp artifact directory (the shipped δ=20)")
+    parser.add_argument("--throughput-steps", type=int, default=6000)
+    parser.add_argument("--skip-noisy", action="store_true")
+    args = parser.parse_args()
+
+    print("1. deterministic (authors' start, advice from step", args.warmup, "on):")
+    deterministic(args, 0.0, "speedDev 0")
+    deterministic(args, 0.1, "speedDev 0.1, the twin given SUMO's speed factors")
+    if not args.skip_noisy:
+        scenario = ScenarioConfig()
+        print("2. with noise (trait drivers; each simulator draws its own speed factors):")
+        osl = equilibrium_speed(scenario)
+        noisy(args, scenario, f"OSL {osl:.3f} m/s", "speed", lambda obs: _osl_action(obs, osl))
+        directory = args.pcp or next(
+            (p for p in sorted(SHIPPED_PCP.glob(f"pcp-d{args.delta}-*"))), None
+        )
+        if directory is None:
+            print(f"  (no PCP for δ = {args.delta}: pass --pcp DIR)")
+        else:
+            from sb3_contrib import TRPO
+
+            model = TRPO.load(directory / "model.zip", device="cpu")
+
+            def pcp(obs):
+                return model.predict(np.asarray(obs), deterministic=True)[0]
+
+            noisy(args, scenario, f"PCP {directory.name}", "pcp", pcp)
+    print("3. throughput:")
+    throughput(args)
+
+
+if __name__ == "__main__":
+    main()
