@@ -141,6 +141,47 @@ def test_vec_env_plays_ringenv_episodes_exactly_without_speed_factors():
         env.close()
 
 
+class _WindowMeanEncoder:
+    """A stand-in trait encoder (pure logic): the window's column means, as a 3-d "latent"."""
+
+    latent_dim = 3
+
+    def __call__(self, window):
+        return np.asarray(window, dtype=np.float64).mean(axis=0)
+
+
+def test_vec_env_residual_with_base_trait_and_latent_matches_ringenv():
+    from perp_cli.policies.osl import osl_advice
+    from perp_cli.sim import RingEnv
+    from perp_cli.twin import TwinVecEnv
+
+    kwargs = dict(
+        hold_length=5, warmup_steps=200, horizon=100, action="residual", reward="paper",
+        base_policy=osl_advice(), observe=("base_speed", "trait", "latent"),
+        trait_encoder=_WindowMeanEncoder(), latent_dim=3, window_length=10,
+        scenario=ScenarioConfig(speed_dev=0.0),
+    )  # fmt: skip
+    twin = TwinVecEnv(1, **kwargs)
+    twin.seed(5)
+    twin_obs = twin.reset()
+    env = RingEnv(**kwargs)
+    try:
+        obs, _ = env.reset(seed=5)
+        np.testing.assert_allclose(twin_obs[0], obs, atol=1e-6)
+        assert obs.shape == (3 + 1 + 1 + 3,)
+        residuals = np.random.default_rng(1).uniform(-6, 6, 20)
+        for residual in residuals:
+            twin_obs, rewards, dones, infos = twin.step(np.array([[residual]]))
+            obs, reward, _, _, info = env.step(np.array([residual]))
+            mine = infos[0]["terminal_observation"] if dones[0] else twin_obs[0]
+            np.testing.assert_allclose(mine, obs, atol=1e-6)
+            assert rewards[0] == pytest.approx(reward, abs=1e-6)
+            assert infos[0]["base_speed"] == pytest.approx(info["base_speed"])
+        assert dones[0]  # 20 holds of 5 steps: the horizon
+    finally:
+        env.close()
+
+
 def test_vec_env_refuses_what_only_sumo_does():
     from perp_cli.twin import TwinVecEnv
 

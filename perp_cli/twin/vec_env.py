@@ -26,9 +26,20 @@ from gymnasium.utils import seeding
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from perp_cli.errors import UserError
+from perp_cli.names import PCP_LEVELS
 from perp_cli.sim import network
 from perp_cli.sim.driver import DriverModel
-from perp_cli.sim.mdp import Observation, advice_for, reward_for, scalar
+from perp_cli.sim.mdp import (
+    TRAIT_SCALE,
+    BadAction,
+    Observation,
+    PaperReward,
+    PCPLevelAdvice,
+    SpeedReward,
+    advice_for,
+    reward_for,
+    scalar,
+)
 from perp_cli.sim.options import SPEED_MODES, EnvOptions
 from perp_cli.twin.ring import TwinRing, speed_factors
 
@@ -86,13 +97,15 @@ class TwinVecEnv(VecEnv):
     def step_wait(self):
         n_envs, ring = self.num_envs, self.ring
         hold = self.options.hold_length
-        actions = self._actions
         episodes = self._episodes
-        advised = [self._advice.speed(actions[i], episodes[i].base) for i in range(n_envs)]
+        bases = [e.base for e in episodes]
+        advised = self._advised(self._actions, bases)
         lengths = np.array([min(hold, self.options.horizon - e.t) for e in episodes])
+        # The driver's offsets, each env from its own stream (RingEnv's draws), then one clip.
         commands = np.zeros((n_envs, hold))
         for i, e in enumerate(episodes):
-            commands[i, : lengths[i]] = e.driver.speeds(advised[i], int(lengths[i]))
+            commands[i, : lengths[i]] = advised[i] + e.driver.offsets(int(lengths[i]))
+        np.clip(commands, 0.0, self.v_max, out=commands)
         ego_speeds = np.zeros((n_envs, hold))
         steps = np.zeros(n_envs, dtype=np.int64)
         collided = np.zeros(n_envs, dtype=bool)
@@ -101,53 +114,99 @@ class TwinVecEnv(VecEnv):
             live = (k < lengths) & ~collided
             if live.all():
                 hit = ring.step(commands[:, k])
-                rings = None
             else:
-                rings = np.flatnonzero(live)
-                hit = ring.step(commands[rings, k], rings)
+                hit = ring.step(commands[live, k], np.flatnonzero(live))
             steps[live] += 1
             ego_speeds[live, k] = ring.v[live, 0]
             collided[live] |= hit
             if windows:
+                states = self._raw_states()
                 for i in np.flatnonzero(live):
-                    episodes[i].window.append(self._raw_state(i))
+                    episodes[i].window.append(tuple(states[i]))
 
-        obs, rewards, dones, infos = [], np.zeros(n_envs, np.float32), np.zeros(n_envs, bool), []
+        rewards = self._rewards(ego_speeds, commands, steps, bases).astype(np.float32)
+        rewards[collided] = self.scenario.collision_penalty
+        states = self._raw_states()
         for i, e in enumerate(episodes):
-            n = int(steps[i])
-            e.t += n
-            base = e.base
-            if collided[i]:
-                rewards[i] = float(self.scenario.collision_penalty)
-            else:
-                rewards[i] = self._reward(list(ego_speeds[i, :n]), commands[i, :n], base)
+            e.t += int(steps[i])
+            e.base = self._base_speed(states[i])
+        obs = self._observe_all(states)
+        dones = np.zeros(n_envs, bool)
+        infos = []
+        for i, e in enumerate(episodes):
             terminated = bool(collided[i])
             truncated = not terminated and e.t >= self.options.horizon
-            state = self._state(i)
-            e.base = self._base_speed(state)
-            observation = self._observe(i, state)
             info: dict[str, Any] = {
                 "sim_step": e.t,
                 "trait_mu": e.driver.trait_mu,
-                "advised_speed": advised[i],
-                "driver_speed": float(commands[i, n - 1]),
+                "advised_speed": float(advised[i]),
+                "driver_speed": float(commands[i, steps[i] - 1]),
                 "collided": terminated,
             }
-            if base is not None:
-                info["base_speed"] = base
+            if bases[i] is not None:
+                info["base_speed"] = bases[i]
             if terminated or truncated:
                 # Every vehicle's mean speed since warm-up: the paper's average speed.
                 travelled = ring.x[i] - self._warm_x[i]
                 info["fleet_mean_speed"] = float(travelled.mean()) / (
                     e.t * self.scenario.step_length
                 )
-                info["terminal_observation"] = observation
+                info["terminal_observation"] = obs[i].copy()
                 info["TimeLimit.truncated"] = truncated
-                observation = self._reset(i, None)
+                obs[i] = self._reset(i, None)
             dones[i] = terminated or truncated
-            obs.append(observation)
             infos.append(info)
-        return np.stack(obs), rewards, dones, infos
+        return obs, rewards, dones, infos
+
+    # ----------------------------------------------------------------- all envs at once
+    # The per-decision arithmetic of sim/mdp.py's objects over every env in one numpy call
+    # (the objects themselves work on one env); each must give what they give.
+
+    def _advised(self, actions: np.ndarray, bases: list[float | None]) -> np.ndarray:
+        advice = self._advice
+        if isinstance(advice, PCPLevelAdvice):
+            levels = np.asarray(actions).reshape(self.num_envs).astype(np.int64)
+            if levels.min() < 0 or levels.max() >= PCP_LEVELS:
+                raise BadAction(f"pcp action must be in 0..{PCP_LEVELS - 1}, got {levels}")
+            return levels * self.v_max / (PCP_LEVELS - 1)
+        return np.array([advice.speed(actions[i], bases[i]) for i in range(self.num_envs)])
+
+    def _rewards(self, ego_speeds, commands, steps, bases) -> np.ndarray:
+        taken = np.arange(commands.shape[1]) < steps[:, None]
+        if isinstance(self._reward, SpeedReward):
+            per_step = ego_speeds
+        elif isinstance(self._reward, PaperReward):
+            base = np.array(bases, dtype=np.float64)[:, None]
+            per_step = commands - np.abs(commands - base)
+        else:  # pragma: no cover - a reward added to mdp.py without a batched form here
+            raise TypeError(f"no batched form of {type(self._reward).__name__}")
+        return np.where(taken, per_step, 0.0).sum(axis=1) / steps / self.v_max
+
+    def _raw_states(self) -> np.ndarray:
+        """(v_ego, v_leader, headway) of every ring now, (n, 3) in m/s and m."""
+        x, v = self.ring.x, self.ring.v
+        headway = (x[:, 1] - x[:, 0]) % self.scenario.circumference - self.scenario.vehicle_length
+        return np.stack([v[:, 0], v[:, 1], headway], axis=1)
+
+    def _observe_all(self, states: np.ndarray) -> np.ndarray:
+        observation = self._observation
+        scale = np.array([self.v_max, self.v_max, observation.circumference])
+        parts = [np.clip((states / scale).astype(np.float32), 0.0, 1.0)]
+        episodes = self._episodes
+        if "base_speed" in observation.extras:
+            bases = np.array([e.base for e in episodes], dtype=np.float64)
+            parts.append((bases / self.v_max).astype(np.float32)[:, None])
+        if "trait" in observation.extras:
+            traits = np.array([e.driver.trait_mu / TRAIT_SCALE for e in episodes])
+            bound = observation.trait_bound
+            parts.append(np.clip(traits, -bound, bound).astype(np.float32)[:, None])
+        if "latent" in observation.extras:
+            latents = [
+                np.asarray(observation.trait_encoder(observation.window(e.window)), np.float32)
+                for e in episodes
+            ]
+            parts.append(np.stack([z.reshape(observation.latent_dim) for z in latents]))
+        return np.concatenate(parts, axis=1)
 
     def close(self) -> None:
         self._episodes = [None] * self.num_envs
