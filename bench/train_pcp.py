@@ -2,11 +2,12 @@
 uniformly random PCP over the same 10 seeded rollouts with the five traits.
 
     python bench/train_pcp.py [--iterations 50] [--rollouts 10] [--n-envs 1]
+                              [--backends sumo,twin] [--skip-quality]
 
 Prints the wall time of training, its sim steps/s, the mean speeds (record="all", the
 eval protocol: warm-up 600, horizon 4000), and the projected wall time of the paper's 1000
-iterations for each δ in {1, 10, 20, 50, 100}, from a short timing run of each δ measured
-here and now.
+iterations for each δ in {1, 10, 20, 50, 100} on SUMO and on the twin (design §1.7), from
+a short timing run of each measured here and now, and their ratio.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import tempfile
 import time
 
 import numpy as np
+import pyarrow.parquet as pq
 
 from perp_cli.config import PAPER_DELTAS, TRAITS, resolve_config
 from perp_cli.evaluation import PolicySpec, RolloutTask, run_rollouts
@@ -54,49 +56,75 @@ def main() -> None:
     parser.add_argument("--rollouts", type=int, default=10)
     parser.add_argument("--n-envs", type=int, default=1)
     parser.add_argument("--timing-iterations", type=int, default=3)
+    parser.add_argument("--backends", default="sumo,twin", help="projected for each backend")
+    parser.add_argument("--skip-quality", action="store_true", help="only the projections")
     args = parser.parse_args()
 
     with tempfile.TemporaryDirectory() as root:
-        cfg = resolve_config([], [f"pcp.iterations={args.iterations}", f"pcp.n_envs={args.n_envs}"])
-        run = Run(cfg=cfg, store=ArtifactStore(root), command=["bench/train_pcp.py"])
-        started = time.perf_counter()
-        artifact = train_pcp.run(run, 20)
-        wall = time.perf_counter() - started
-        m = artifact.manifest.metrics
+        if not args.skip_quality:
+            _quality(args, root)
+        _projection(args, root)
+
+
+def _quality(args, root: str) -> None:
+    cfg = resolve_config([], [f"pcp.iterations={args.iterations}", f"pcp.n_envs={args.n_envs}"])
+    run = Run(cfg=cfg, store=ArtifactStore(root), command=["bench/train_pcp.py"])
+    started = time.perf_counter()
+    artifact = train_pcp.run(run, 20)
+    wall = time.perf_counter() - started
+    m = artifact.manifest.metrics
+    print(
+        f"train δ=20, {args.iterations} iterations, {args.n_envs} env(s): {wall:.1f} s "
+        f"wall, {m['sim_steps']:,} sim steps, {m['sim_steps_per_second']:,.0f} steps/s, "
+        f"final mean ego speed {m['final_mean_ego_speed']:.3f} m/s"
+    )
+
+    seeds = episode_seeds(0, "bench-train-pcp", args.rollouts)
+    scenario = {"scenario": cfg.scenario}
+    specs = {
+        "OSL": PolicySpec("osl", "constant", scenario, advice=equilibrium_speed()),
+        "PCP (trained)": PolicySpec("pcp", "pcp", scenario, advisor=pcp_policy.load(artifact)),
+        "PCP (uniform random)": PolicySpec("pcp", "pcp", scenario, advisor=RandomPCP(0)),
+    }
+    for name, spec in specs.items():
+        start = time.perf_counter()
+        speed, collisions = _mean_speed(spec, seeds, jobs=1)
         print(
-            f"train δ=20, {args.iterations} iterations, {args.n_envs} env(s): {wall:.1f} s "
-            f"wall, {m['sim_steps']:,} sim steps, {m['sim_steps_per_second']:,.0f} steps/s, "
-            f"final mean ego speed {m['final_mean_ego_speed']:.3f} m/s"
+            f"  {name:22s} mean speed {speed:6.3f} m/s, collisions {collisions}, "
+            f"{time.perf_counter() - start:.1f} s for {args.rollouts} rollouts"
         )
 
-        seeds = episode_seeds(0, "bench-train-pcp", args.rollouts)
-        scenario = {"scenario": cfg.scenario}
-        specs = {
-            "OSL": PolicySpec("osl", "constant", scenario, advice=equilibrium_speed()),
-            "PCP (trained)": PolicySpec("pcp", "pcp", scenario, advisor=pcp_policy.load(artifact)),
-            "PCP (uniform random)": PolicySpec("pcp", "pcp", scenario, advisor=RandomPCP(0)),
-        }
-        for name, spec in specs.items():
-            start = time.perf_counter()
-            speed, collisions = _mean_speed(spec, seeds, jobs=1)
-            print(
-                f"  {name:22s} mean speed {speed:6.3f} m/s, collisions {collisions}, "
-                f"{time.perf_counter() - start:.1f} s for {args.rollouts} rollouts"
-            )
 
-        print(
-            f"projected wall time of 1000 iterations "
-            f"(from {args.timing_iterations} timed iterations each, 1 env):"
-        )
-        for delta in PAPER_DELTAS:
-            timing = resolve_config([], [f"pcp.iterations={args.timing_iterations}"])
-            timing_run = Run(cfg=timing, store=ArtifactStore(f"{root}/t{delta}"), command=["bench"])
-            tm = train_pcp.run(timing_run, delta).manifest.metrics
-            per_iteration = tm["wall_seconds"] / args.timing_iterations
-            print(
-                f"  δ={delta:<3d} {per_iteration:6.2f} s/iteration → "
-                f"{per_iteration * 1000 / 3600:5.2f} h for 1000"
+def _projection(args, root: str) -> None:
+    print(
+        f"projected wall time of 1000 iterations (from {args.timing_iterations} timed "
+        "iterations each after a first one, 1 env on SUMO, twin_rings on the twin):"
+    )
+    for delta in PAPER_DELTAS:
+        per_iteration = {}
+        for backend in args.backends.split(","):
+            timing = resolve_config(
+                [],
+                [
+                    f"pcp.iterations={args.timing_iterations + 1}",
+                    f"pcp.backend={backend}",
+                ],
             )
+            timing_run = Run(
+                cfg=timing, store=ArtifactStore(f"{root}/t{delta}-{backend}"), command=["b"]
+            )
+            timed = train_pcp.run(timing_run, delta)
+            wall = pq.read_table(timed.file(train_pcp.CURVE_FILE)).column("wall_seconds")
+            wall = wall.to_pylist()
+            # The first iteration pays for start-up (numba's compile, SUMO's start).
+            per_iteration[backend] = (wall[-1] - wall[0]) / args.timing_iterations
+        line = "  ".join(
+            f"{b}: {t:6.3f} s/it → {t * 1000 / 60:6.1f} min" for b, t in per_iteration.items()
+        )
+        ratio = ""
+        if {"sumo", "twin"} <= per_iteration.keys():
+            ratio = f"  (twin {per_iteration['sumo'] / per_iteration['twin']:.1f}× faster)"
+        print(f"  δ={delta:<3d} {line}{ratio}")
 
 
 if __name__ == "__main__":
