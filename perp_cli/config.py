@@ -193,6 +193,11 @@ class DTIConfig(_Model):
 class ResidualConfig(TRPOConfig):
     """Residual policies PeRP, V-RP, TA-RP (design §4.3): 200 iterations, W = 600, H = 4000."""
 
+    trials: int = Field(
+        1, ge=1, description="seeds trained; the best by SUMO fleet speed on the traits is kept"
+    )
+    trial_rollouts: int = Field(5, ge=1, description="SUMO rollouts (five traits) to score a trial")
+
     iterations: int = Field(200, ge=1, description="TRPO iterations; one = one episode per env")
     warmup_steps: int = Field(600, ge=0, description="IDM warm-up W (sim steps)")
     horizon: int = Field(4000, ge=1, description="sim steps after warm-up H")
@@ -400,7 +405,7 @@ NOT_HASHED: dict[str, tuple[str, ...]] = {
 #: that every id made before they existed (which is what the default does) still holds.
 HASHED_UNLESS_DEFAULT: dict[str, dict[str, Any]] = {
     "pcp": {"backend": "sumo"},
-    "residual": {"backend": "sumo"},
+    "residual": {"backend": "sumo", "trials": 1, "trial_rollouts": 5},
 }
 #: Settings that change nothing unless another has a value: in the id only then.
 HASHED_ONLY_WITH: dict[str, tuple[str, Any]] = {"twin_rings": ("backend", "twin")}

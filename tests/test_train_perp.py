@@ -55,6 +55,26 @@ def test_another_pcp_changes_the_residual_id(trained, make_run):
     assert train_perp.find(longer, 20, "vrp") is None
 
 
+def test_trials_on_the_twin_keep_the_best_by_sumo_fleet_speed(trained, make_run):
+    run, artifacts = trained
+    # trials = 1 is the setting's default: the single training, under the same id.
+    assert train_perp.residual_id(make_run("residual.trials=1", root=run.store.root), 20, "vrp") \
+        == artifacts["vrp"].id  # fmt: skip
+    trials = make_run(
+        "residual.trials=2", "residual.trial_rollouts=2", "residual.backend=twin",
+        "residual.twin_rings=4", root=run.store.root,
+    )  # fmt: skip
+    artifact = train_perp.run(trials, 20, "vrp")
+    assert artifact.id != artifacts["vrp"].id
+    m = artifact.manifest.metrics
+    assert [t["trial"] for t in m["trials"]] == [0, 1] and m["backend"] == "twin"
+    scores = [t["score_fleet_speed"] for t in m["trials"]]
+    assert all(2.0 < s < 20.0 for s in scores) and len({t["seed"] for t in m["trials"]}) == 2
+    assert m["best_trial"] == int(np.argmax(scores))
+    # The first trial's seed is the single training's.
+    assert m["trials"][0]["seed"] == artifacts["vrp"].manifest.metrics["seed"]
+
+
 def _rollout(run, artifact, variant, steps=15):
     from perp_cli.sim import RingEnv
 

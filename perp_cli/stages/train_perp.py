@@ -133,48 +133,98 @@ def env_kwargs(run: Run, delta: int, variant: str, inputs: list[Artifact]) -> di
 def _train(
     run: Run, delta: int, variant: str, inputs: list[Artifact], aid: str, directory: Path
 ) -> dict:
+    """One training, or with ``residual.trials = N`` N seeds scored in SUMO, the best kept
+    (trial 0 has the seed a single training has, so trials = 1 is that training)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     from perp_cli.policies.trpo import make_training_env, save_model, train_trpo
 
     r = run.cfg.residual
-    seed = derive_seed(run.cfg.seed, "residual", delta, variant)
     kwargs = env_kwargs(run, delta, variant, inputs)
-    venv = make_training_env(r, seed, warmup_steps=r.warmup_steps, horizon=r.horizon, **kwargs)
-    try:
-        with progress_bar(
-            run.progress,
-            f"{variant} δ={delta}",
-            r.iterations,
-            fields="ego {mean_ego_speed:.2f} m/s",
-        ) as advance:
-            trained = train_trpo(
-                venv,
-                r,
-                hold_length=delta,
-                seed=seed,
-                tensorboard_dir=directory / "tensorboard",
-                on_iteration=lambda row: advance(mean_ego_speed=row["mean_ego_speed"]),
-                checkpoints=_checkpoints(run, aid, sampling=kwargs["base_policy"].sample),
-            )
-    finally:
-        venv.close()
+    trials, rows, best = [], [], None
+    for trial in range(r.trials):
+        seed = derive_seed(run.cfg.seed, "residual", delta, variant)
+        if trial > 0:
+            seed = derive_seed(run.cfg.seed, "residual", delta, variant, "trial", trial)
+        of_trials = f" trial {trial + 1}/{r.trials}" if r.trials > 1 else ""
+        venv = make_training_env(r, seed, warmup_steps=r.warmup_steps, horizon=r.horizon, **kwargs)
+        try:
+            with progress_bar(
+                run.progress,
+                f"{variant} δ={delta}{of_trials}",
+                r.iterations,
+                fields="ego {mean_ego_speed:.2f} m/s",
+            ) as advance:
+                trained = train_trpo(
+                    venv,
+                    r,
+                    hold_length=delta,
+                    seed=seed,
+                    tensorboard_dir=directory / "tensorboard" / (f"trial-{trial}" if trial else ""),
+                    on_iteration=lambda row: advance(mean_ego_speed=row["mean_ego_speed"]),
+                    checkpoints=_checkpoints(
+                        run, aid, kwargs["base_policy"].sample, trial, of_trials
+                    ),
+                )
+        finally:
+            venv.close()
+        score = _score(run, delta, kwargs, trained.model) if r.trials > 1 else None
+        trials.append({"trial": trial, "seed": seed, "score_fleet_speed": score,
+                       "final_mean_ego_speed": trained.final_mean_ego_speed,
+                       "wall_seconds": trained.wall_seconds})  # fmt: skip
+        rows += [{"trial": trial, **row} if r.trials > 1 else row for row in trained.curve]
+        if best is None or (score is not None and score > trials[best[0]]["score_fleet_speed"]):
+            best = (trial, trained, seed)
+    assert best is not None
+    best_trial, trained, seed = best
     save_model(trained.model, directory / "model.zip")
-    pq.write_table(pa.Table.from_pylist(trained.curve), directory / CURVE_FILE)
-    return {
+    pq.write_table(pa.Table.from_pylist(rows), directory / CURVE_FILE)
+    wall = sum(t["wall_seconds"] for t in trials)
+    metrics = {
         "final_mean_ego_speed": trained.final_mean_ego_speed,
         "final_mean_episode_reward": trained.curve[-1]["mean_episode_reward"],
         "iterations": r.iterations,
-        "sim_steps": trained.sim_steps,
-        "wall_seconds": trained.wall_seconds,
-        "sim_steps_per_second": trained.sim_steps / trained.wall_seconds,
+        "sim_steps": trained.sim_steps * r.trials,
+        "wall_seconds": wall,
+        "sim_steps_per_second": trained.sim_steps * r.trials / wall,
         "seed": seed,
         "backend": r.backend,
     }
+    if r.trials > 1:
+        metrics |= {"best_trial": best_trial, "trials": trials}
+    return metrics
 
 
-def _checkpoints(run: Run, aid: str, sampling: bool):
+def _score(run: Run, delta: int, kwargs: dict, model) -> float:
+    """A trial's validation score: the fleet's average speed over ``residual.trial_rollouts``
+    seeded SUMO rollouts with the five traits (whatever backend it trained on)."""
+    import numpy as np
+
+    from perp_cli.config import TRAITS
+    from perp_cli.seeding import episode_seeds
+    from perp_cli.sim import RingEnv
+
+    r = run.cfg.residual
+    env = RingEnv(**{**kwargs, "record": "all"}, warmup_steps=r.warmup_steps, horizon=r.horizon)
+    speeds = []
+    try:
+        seeds = episode_seeds(run.cfg.seed, f"residual-trial-score-{delta}", r.trial_rollouts)
+        for i, seed in enumerate(seeds):
+            env.trait_mu = TRAITS[i % len(TRAITS)]
+            obs, _ = env.reset(seed=seed)
+            done = False
+            while not done:
+                action, _ = model.predict(obs, deterministic=True)
+                obs, _, terminated, truncated, info = env.step(action)
+                done = terminated or truncated
+            speeds.append(info["metrics"]["avg_speed"])
+    finally:
+        env.close()
+    return float(np.mean(speeds))
+
+
+def _checkpoints(run: Run, aid: str, sampling: bool, trial: int = 0, of_trials: str = ""):
     """Resume checkpoints, unless the frozen PCP samples (``residual.pcp_action = "sample"``,
     or an imported authors' PCP, which always does): its sampling stream moves with every
     decision and is not part of what a checkpoint rebuilds."""
@@ -184,6 +234,12 @@ def _checkpoints(run: Run, aid: str, sampling: bool):
             "if this training is interrupted, it starts again from scratch."
         )
         return None
+    name = f"trial-{trial}.ckpt" if trial else "train.ckpt"
     return checkpoints(
-        run, "residual", aid, "train.ckpt", f"residual {aid}", run.cfg.residual.checkpoint_every
+        run,
+        "residual",
+        aid,
+        name,
+        f"residual {aid}{of_trials}",
+        run.cfg.residual.checkpoint_every,
     )
