@@ -282,7 +282,8 @@ def summary(run: Run, jobs: Sequence[Job], confidence: float = 0.95) -> str:
     rollouts = grid_rollouts(run, jobs)
     pct = f"{confidence:.0%}"
     lines = [
-        f"## Over training seeds: average ego speed (m/s), mean of per-seed means [{pct} t CI]",
+        "## Over training seeds: average speed of all vehicles (m/s), mean of per-seed means "
+        f"[{pct} t CI]",
         "",
         "| δ | policy | seeds | mean | CI | std over seeds | worst–best seed | collisions |",
         "|---|---|---|---|---|---|---|---|",
