@@ -1,13 +1,14 @@
-"""The twin (``perp_cli.twin``) against SUMO: how close, and how much faster (design §1.6).
+"""The twin (``perp_cli.twin``) against SUMO: how close, and how much faster (design §1.7).
 
 Prints, measured in one run:
 
-1. **Deterministic.** speedDev 0, no driver noise, the authors' start, a fixed advice
-   sequence (seeded PCP levels held ``--hold`` steps) from step ``--warmup`` on: the largest
-   per-vehicle speed error over the first 600 steps, the step at which any vehicle first
-   differs by more than 1e-6 and 1e-3 m/s, and the fleet's mean speed over all steps in
-   both. With ``--sumo-factors`` the same once more with speedDev 0.1, the twin given
-   SUMO's own speed factors.
+1. **Deterministic.** No driver noise, the authors' start, two fixed advice sequences
+   from step ``--warmup`` on (seeded PCP levels held ``--hold`` steps; the OSL speed
+   throughout), with speedDev 0 and with speedDev 0.1 with the twin given SUMO's own speed
+   factors: the largest per-vehicle speed error over the first 600 steps, the first
+   collision in each (an episode ends there, so the rest is compared up to it), the step
+   at which any vehicle first differs by more than 1e-6 and 1e-3 m/s, and the fleet's mean
+   speed in both.
 2. **With noise.** ``--rollouts`` rollouts (traits cycled) of OSL and of a frozen PCP
    (``--pcp DIR``, an artifact directory; the shipped δ = 20 one by default) in both,
    seeded alike (the speed factors are each simulator's own draws): the fleet's average
@@ -48,6 +49,7 @@ def sumo_trace(scenario, steps, advise_at, commands, seed):
             libsumo, files, scenario, positions, network.route_laps(scenario, steps)
         )
         speeds = np.zeros((steps + 1, len(ids)))
+        collision = None
         for t in range(1, steps + 1):
             if t == advise_at:
                 libsumo.vehicle.setSpeedMode(network.EGO_ID, 31)
@@ -56,45 +58,59 @@ def sumo_trace(scenario, steps, advise_at, commands, seed):
                 libsumo.vehicle.setSpeed(network.EGO_ID, float(commands[t]))
             libsumo.simulationStep()
             speeds[t] = [libsumo.vehicle.getSpeed(v) for v in ids]
+            if collision is None and libsumo.simulation.getCollidingVehiclesNumber():
+                collision = t
         factors = np.array([libsumo.vehicle.getSpeedFactor(v) for v in ids])
     finally:
         slot.close()
-    return speeds, factors, positions
+    return speeds, factors, positions, collision
 
 
 def twin_trace(scenario, positions, factors, steps, advise_at, commands):
     ring = TwinRing(scenario, 1)
     ring.start(np.array([0]), positions[None], factors[None])
     speeds = np.zeros((steps + 1, len(positions)))
+    collision = None
     for t in range(2, steps + 1):
         if t == advise_at:
             ring.advise(np.array([0]), 31)
-        ring.step(np.array([commands[t]]) if t >= advise_at else None)
+        hit = ring.step(np.array([commands[t]]) if t >= advise_at else None)[0]
         speeds[t] = ring.v[0]
-    return speeds
+        if collision is None and hit:
+            collision = t
+    return speeds, collision
 
 
-def deterministic(args, speed_dev: float, label: str) -> None:
+def deterministic(args, speed_dev: float, label: str, constant: float | None = None) -> None:
     scenario = ScenarioConfig(speed_dev=speed_dev)
     steps = args.warmup + args.horizon
     rng = np.random.default_rng(args.seed)
     levels = np.repeat(rng.integers(0, 18, steps // args.hold + 1), args.hold)[: steps + 1]
     commands = np.array([pcp_speed(int(level), scenario.max_speed) for level in levels])
-    sumo, factors, positions = sumo_trace(scenario, steps, args.warmup + 1, commands, args.seed)
-    twin = twin_trace(scenario, positions, factors, steps, args.warmup + 1, commands)
-    error = np.abs(twin - sumo).max(axis=1)
+    if constant is not None:
+        commands = np.full(steps + 1, constant)
+    sumo, factors, positions, sumo_hit = sumo_trace(
+        scenario, steps, args.warmup + 1, commands, args.seed
+    )
+    twin, twin_hit = twin_trace(scenario, positions, factors, steps, args.warmup + 1, commands)
+    # An episode ends at its first collision (RingEnv terminates): compare up to it. After
+    # it SUMO (collision.action warn) lets the two cars overlap, which nothing here copies.
+    end = min(h for h in (sumo_hit, twin_hit, steps) if h is not None)
+    error = np.abs(twin - sumo).max(axis=1)[: end + 1]
 
     def first_over(threshold: float) -> str:
         over = np.flatnonzero(error > threshold)
-        return str(int(over[0])) if over.size else f"none in {steps}"
+        return str(int(over[0])) if over.size else f"none in {end}"
 
-    relative = twin[1:].mean() / sumo[1:].mean() - 1
+    relative = twin[1 : end + 1].mean() / sumo[1 : end + 1].mean() - 1
     print(f"  {label}")
     print(f"    max |v_twin - v_sumo| over the first 600 steps: {error[:601].max():.2e} m/s")
+    print(f"    first collision: SUMO step {sumo_hit}, twin step {twin_hit}; compared up to "
+          f"step {end}")  # fmt: skip
     print(f"    first step any vehicle differs > 1e-6 m/s: {first_over(1e-6)}; > 1e-3: "
           f"{first_over(1e-3)}")  # fmt: skip
-    print(f"    fleet mean speed over {steps} steps: SUMO {sumo[1:].mean():.4f}, twin "
-          f"{twin[1:].mean():.4f} m/s ({relative:+.2e})")  # fmt: skip
+    print(f"    fleet mean speed over {end} steps: SUMO {sumo[1 : end + 1].mean():.4f}, twin "
+          f"{twin[1 : end + 1].mean():.4f} m/s ({relative:+.2e})")  # fmt: skip
 
 
 def _osl_action(obs, speed):
@@ -209,8 +225,10 @@ def main() -> None:
     args = parser.parse_args()
 
     print("1. deterministic (authors' start, advice from step", args.warmup, "on):")
-    deterministic(args, 0.0, "speedDev 0")
-    deterministic(args, 0.1, "speedDev 0.1, the twin given SUMO's speed factors")
+    osl = equilibrium_speed(ScenarioConfig())
+    for constant, advice in ((None, f"PCP levels held {args.hold}"), (osl, f"OSL {osl:.3f}")):
+        deterministic(args, 0.0, f"{advice}, speedDev 0", constant)
+        deterministic(args, 0.1, f"{advice}, speedDev 0.1, SUMO's factors", constant)
     if not args.skip_noisy:
         scenario = ScenarioConfig()
         print("2. with noise (trait drivers; each simulator draws its own speed factors):")
