@@ -3,6 +3,10 @@
 Resolution order is defaults ← TOML file ← ``--set key=value``. Every model forbids
 unknown keys so that a typo is an error, never a silently ignored setting. This module
 must stay import-light (no torch, no libsumo): the CLI loads it for ``--help``.
+
+Over 400 lines on purpose: it is the whole schema in one place, every key ``--set`` takes
+with its description and default, and the rules of which keys an artifact id hashes; split
+by section, a reader would chase one config across files.
 """
 
 from __future__ import annotations
