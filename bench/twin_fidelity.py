@@ -31,54 +31,12 @@ from perp_cli.config import TRAITS, ScenarioConfig
 from perp_cli.names import pcp_speed
 from perp_cli.policies.osl import equilibrium_speed
 from perp_cli.sim import RingEnv, network
-from perp_cli.sim.sumo import SumoSlot, libsumo
+from perp_cli.sim.sumo import libsumo
 from perp_cli.twin import TwinRing, TwinVecEnv
+from perp_cli.twin.fidelity import sumo_trace, twin_trace
 
 ROOT = Path(__file__).resolve().parent.parent
 SHIPPED_PCP = ROOT / "experiments" / "results" / "paper" / "pcp"
-
-
-def sumo_trace(scenario, steps, advise_at, commands, seed):
-    """Every vehicle's speed after each step in SUMO, and SUMO's speed factors."""
-    files = network.build_ring(scenario)
-    positions = network.initial_positions(scenario, np.random.default_rng(0))
-    slot = SumoSlot()
-    slot.start(network.sumo_command(files, scenario, seed), files.net_file.parent)
-    try:
-        ids = network.populate(
-            libsumo, files, scenario, positions, network.route_laps(scenario, steps)
-        )
-        speeds = np.zeros((steps + 1, len(ids)))
-        collision = None
-        for t in range(1, steps + 1):
-            if t == advise_at:
-                libsumo.vehicle.setSpeedMode(network.EGO_ID, 31)
-                libsumo.vehicle.setMinGap(network.EGO_ID, scenario.ego_min_gap)
-            if t >= advise_at:
-                libsumo.vehicle.setSpeed(network.EGO_ID, float(commands[t]))
-            libsumo.simulationStep()
-            speeds[t] = [libsumo.vehicle.getSpeed(v) for v in ids]
-            if collision is None and libsumo.simulation.getCollidingVehiclesNumber():
-                collision = t
-        factors = np.array([libsumo.vehicle.getSpeedFactor(v) for v in ids])
-    finally:
-        slot.close()
-    return speeds, factors, positions, collision
-
-
-def twin_trace(scenario, positions, factors, steps, advise_at, commands):
-    ring = TwinRing(scenario, 1)
-    ring.start(np.array([0]), positions[None], factors[None])
-    speeds = np.zeros((steps + 1, len(positions)))
-    collision = None
-    for t in range(2, steps + 1):
-        if t == advise_at:
-            ring.advise(np.array([0]), 31)
-        hit = ring.step(np.array([commands[t]]) if t >= advise_at else None)[0]
-        speeds[t] = ring.v[0]
-        if collision is None and hit:
-            collision = t
-    return speeds, collision
 
 
 def deterministic(args, speed_dev: float, label: str, constant: float | None = None) -> None:
@@ -89,10 +47,12 @@ def deterministic(args, speed_dev: float, label: str, constant: float | None = N
     commands = np.array([pcp_speed(int(level), scenario.max_speed) for level in levels])
     if constant is not None:
         commands = np.full(steps + 1, constant)
-    sumo, factors, positions, sumo_hit = sumo_trace(
-        scenario, steps, args.warmup + 1, commands, args.seed
+    advise_at = args.warmup + 1
+    sumo, factors, positions, sumo_hits = sumo_trace(
+        scenario, steps, args.seed, commands, advise_at
     )
-    twin, twin_hit = twin_trace(scenario, positions, factors, steps, args.warmup + 1, commands)
+    twin, twin_hits = twin_trace(scenario, positions, factors, steps, commands, advise_at)
+    sumo_hit, twin_hit = (hits[0] if hits else None for hits in (sumo_hits, twin_hits))
     # An episode ends at its first collision (RingEnv terminates): compare up to it. After
     # it SUMO (collision.action warn) lets the two cars overlap, which nothing here copies.
     end = min(h for h in (sumo_hit, twin_hit, steps) if h is not None)

@@ -6,68 +6,26 @@ to 1e-6 m/s (it gives ~1e-12), and its VecEnv the same observations and rewards 
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 import pytest
 
 from perp_cli.config import ScenarioConfig
 from perp_cli.errors import UserError
-from perp_cli.sim import network
-from perp_cli.twin.ring import TwinRing, speed_factors
+from perp_cli.twin.fidelity import sumo_trace, twin_trace
+from perp_cli.twin.ring import speed_factors
 
 pytestmark = pytest.mark.sumo
-
-
-def _sumo_speeds(scenario, steps, sumo_seed, commands=None, advise_at=None, mode=31):
-    """Every vehicle's speed after each sim step in SUMO (raw libsumo), and the speed
-    factors SUMO drew; the ego takes ``commands[t]`` from step ``advise_at`` on."""
-    from perp_cli.sim.sumo import SumoSlot, libsumo
-
-    files = network.build_ring(scenario)
-    positions = network.initial_positions(scenario, np.random.default_rng(0))
-    slot = SumoSlot()
-    slot.start(network.sumo_command(files, scenario, sumo_seed), files.net_file.parent)
-    try:
-        ids = network.populate(
-            libsumo, files, scenario, positions, network.route_laps(scenario, steps)
-        )
-        speeds, collisions = np.zeros((steps + 1, len(ids))), []
-        for t in range(1, steps + 1):
-            if t == advise_at:
-                libsumo.vehicle.setSpeedMode(network.EGO_ID, mode)
-                libsumo.vehicle.setMinGap(network.EGO_ID, scenario.ego_min_gap)
-            if advise_at is not None and t >= advise_at:
-                libsumo.vehicle.setSpeed(network.EGO_ID, float(commands[t]))
-            libsumo.simulationStep()
-            speeds[t] = [libsumo.vehicle.getSpeed(v) for v in ids]
-            if libsumo.simulation.getCollidingVehiclesNumber():
-                collisions.append(t)
-        factors = np.array([libsumo.vehicle.getSpeedFactor(v) for v in ids])
-    finally:
-        slot.close()
-    return speeds, factors, positions, collisions
-
-
-def _twin_speeds(scenario, positions, factors, steps, commands=None, advise_at=None, mode=31):
-    ring = TwinRing(scenario, 1)
-    ring.start(np.array([0]), positions[None], factors[None])
-    speeds, collisions = np.zeros((steps + 1, len(positions))), []
-    for t in range(2, steps + 1):
-        if t == advise_at:
-            ring.advise(np.array([0]), mode)
-        command = None if advise_at is None or t < advise_at else np.array([commands[t]])
-        if ring.step(command)[0]:
-            collisions.append(t)
-        speeds[t] = ring.v[0]
-    return speeds, collisions
 
 
 def test_warm_up_matches_sumo_vehicle_by_vehicle():
     # The authors' start with SUMO's own speed factors: the platoons' fronts, the second
     # leader on the next arc and the braking bounds all show in the first 600 steps.
     scenario = ScenarioConfig()
-    sumo, factors, positions, _ = _sumo_speeds(scenario, 600, sumo_seed=3)
+    sumo, factors, positions, _ = sumo_trace(scenario, 600, sumo_seed=3)
     assert len(set(factors.round(4))) > 10  # speedDev 0.1: real per-vehicle factors
-    twin, _ = _twin_speeds(scenario, positions, factors, 600)
+    twin, _ = twin_trace(scenario, positions, factors, 600)
     assert sumo[1:].max() > 5.0  # the platoons did get going
     assert np.abs(twin - sumo).max() < 1e-6
 
@@ -79,11 +37,11 @@ def test_advised_ego_matches_sumo_under_its_speed_mode(mode):
     advice = np.repeat(rng.uniform(0.0, 20.0, 40), 20)
     commands = np.concatenate([np.zeros(301), np.clip(advice + rng.normal(0, 1, 800), 0, 35)])
     steps = 900
-    sumo, factors, positions, _ = _sumo_speeds(scenario, steps, 1, commands, 301, mode)
+    sumo, factors, positions, _ = sumo_trace(scenario, steps, 1, commands, 301, mode)
     assert np.all(factors == 1.0)
-    twin, _ = _twin_speeds(scenario, positions, factors, steps, commands, 301, mode)
+    twin, _ = twin_trace(scenario, positions, factors, steps, commands, 301, mode)
     # The advice did steer the ego: it differs from what IDM alone would have driven.
-    idm_only, _ = _twin_speeds(scenario, positions, factors, steps)
+    idm_only, _ = twin_trace(scenario, positions, factors, steps)
     assert np.abs(idm_only[:, 0] - sumo[:, 0]).max() > 0.5
     assert np.abs(twin - sumo).max() < 1e-6
 
@@ -91,8 +49,8 @@ def test_advised_ego_matches_sumo_under_its_speed_mode(mode):
 def test_first_collision_at_the_step_sumo_reports_it():
     scenario = ScenarioConfig()
     commands = np.full(501, 15.0)  # mode 32: the exact speed, into the car ahead
-    sumo, factors, positions, sumo_hits = _sumo_speeds(scenario, 500, 5, commands, 301, 32)
-    twin, twin_hits = _twin_speeds(scenario, positions, factors, 500, commands, 301, 32)
+    sumo, factors, positions, sumo_hits = sumo_trace(scenario, 500, 5, commands, 301, 32)
+    twin, twin_hits = twin_trace(scenario, positions, factors, 500, commands, 301, 32)
     assert sumo_hits and twin_hits and twin_hits[0] == sumo_hits[0]
     first = sumo_hits[0]
     assert np.abs(twin[:first] - sumo[:first]).max() < 1e-6
@@ -107,20 +65,30 @@ def test_speed_factors_are_drawn_like_sumo_draws_them():
     assert np.all(speed_factors(0.0, (3,), np.random.default_rng(0)) == 1.0)
 
 
-def test_vec_env_plays_ringenv_episodes_exactly_without_speed_factors():
+@contextlib.contextmanager
+def _both(n, seed, kwargs):
+    """A ``TwinVecEnv`` of ``n`` envs and a ``RingEnv`` of the same kwargs, both reset with
+    ``seed`` (env 0 of the twin is the RingEnv's episode): (twin, its obs, env, its obs)."""
     from perp_cli.sim import RingEnv
     from perp_cli.twin import TwinVecEnv
 
+    twin = TwinVecEnv(n, **kwargs)
+    twin.seed(seed)
+    twin_obs = twin.reset()
+    env = RingEnv(**kwargs)
+    try:
+        obs, _ = env.reset(seed=seed)
+        yield twin, twin_obs, env, obs
+    finally:
+        env.close()
+
+
+def test_vec_env_plays_ringenv_episodes_exactly_without_speed_factors():
     kwargs = dict(
         hold_length=10, warmup_steps=300, horizon=300, action="pcp",
         scenario=ScenarioConfig(speed_dev=0.0),
     )  # fmt: skip
-    twin = TwinVecEnv(2, **kwargs)
-    twin.seed(11)
-    twin_obs = twin.reset()
-    env = RingEnv(**kwargs)
-    try:
-        obs, info = env.reset(seed=11)
+    with _both(2, 11, kwargs) as (twin, twin_obs, env, obs):
         assert np.array_equal(twin_obs[0], obs)
         actions = np.random.default_rng(0).integers(0, 18, 30)
         other_driver = []
@@ -137,8 +105,6 @@ def test_vec_env_plays_ringenv_episodes_exactly_without_speed_factors():
             other_driver.append(infos[1]["driver_speed"] != infos[0]["driver_speed"])
         # Env 1 had another seed (SB3's seed + i): its driver drew other offsets.
         assert all(other_driver)
-    finally:
-        env.close()
 
 
 class _WindowMeanEncoder:
@@ -152,8 +118,6 @@ class _WindowMeanEncoder:
 
 def test_vec_env_residual_with_base_trait_and_latent_matches_ringenv():
     from perp_cli.policies.osl import osl_advice
-    from perp_cli.sim import RingEnv
-    from perp_cli.twin import TwinVecEnv
 
     kwargs = dict(
         hold_length=5, warmup_steps=200, horizon=100, action="residual", reward="paper",
@@ -161,12 +125,7 @@ def test_vec_env_residual_with_base_trait_and_latent_matches_ringenv():
         trait_encoder=_WindowMeanEncoder(), latent_dim=3, window_length=10,
         scenario=ScenarioConfig(speed_dev=0.0),
     )  # fmt: skip
-    twin = TwinVecEnv(1, **kwargs)
-    twin.seed(5)
-    twin_obs = twin.reset()
-    env = RingEnv(**kwargs)
-    try:
-        obs, _ = env.reset(seed=5)
+    with _both(1, 5, kwargs) as (twin, twin_obs, env, obs):
         np.testing.assert_allclose(twin_obs[0], obs, atol=1e-6)
         assert obs.shape == (3 + 1 + 1 + 3,)
         residuals = np.random.default_rng(1).uniform(-6, 6, 20)
@@ -178,8 +137,6 @@ def test_vec_env_residual_with_base_trait_and_latent_matches_ringenv():
             assert rewards[0] == pytest.approx(reward, abs=1e-6)
             assert infos[0]["base_speed"] == pytest.approx(info["base_speed"])
         assert dones[0]  # 20 holds of 5 steps: the horizon
-    finally:
-        env.close()
 
 
 def test_vec_env_refuses_what_only_sumo_does():

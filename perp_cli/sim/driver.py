@@ -41,3 +41,15 @@ class DriverModel:
     def speeds(self, advised_speed: float, n: int) -> np.ndarray:
         """The speeds (m/s) the driver applies over ``n`` sim steps of one held advice."""
         return np.clip(advised_speed + self.offsets(n), 0.0, self.max_speed)
+
+
+def episode_trait(
+    kind: str, traits: tuple[float, ...], rng: np.random.Generator, chosen: float | None
+) -> float:
+    """An episode's trait: ``chosen`` if given, else one of ``traits`` drawn from ``rng``
+    (drawn in every case, so the stream does not depend on the choice); 0 for a perfect
+    driver."""
+    drawn = traits[int(rng.integers(len(traits)))]
+    if kind == "perfect":
+        return 0.0
+    return float(chosen) if chosen is not None else drawn

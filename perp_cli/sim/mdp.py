@@ -183,6 +183,14 @@ class Observation:
         return np.concatenate(parts)
 
 
+def base_advice(options: EnvOptions, observation: Observation, state: State) -> float | None:
+    """``options.base_policy`` on the normalised state, clipped to [0, v_max] (None without)."""
+    if options.base_policy is None:
+        return None
+    value = scalar(options.base_policy(observation.normalise(state)), "base_policy(s)")
+    return min(max(value, 0.0), options.v_max)
+
+
 # --------------------------------------------------------------------------- rewards
 
 

@@ -27,8 +27,8 @@ from gymnasium.error import ClosedEnvironmentError, ResetNeeded
 
 from perp_cli.errors import SimulationError, UserError
 from perp_cli.sim import network
-from perp_cli.sim.driver import DriverModel
-from perp_cli.sim.mdp import Observation, State, advice_for, reward_for, scalar
+from perp_cli.sim.driver import DriverModel, episode_trait
+from perp_cli.sim.mdp import Observation, State, advice_for, base_advice, reward_for
 from perp_cli.sim.metrics import FleetRecorder
 from perp_cli.sim.options import (
     EXTRAS,
@@ -187,7 +187,13 @@ class RingEnv(gymnasium.Env):
         super().reset(seed=seed)
         entropy = seed if seed is not None else int(self.np_random.integers(0, 2**63))
         sumo_seq, gaps_seq, driver_seq, trait_seq = np.random.SeedSequence(entropy).spawn(4)
-        trait_mu = self._episode_trait(options or {}, np.random.default_rng(trait_seq))
+        chosen = (options or {}).get("trait_mu")
+        trait_mu = episode_trait(
+            self.options.driver,
+            self.options.traits,
+            np.random.default_rng(trait_seq),
+            chosen if chosen is not None else self.trait_mu,
+        )
         self._driver = DriverModel(
             self.options.driver, trait_mu, np.random.default_rng(driver_seq), self.v_max
         )
@@ -379,16 +385,6 @@ class RingEnv(gymnasium.Env):
 
     # ----------------------------------------------------------------- episode building
 
-    def _episode_trait(self, options: dict[str, Any], rng: np.random.Generator) -> float:
-        drawn = self.options.traits[int(rng.integers(len(self.options.traits)))]
-        if self.options.driver == "perfect":
-            return 0.0
-        if options.get("trait_mu") is not None:
-            return float(options["trait_mu"])
-        if self.trait_mu is not None:
-            return float(self.trait_mu)
-        return drawn
-
     def _warm_up(self, perturbed: str) -> None:
         dt = self.scenario.step_length
         total = max(self.options.warmup_steps, 1)
@@ -458,11 +454,7 @@ class RingEnv(gymnasium.Env):
         return self._observation.window(self._window)
 
     def _base_speed(self, state: State) -> float | None:
-        if self.options.base_policy is None:
-            return None
-        normalised = self._observation.normalise(state)
-        value = scalar(self.options.base_policy(normalised), "base_policy(s)")
-        return min(max(value, 0.0), self.v_max)
+        return base_advice(self.options, self._observation, state)
 
     def _observe(self, state: State) -> np.ndarray:
         return self._observation(state, self._base, self._driver.trait_mu, self._window_array)

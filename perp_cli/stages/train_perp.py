@@ -144,9 +144,8 @@ def _train(
     kwargs = env_kwargs(run, delta, variant, inputs)
     trials, rows, best = [], [], None
     for trial in range(r.trials):
-        seed = derive_seed(run.cfg.seed, "residual", delta, variant)
-        if trial > 0:
-            seed = derive_seed(run.cfg.seed, "residual", delta, variant, "trial", trial)
+        labels = ("trial", trial) if trial else ()  # trial 0: the single training's seed
+        seed = derive_seed(run.cfg.seed, "residual", delta, variant, *labels)
         of_trials = f" trial {trial + 1}/{r.trials}" if r.trials > 1 else ""
         venv = make_training_env(r, seed, warmup_steps=r.warmup_steps, horizon=r.horizon, **kwargs)
         try:

@@ -111,21 +111,8 @@ class TwinRing:
 
     def __init__(self, scenario: ScenarioConfig, batch: int) -> None:
         check_scenario(scenario)
-        s = scenario
-        self.scenario = s
-        self.batch, self.n = batch, s.num_vehicles
-        self.length = s.vehicle_length
-        self.circumference = s.circumference
-        self.arc = s.circumference / network.NUM_ARCS
-        self.dt = s.step_length
-        self.accel, self.tau, self.delta = s.accel, s.tau, s.idm_delta
-        self.two_sqrt_ab = 2.0 * math.sqrt(s.accel * s.decel)
-        self.max_speed = s.max_speed
-        self.comfort_brake = max(s.decel, min(EMERGENCY_DECEL, 1.5)) * self.dt
-        self.emergency_brake = EMERGENCY_DECEL * self.dt
-        self.ego_brake = s.decel * self.dt
-        self.leader = np.roll(np.arange(self.n), -1)
-        shape = (batch, self.n)
+        s = self.scenario = scenario
+        shape = (batch, s.num_vehicles)
         self.x = np.zeros(shape)
         self.v = np.zeros(shape)
         self.v0 = np.full(shape, min(s.lane_speed_limit, s.max_speed))
@@ -134,10 +121,12 @@ class TwinRing:
         self.ego_mode = np.zeros(batch, dtype=np.int64)
         self._all = np.arange(batch, dtype=np.int64)
         self._no_command = np.zeros(batch)
+        dt = s.step_length
+        # The kernel's constants, in its order (``_step``).
         self._params = np.array([
-            s.circumference, self.arc, s.vehicle_length, self.dt, s.accel, s.tau, s.idm_delta,
-            self.two_sqrt_ab, s.max_speed, self.comfort_brake, self.emergency_brake,
-            self.ego_brake,
+            s.circumference, s.circumference / network.NUM_ARCS, s.vehicle_length, dt,
+            s.accel, s.tau, s.idm_delta, 2.0 * math.sqrt(s.accel * s.decel), s.max_speed,
+            max(s.decel, min(EMERGENCY_DECEL, 1.5)) * dt, EMERGENCY_DECEL * dt, s.decel * dt,
         ])  # fmt: skip
 
     # ----------------------------------------------------------------- episodes
@@ -145,10 +134,11 @@ class TwinRing:
     def start(self, rings: np.ndarray, positions: np.ndarray, factors: np.ndarray) -> None:
         """Stand the vehicles of ``rings`` at ``positions`` (front bumpers, (k, N)) with their
         speed factors; this is SUMO's insertion step, in which nobody moves."""
+        s = self.scenario
         self.x[rings] = positions
         self.v[rings] = 0.0
-        self.v0[rings] = np.minimum(self.scenario.lane_speed_limit * factors, self.max_speed)
-        self.min_gap[rings] = self.scenario.min_gap
+        self.v0[rings] = np.minimum(s.lane_speed_limit * factors, s.max_speed)
+        self.min_gap[rings] = s.min_gap
         self.ego_mode[rings] = 0
 
     def advise(self, rings: np.ndarray, mode: int) -> None:
@@ -159,10 +149,6 @@ class TwinRing:
         self.min_gap[rings, 0] = self.scenario.ego_min_gap
 
     # ----------------------------------------------------------------- one sim step
-
-    def headways(self) -> np.ndarray:
-        """Every vehicle's bumper-to-bumper gap to its leader (m), (B, N)."""
-        return np.mod(self.x[:, self.leader] - self.x, self.circumference) - self.length
 
     def step(self, command: np.ndarray | None = None, rings: np.ndarray | None = None):
         """One sim step of ``rings`` (all by default): the humans drive IDM, an advised ego

@@ -28,7 +28,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 from perp_cli.errors import UserError
 from perp_cli.names import PCP_LEVELS
 from perp_cli.sim import network
-from perp_cli.sim.driver import DriverModel
+from perp_cli.sim.driver import DriverModel, episode_trait
 from perp_cli.sim.mdp import (
     TRAIT_SCALE,
     BadAction,
@@ -37,8 +37,8 @@ from perp_cli.sim.mdp import (
     PCPLevelAdvice,
     SpeedReward,
     advice_for,
+    base_advice,
     reward_for,
-    scalar,
 )
 from perp_cli.sim.options import SPEED_MODES, EnvOptions
 from perp_cli.twin.ring import TwinRing, speed_factors
@@ -129,7 +129,7 @@ class TwinVecEnv(VecEnv):
         states = self._raw_states()
         for i, e in enumerate(episodes):
             e.t += int(steps[i])
-            e.base = self._base_speed(states[i])
+            e.base = base_advice(self.options, self._observation, tuple(states[i]))
         obs = self._observe_all(states)
         dones = np.zeros(n_envs, bool)
         infos = []
@@ -238,7 +238,10 @@ class TwinVecEnv(VecEnv):
         else:
             entropy = int(self._np_random[i].integers(0, 2**63))
         sumo_seq, gaps_seq, driver_seq, trait_seq = np.random.SeedSequence(entropy).spawn(4)
-        trait_mu = self._episode_trait(i, np.random.default_rng(trait_seq))
+        trait_mu = episode_trait(
+            self.options.driver, self.options.traits, np.random.default_rng(trait_seq),
+            self.trait_mu[i],
+        )  # fmt: skip
         driver = DriverModel(
             self.options.driver, trait_mu, np.random.default_rng(driver_seq), self.v_max
         )
@@ -261,35 +264,15 @@ class TwinVecEnv(VecEnv):
         if self._advice.applies:
             self.ring.advise(rings, self._mode)
         self._warm_x[i] = self.ring.x[i]
-        state = self._state(i)
-        episode.base = self._base_speed(state)
+        # The window's last state, when there is one, is this one.
+        state = self._raw_state(i)
+        episode.base = base_advice(self.options, self._observation, state)
         return self._observe(i, state)
-
-    def _episode_trait(self, i: int, rng: np.random.Generator) -> float:
-        drawn = self.options.traits[int(rng.integers(len(self.options.traits)))]
-        if self.options.driver == "perfect":
-            return 0.0
-        if self.trait_mu[i] is not None:
-            return float(self.trait_mu[i])
-        return drawn
 
     def _raw_state(self, i: int) -> tuple[float, float, float]:
         x, v = self.ring.x[i], self.ring.v[i]
         headway = (x[1] - x[0]) % self.scenario.circumference - self.scenario.vehicle_length
         return float(v[0]), float(v[1]), float(headway)
-
-    def _state(self, i: int) -> tuple[float, float, float]:
-        episode = self._episodes[i]
-        if episode.window:
-            return episode.window[-1]
-        return self._raw_state(i)
-
-    def _base_speed(self, state) -> float | None:
-        if self.options.base_policy is None:
-            return None
-        normalised = self._observation.normalise(state)
-        value = scalar(self.options.base_policy(normalised), "base_policy(s)")
-        return min(max(value, 0.0), self.v_max)
 
     def _observe(self, i: int, state) -> np.ndarray:
         episode = self._episodes[i]
