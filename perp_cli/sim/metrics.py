@@ -1,13 +1,14 @@
 """Per-rollout metrics of design §6.2, accumulated per sim step and reduced with numpy.
 
 The env's per-step cost is what matters (about 40 million sim steps in the paper's
-protocol), so each sim step only appends the readings it needs to Python lists; the
-statistics are computed once, vectorised, at the episode's end. This module never starts
-SUMO: the getters are handed in.
+protocol), so each sim step only appends the readings it needs to flat ``array('d')``
+buffers; the statistics are computed once, vectorised, at the episode's end. This module
+never starts SUMO: the getters are handed in.
 """
 
 from __future__ import annotations
 
+from array import array
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -47,17 +48,24 @@ class FleetRecorder:
         self._get_speed = get_speed
         self._get_co2 = get_co2
         self._get_distance = get_distance
-        self.speeds: list[list[float]] = []
-        self.co2: list[float] = []
-        self.distances: list[list[float]] = []
+        # Flat buffers of doubles, row-major (H, N): a list of 40 floats per step is an
+        # object the garbage collector tracks and rescans as the episode grows; the flat
+        # buffers took record="all" from 0.54 to 0.66 of bare libsumo (sim_throughput.py).
+        self.speeds = array("d")
+        self.co2 = array("d")
+        self.distances = array("d")
 
-    def record(self) -> None:
-        """Read the state after one sim step (call right after ``simulationStep``)."""
+    def record(self) -> float:
+        """Read the state after one sim step (call right after ``simulationStep``);
+        returns the ego's speed (the first id's)."""
         ids = self._ids
-        self.speeds.append(list(map(self._get_speed, ids)))
+        speeds = self.speeds
+        n = len(speeds)
+        speeds.extend(map(self._get_speed, ids))
         self.co2.append(sum(map(self._get_co2, ids)))
         if self._get_distance is not None:
-            self.distances.append(list(map(self._get_distance, ids)))
+            self.distances.extend(map(self._get_distance, ids))
+        return speeds[n]
 
     def __len__(self) -> int:
         return len(self.co2)
@@ -75,11 +83,12 @@ class FleetRecorder:
         """The episode's ``metrics`` (``rollout_metrics``, the ego at index 0) and, when
         positions were recorded (``start`` and ``circumference`` given), its
         ``trajectory``: front bumpers along the ring and speeds, (H, N) float32 each."""
-        speeds = np.asarray(self.speeds, dtype=np.float64).reshape(len(self), -1)
+        shape = (len(self), len(self._ids))
+        speeds = np.frombuffer(self.speeds, dtype=np.float64).reshape(shape)
         out: dict[str, Any] = {
             "metrics": rollout_metrics(
                 speeds,
-                np.asarray(self.co2),
+                np.frombuffer(self.co2, dtype=np.float64),
                 step_length=step_length,
                 fuel_per_co2=fuel_per_co2,
                 ego_index=0,
@@ -88,7 +97,7 @@ class FleetRecorder:
             )
         }
         if self._get_distance is not None and start is not None:
-            odometer = np.asarray(self.distances, dtype=np.float64)
+            odometer = np.frombuffer(self.distances, dtype=np.float64).reshape(shape)
             position = np.mod(start + odometer, circumference)
             out["trajectory"] = {
                 "position": position.astype(np.float32),

@@ -293,9 +293,9 @@ class RingEnv(gymnasium.Env):
                     advance()
                     steps += 1
                     if recorder is not None:
-                        recorder.record()
+                        ego_speed = recorder.record()
                         if track_speed:
-                            ego_speeds.append(recorder.speeds[-1][0])
+                            ego_speeds.append(ego_speed)
                     elif track_speed:
                         ego_speeds.append(get_speed(ego))
                     if per_step_state:
