@@ -166,6 +166,26 @@ class TwinRing:
             self._params,
         )  # fmt: skip
 
+    def warm_up(self, rings: np.ndarray, steps: int) -> None:
+        """``steps`` sim steps of ``rings``, humans only (their egos not yet advised), in
+        one kernel call: what ``step()`` would do ``steps`` times, ignoring collisions as a
+        warm-up does, without a Python round trip per step."""
+        rings = np.asarray(rings, dtype=np.int64)
+        if (self.ego_mode[rings] != 0).any():
+            raise ValueError("warm_up() is for rings whose ego is not advised yet")
+        if steps > 0:
+            _advance(
+                self.x, self.v, self.v0, self.min_gap, self.ego_mode, rings,
+                self._no_command[: len(rings)], self._params, steps,
+            )  # fmt: skip
+
+
+@njit(cache=True)
+def _advance(x, v, v0, min_gap, ego_mode, rings, command, params, steps):
+    """``steps`` sim steps of ``rings`` in one call (warm-up: nothing is read between)."""
+    for _ in range(steps):
+        _step(x, v, v0, min_gap, ego_mode, rings, command, params)
+
 
 @njit(cache=True)
 def _idm(gap, v, v_leader, v0, min_gap, tau, two_sqrt_ab, accel, delta, dt):

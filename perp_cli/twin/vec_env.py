@@ -45,11 +45,11 @@ from perp_cli.twin.ring import TwinRing, speed_factors
 
 
 class _Episode:
-    """One env's episode: its driver, its clock, its base advice and its state window."""
+    """One env's episode: its driver, its base advice and its state window (its clock and
+    its driver's offsets are rows of the env's arrays)."""
 
     def __init__(self, driver: DriverModel, window: deque | None) -> None:
         self.driver = driver
-        self.t = 0
         self.base: float | None = None
         self.window = window
 
@@ -78,6 +78,10 @@ class TwinVecEnv(VecEnv):
         self._episodes: list[_Episode | None] = [None] * n
         self._actions: np.ndarray | None = None
         self._warm_x = np.zeros((n, self.scenario.num_vehicles))
+        #: Each env's sim steps since warm-up, and its episode's driver offsets, (n, H).
+        self._clock = np.zeros(n, dtype=np.int64)
+        self._offsets = np.zeros((n, options.horizon))
+        self._rows = np.arange(n)
         #: Mutable like RingEnv's: the trait of every later episode (None draws one).
         self.trait_mu = [options.trait_mu] * n
         self.render_mode = None
@@ -86,25 +90,29 @@ class TwinVecEnv(VecEnv):
     # ----------------------------------------------------------------- VecEnv API
 
     def reset(self) -> np.ndarray:
-        obs = [self._reset(i, self._seeds[i]) for i in range(self.num_envs)]
+        obs = self._reset(range(self.num_envs), self._seeds)
         self._reset_seeds()
         self._reset_options()
-        return np.stack(obs)
+        return obs
 
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = actions
 
     def step_wait(self):
         n_envs, ring = self.num_envs, self.ring
-        hold = self.options.hold_length
+        hold, horizon = self.options.hold_length, self.options.horizon
         episodes = self._episodes
         bases = [e.base for e in episodes]
         advised = self._advised(self._actions, bases)
-        lengths = np.array([min(hold, self.options.horizon - e.t) for e in episodes])
-        # The driver's offsets, each env from its own stream (RingEnv's draws), then one clip.
-        commands = np.zeros((n_envs, hold))
-        for i, e in enumerate(episodes):
-            commands[i, : lengths[i]] = advised[i] + e.driver.offsets(int(lengths[i]))
+        clock = self._clock
+        lengths = np.minimum(hold, horizon - clock)
+        # The driver's offsets, each env's episode drawn from its own stream at reset
+        # (RingEnv's draws: numpy's normals do not depend on how many are drawn per call).
+        within = np.arange(hold) < lengths[:, None]
+        taken = self._offsets[
+            self._rows[:, None], np.minimum(clock[:, None] + np.arange(hold), horizon - 1)
+        ]
+        commands = np.where(within, advised[:, None] + taken, 0.0)
         np.clip(commands, 0.0, self.v_max, out=commands)
         ego_speeds = np.zeros((n_envs, hold))
         steps = np.zeros(n_envs, dtype=np.int64)
@@ -114,11 +122,14 @@ class TwinVecEnv(VecEnv):
             live = (k < lengths) & ~collided
             if live.all():
                 hit = ring.step(commands[:, k])
+                steps += 1
+                ego_speeds[:, k] = ring.v[:, 0]
+                collided |= hit
             else:
                 hit = ring.step(commands[live, k], np.flatnonzero(live))
-            steps[live] += 1
-            ego_speeds[live, k] = ring.v[live, 0]
-            collided[live] |= hit
+                steps[live] += 1
+                ego_speeds[live, k] = ring.v[live, 0]
+                collided[live] |= hit
             if windows:
                 states = self._raw_states()
                 for i in np.flatnonzero(live):
@@ -126,36 +137,40 @@ class TwinVecEnv(VecEnv):
 
         rewards = self._rewards(ego_speeds, commands, steps, bases).astype(np.float32)
         rewards[collided] = self.scenario.collision_penalty
+        clock += steps
         states = self._raw_states()
-        for i, e in enumerate(episodes):
-            e.t += int(steps[i])
-            e.base = base_advice(self.options, self._observation, tuple(states[i]))
+        if self.options.base_policy is not None:
+            for i, e in enumerate(episodes):
+                e.base = base_advice(self.options, self._observation, tuple(states[i]))
         obs = self._observe_all(states)
-        dones = np.zeros(n_envs, bool)
+        dones = collided | (clock >= horizon)
+        sim_steps, collided_list = clock.tolist(), collided.tolist()
+        advised_list = advised.tolist()
+        driver_list = commands[self._rows, steps - 1].tolist()
         infos = []
         for i, e in enumerate(episodes):
-            terminated = bool(collided[i])
-            truncated = not terminated and e.t >= self.options.horizon
             info: dict[str, Any] = {
-                "sim_step": e.t,
+                "sim_step": sim_steps[i],
                 "trait_mu": e.driver.trait_mu,
-                "advised_speed": float(advised[i]),
-                "driver_speed": float(commands[i, steps[i] - 1]),
-                "collided": terminated,
+                "advised_speed": advised_list[i],
+                "driver_speed": driver_list[i],
+                "collided": collided_list[i],
             }
             if bases[i] is not None:
                 info["base_speed"] = bases[i]
-            if terminated or truncated:
-                # Every vehicle's mean speed since warm-up: the paper's average speed.
-                travelled = ring.x[i] - self._warm_x[i]
-                info["fleet_mean_speed"] = float(travelled.mean()) / (
-                    e.t * self.scenario.step_length
-                )
-                info["terminal_observation"] = obs[i].copy()
-                info["TimeLimit.truncated"] = truncated
-                obs[i] = self._reset(i, None)
-            dones[i] = terminated or truncated
             infos.append(info)
+        ended = np.flatnonzero(dones).tolist()
+        for i in ended:
+            info = infos[i]
+            # Every vehicle's mean speed since warm-up: the paper's average speed.
+            travelled = ring.x[i] - self._warm_x[i]
+            info["fleet_mean_speed"] = float(travelled.mean()) / (
+                sim_steps[i] * self.scenario.step_length
+            )
+            info["terminal_observation"] = obs[i].copy()
+            info["TimeLimit.truncated"] = not collided_list[i]
+        if ended:
+            obs[ended] = self._reset(ended, [None] * len(ended))
         return obs, rewards, dones, infos
 
     # ----------------------------------------------------------------- all envs at once
@@ -230,8 +245,38 @@ class TwinVecEnv(VecEnv):
 
     # ----------------------------------------------------------------- one env
 
-    def _reset(self, i: int, seed: int | None) -> np.ndarray:
-        """RingEnv.reset for env i: the same seed expansion, start and warm-up."""
+    def _reset(self, indices, seeds) -> np.ndarray:
+        """RingEnv.reset for the envs ``indices`` (each with its seed or None): the same
+        seed expansion, start and warm-up; their observations, (k, obs). The rings are
+        independent, so they warm up together in one kernel call."""
+        rings = np.asarray(list(indices), dtype=np.int64)
+        for i, seed in zip(rings, seeds, strict=True):
+            self._start(int(i), seed)
+        total = max(self.options.warmup_steps, 1)
+        windows = [self._episodes[i].window for i in rings]
+        # Steps 2 … total (step 1 was the insertion); the window holds the last of them.
+        recorded = min(self.options.window_length, total - 1) if self._needs_window else 0
+        self.ring.warm_up(rings, total - 1 - recorded)
+        for _ in range(recorded):
+            self.ring.step(None, rings)
+            for i, window in zip(rings, windows, strict=True):
+                window.append(self._raw_state(i))
+        if self._advice.applies:
+            self.ring.advise(rings, self._mode)
+        obs = []
+        for i, window in zip(rings, windows, strict=True):
+            if window is not None and not window:
+                window.append(self._raw_state(i))
+            self._warm_x[i] = self.ring.x[i]
+            # The window's last state, when there is one, is this one.
+            state = self._raw_state(i)
+            episode = self._episodes[i]
+            episode.base = base_advice(self.options, self._observation, state)
+            obs.append(self._observe(i, state))
+        return np.stack(obs)
+
+    def _start(self, i: int, seed: int | None) -> None:
+        """Env i's next episode drawn as RingEnv.reset draws it, its ring at the start."""
         if seed is not None:
             self._np_random[i] = seeding.np_random(seed)[0]
             entropy = seed
@@ -250,24 +295,10 @@ class TwinVecEnv(VecEnv):
             self.scenario.speed_dev, (self.scenario.num_vehicles,), np.random.default_rng(sumo_seq)
         )
         window = deque(maxlen=self.options.window_length) if self._needs_window else None
-        episode = _Episode(driver, window)
-        self._episodes[i] = episode
-        rings = np.array([i])
-        self.ring.start(rings, positions[None], factors[None])
-        total = max(self.options.warmup_steps, 1)
-        for step in range(2, total + 1):  # step 1 was the insertion
-            self.ring.step(None, rings)
-            if window is not None and step > total - self.options.window_length:
-                window.append(self._raw_state(i))
-        if window is not None and not window:
-            window.append(self._raw_state(i))
-        if self._advice.applies:
-            self.ring.advise(rings, self._mode)
-        self._warm_x[i] = self.ring.x[i]
-        # The window's last state, when there is one, is this one.
-        state = self._raw_state(i)
-        episode.base = base_advice(self.options, self._observation, state)
-        return self._observe(i, state)
+        self._episodes[i] = _Episode(driver, window)
+        self._clock[i] = 0
+        self._offsets[i] = driver.offsets(self.options.horizon)
+        self.ring.start(np.array([i]), positions[None], factors[None])
 
     def _raw_state(self, i: int) -> tuple[float, float, float]:
         x, v = self.ring.x[i], self.ring.v[i]
