@@ -124,6 +124,15 @@ class TRPOConfig(_Model):
         ),
     )
     target_kl: float = Field(0.01, gt=0, description="TRPO trust-region size")
+    update: Literal["sb3-contrib", "fast"] = Field(
+        "sb3-contrib",
+        description=(
+            "'sb3-contrib': its TRPO update; 'fast': perp's computation of the same update "
+            "(perp_cli/fast_trpo.py: the KL's Hessian as the exact Fisher-vector product, "
+            "the critic's backward pass written out), about 4× faster, equal to sb3-contrib's "
+            "up to float32 rounding on one batch but not bit for bit"
+        ),
+    )
     # How a training runs, not what it makes: left out of the artifact id (NOT_HASHED).
     checkpoint_every: int = Field(
         50,
@@ -408,8 +417,8 @@ NOT_HASHED: dict[str, tuple[str, ...]] = {
 #: Settings added after artifacts were shipped: in the id only away from their default, so
 #: that every id made before they existed (which is what the default does) still holds.
 HASHED_UNLESS_DEFAULT: dict[str, dict[str, Any]] = {
-    "pcp": {"backend": "sumo"},
-    "residual": {"backend": "sumo", "trials": 1, "trial_rollouts": 5},
+    "pcp": {"backend": "sumo", "update": "sb3-contrib"},
+    "residual": {"backend": "sumo", "update": "sb3-contrib", "trials": 1, "trial_rollouts": 5},
 }
 #: Settings that change nothing unless another has a value: in the id only then.
 HASHED_ONLY_WITH: dict[str, tuple[str, Any]] = {"twin_rings": ("backend", "twin")}

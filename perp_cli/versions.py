@@ -46,6 +46,8 @@ COMPONENTS: dict[str, tuple[str, ...]] = {
     # The numpy twin of the ring: in the id of what it trained only (``component_version``),
     # so a twin change never touches a SUMO-trained artifact.
     "twin": ("twin/*.py",),
+    # perp's TRPO update (``update = "fast"``): likewise only in the id of what it trained.
+    "fast_trpo": ("fast_trpo.py",),
 }
 
 #: The components whose code makes an artifact of each kind.

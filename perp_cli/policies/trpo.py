@@ -224,13 +224,17 @@ def decisions_per_episode(horizon: int, hold_length: int) -> int:
     return math.ceil(horizon / hold_length)
 
 
-def twin_code(backend: str) -> dict[str, int]:
-    """What a twin-trained artifact's id adds: the twin's code version (none for SUMO)."""
-    if backend != "twin":
-        return {}
+def training_code(settings: TRPOConfig) -> dict[str, int]:
+    """What a training's id adds to its components' versions: the twin's code version when
+    it trained on the twin, perp's TRPO update's when it used that (nothing by default)."""
     from perp_cli.versions import component_version
 
-    return {"twin_code": component_version("twin")}
+    code = {}
+    if settings.backend == "twin":
+        code["twin_code"] = component_version("twin")
+    if settings.update == "fast":
+        code["fast_trpo_code"] = component_version("fast_trpo")
+    return code
 
 
 def make_training_env(settings: TRPOConfig, seed: int, **env_kwargs: Any):
@@ -290,8 +294,12 @@ def train_trpo(
     interrupted training resumes from its last checkpoint (the module docstring).
     """
     import torch
-    from sb3_contrib import TRPO
     from stable_baselines3.common.callbacks import BaseCallback
+
+    if settings.update == "fast":
+        from perp_cli.fast_trpo import FastTRPO as TRPO
+    else:
+        from sb3_contrib import TRPO
 
     n_envs = venv.num_envs
     n_steps = rollout_steps(settings, hold_length, n_envs)

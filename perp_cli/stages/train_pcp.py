@@ -13,7 +13,7 @@ import numpy as np
 
 from perp_cli.config import TRAITS, stage_config
 from perp_cli.errors import UserError
-from perp_cli.policies.trpo import decisions_per_iteration, twin_code
+from perp_cli.policies.trpo import decisions_per_iteration, training_code
 from perp_cli.progress import progress_bar
 from perp_cli.runtime import Run
 from perp_cli.seeding import derive_seed, episode_seeds
@@ -33,7 +33,7 @@ def pcp_config(run: Run, delta: int) -> dict:
     if run.cfg.pcp.source == "authors":
         return {"delta": delta, "source": "authors"}
     config = {"delta": delta, "seed": run.cfg.seed, **stage_config(run.cfg, "scenario", "pcp")}
-    return config | twin_code(run.cfg.pcp.backend)
+    return config | training_code(run.cfg.pcp)
 
 
 def pcp_id(run: Run, delta: int) -> str:
@@ -167,6 +167,7 @@ def _train(run: Run, delta: int, aid: str, directory: Path) -> dict:
         "sim_steps_per_second": sim_steps / wall if wall > 0 else None,
         "decisions_per_iteration": decisions_per_iteration(pcp, delta),
         "backend": pcp.backend,
+        "update": pcp.update,
         "best_trial": best_trial,
         "trials": trials,
     }

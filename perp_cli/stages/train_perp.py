@@ -13,7 +13,7 @@ from perp_cli.config import stage_config
 from perp_cli.errors import UserError
 from perp_cli.names import VARIANTS
 from perp_cli.policies.residual import OBSERVE
-from perp_cli.policies.trpo import twin_code
+from perp_cli.policies.trpo import training_code
 from perp_cli.progress import progress_bar
 from perp_cli.runtime import Run
 from perp_cli.seeding import derive_seed
@@ -30,7 +30,7 @@ def residual_config(run: Run, delta: int, variant: str) -> dict:
         "variant": variant,
         "seed": run.cfg.seed,
         **stage_config(run.cfg, "scenario", "residual"),
-    } | twin_code(run.cfg.residual.backend)
+    } | training_code(run.cfg.residual)
 
 
 def input_ids(run: Run, delta: int, variant: str) -> list[str]:
@@ -189,6 +189,7 @@ def _train(
         "sim_steps_per_second": trained.sim_steps * r.trials / wall,
         "seed": seed,
         "backend": r.backend,
+        "update": r.update,
     }
     if r.trials > 1:
         metrics |= {"best_trial": best_trial, "trials": trials}
