@@ -2,12 +2,17 @@
 uniformly random PCP over the same 10 seeded rollouts with the five traits.
 
     python bench/train_pcp.py [--iterations 50] [--rollouts 10] [--n-envs 1]
-                              [--backends sumo,twin] [--skip-quality]
+                              [--setups sumo,twin,twin-fast] [--twin-rings 16]
+                              [--skip-quality] [--full DELTA]
 
 Prints the wall time of training, its sim steps/s, the mean speeds (record="all", the
 eval protocol: warm-up 600, horizon 4000), and the projected wall time of the paper's 1000
-iterations for each δ in {1, 10, 20, 50, 100} on SUMO and on the twin (design §1.7), from
-a short timing run of each measured here and now, and their ratio.
+iterations for each δ in {1, 10, 20, 50, 100} for each setup: "sumo" (SUMO, sb3-contrib's
+update), "twin" (the twin, design §1.7) and "twin-fast" (the twin and perp's update,
+design §4.6), from a short timing run of each measured here and now, and their ratios to
+"sumo". A projection leaves out the warm-ups of the twin's rings, which all end their
+episodes together every ⌈2000 / ⌈2000 / rings⌉⌉ iterations at δ = 1; ``--full DELTA``
+times the whole 1000 iterations of "twin-fast" at that δ instead, warm-ups included.
 """
 
 from __future__ import annotations
@@ -56,14 +61,19 @@ def main() -> None:
     parser.add_argument("--rollouts", type=int, default=10)
     parser.add_argument("--n-envs", type=int, default=1)
     parser.add_argument("--timing-iterations", type=int, default=3)
-    parser.add_argument("--backends", default="sumo,twin", help="projected for each backend")
+    parser.add_argument("--setups", default="sumo,twin,twin-fast", help="projected for each")
+    parser.add_argument("--twin-rings", type=int, default=16, help="pcp.twin_rings on the twin")
+    parser.add_argument("--full", type=int, help="time all 1000 iterations of twin-fast at δ")
     parser.add_argument("--skip-quality", action="store_true", help="only the projections")
     args = parser.parse_args()
 
     with tempfile.TemporaryDirectory() as root:
         if not args.skip_quality:
             _quality(args, root)
-        _projection(args, root)
+        if args.full is not None:
+            _full(args, root)
+        else:
+            _projection(args, root)
 
 
 def _quality(args, root: str) -> None:
@@ -95,36 +105,66 @@ def _quality(args, root: str) -> None:
         )
 
 
+#: What each setup sets.
+SETUPS = {
+    "sumo": ["pcp.backend=sumo"],
+    "twin": ["pcp.backend=twin"],
+    "twin-fast": ["pcp.backend=twin", "pcp.update=fast"],
+}
+
+
+def _setup(name: str, args) -> list[str]:
+    rings = [f"pcp.twin_rings={args.twin_rings}"] if name != "sumo" else []
+    return [*SETUPS[name], *rings]
+
+
 def _projection(args, root: str) -> None:
     print(
         f"projected wall time of 1000 iterations (from {args.timing_iterations} timed "
-        "iterations each after a first one, 1 env on SUMO, twin_rings on the twin):"
+        f"iterations each after a first one; 1 env on SUMO, {args.twin_rings} rings on the "
+        "twin, warm-up bursts left out):"
     )
     for delta in PAPER_DELTAS:
         per_iteration = {}
-        for backend in args.backends.split(","):
+        for name in args.setups.split(","):
             timing = resolve_config(
-                [],
-                [
-                    f"pcp.iterations={args.timing_iterations + 1}",
-                    f"pcp.backend={backend}",
-                ],
+                [], [f"pcp.iterations={args.timing_iterations + 1}", *_setup(name, args)]
             )
             timing_run = Run(
-                cfg=timing, store=ArtifactStore(f"{root}/t{delta}-{backend}"), command=["b"]
+                cfg=timing, store=ArtifactStore(f"{root}/t{delta}-{name}"), command=["b"]
             )
             timed = train_pcp.run(timing_run, delta)
             wall = pq.read_table(timed.file(train_pcp.CURVE_FILE)).column("wall_seconds")
             wall = wall.to_pylist()
             # The first iteration pays for start-up (numba's compile, SUMO's start).
-            per_iteration[backend] = (wall[-1] - wall[0]) / args.timing_iterations
+            per_iteration[name] = (wall[-1] - wall[0]) / args.timing_iterations
         line = "  ".join(
-            f"{b}: {t:6.3f} s/it → {t * 1000 / 60:6.1f} min" for b, t in per_iteration.items()
+            f"{b}: {t:6.3f} s/it → {t * 1000 / 60:5.1f} min" for b, t in per_iteration.items()
         )
-        ratio = ""
-        if {"sumo", "twin"} <= per_iteration.keys():
-            ratio = f"  (twin {per_iteration['sumo'] / per_iteration['twin']:.1f}× faster)"
-        print(f"  δ={delta:<3d} {line}{ratio}")
+        if "sumo" in per_iteration:
+            ratios = ", ".join(
+                f"{b} {per_iteration['sumo'] / t:.1f}×"
+                for b, t in per_iteration.items()
+                if b != "sumo"
+            )
+            line += f"  (faster than sumo: {ratios})"
+        print(f"  δ={delta:<3d} {line}")
+
+
+def _full(args, root: str) -> None:
+    cfg = resolve_config([], _setup("twin-fast", args))
+    run = Run(cfg=cfg, store=ArtifactStore(f"{root}/full"), command=["b"])
+    started = time.perf_counter()
+    artifact = train_pcp.run(run, args.full)
+    wall = time.perf_counter() - started
+    curve = pq.read_table(artifact.file(train_pcp.CURVE_FILE)).column("wall_seconds")
+    m = artifact.manifest.metrics
+    print(
+        f"twin-fast δ={args.full}, {cfg.pcp.iterations} iterations, {cfg.pcp.twin_rings} rings: "
+        f"{wall / 60:.2f} min wall for the stage ({curve.to_pylist()[-1] / 60:.2f} min in "
+        f"training, first iteration {curve.to_pylist()[0]:.1f} s), "
+        f"{m['sim_steps']:,} sim steps, final mean ego speed {m['final_mean_ego_speed']:.3f} m/s"
+    )
 
 
 if __name__ == "__main__":

@@ -47,7 +47,7 @@ COMPONENTS: dict[str, tuple[str, ...]] = {
     # so a twin change never touches a SUMO-trained artifact.
     "twin": ("twin/*.py",),
     # perp's TRPO update (``update = "fast"``): likewise only in the id of what it trained.
-    "fast_trpo": ("fast_trpo.py",),
+    "fast_trpo": ("fast_trpo/*.py",),
 }
 
 #: The components whose code makes an artifact of each kind.

@@ -1,4 +1,4 @@
-"""perp's TRPO update (``update = "fast"``, perp_cli/fast_trpo.py) against sb3-contrib's
+"""perp's TRPO update (``update = "fast"``, perp_cli/fast_trpo/) against sb3-contrib's
 own ``TRPO.train``, on the same real rollouts of the twin ring, the same weights, optimizer
 state and random streams; and the fast update as a training setting with its own id."""
 

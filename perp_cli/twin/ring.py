@@ -119,6 +119,10 @@ class TwinRing:
         self.min_gap = np.full(shape, s.min_gap)
         #: Per ring: 0 while the ego is a human (warm-up, or no advice), else its speed mode.
         self.ego_mode = np.zeros(batch, dtype=np.int64)
+        # Each car's arc and its back bumper's, as the last step left them: the next step
+        # plans on the same positions, so the kernel reuses them (SUMO's lane of each).
+        self._arc = np.zeros(shape, dtype=np.int64)
+        self._back_arc = np.zeros(shape, dtype=np.int64)
         self._all = np.arange(batch, dtype=np.int64)
         self._no_command = np.zeros(batch)
         dt = s.step_length
@@ -140,6 +144,7 @@ class TwinRing:
         self.v0[rings] = np.minimum(s.lane_speed_limit * factors, s.max_speed)
         self.min_gap[rings] = s.min_gap
         self.ego_mode[rings] = 0
+        _place(self.x, np.asarray(rings, dtype=np.int64), self._arc, self._back_arc, self._params)
 
     def advise(self, rings: np.ndarray, mode: int) -> None:
         """After warm-up: the ego of ``rings`` takes commands under speed ``mode``."""
@@ -161,7 +166,7 @@ class TwinRing:
                 raise ValueError("an advised ego needs a command")
             command = self._no_command[: len(rings)]
         return _step(
-            self.x, self.v, self.v0, self.min_gap, self.ego_mode,
+            self.x, self.v, self.v0, self.min_gap, self.ego_mode, self._arc, self._back_arc,
             np.asarray(rings, dtype=np.int64), np.asarray(command, dtype=np.float64),
             self._params,
         )  # fmt: skip
@@ -175,16 +180,27 @@ class TwinRing:
             raise ValueError("warm_up() is for rings whose ego is not advised yet")
         if steps > 0:
             _advance(
-                self.x, self.v, self.v0, self.min_gap, self.ego_mode, rings,
-                self._no_command[: len(rings)], self._params, steps,
+                self.x, self.v, self.v0, self.min_gap, self.ego_mode, self._arc,
+                self._back_arc, rings, self._no_command[: len(rings)], self._params, steps,
             )  # fmt: skip
 
 
 @njit(cache=True)
-def _advance(x, v, v0, min_gap, ego_mode, rings, command, params, steps):
+def _advance(x, v, v0, min_gap, ego_mode, arc, back_arc, rings, command, params, steps):
     """``steps`` sim steps of ``rings`` in one call (warm-up: nothing is read between)."""
     for _ in range(steps):
-        _step(x, v, v0, min_gap, ego_mode, rings, command, params)
+        _step(x, v, v0, min_gap, ego_mode, arc, back_arc, rings, command, params)
+
+
+@njit(cache=True)
+def _place(x, rings, arc, back_arc, params):
+    """The arcs of every car's front and back bumper in ``rings`` (as ``_step`` computes
+    them after a move)."""
+    circumference, arc_length, length = params[0], params[1], params[2]
+    for b in rings:
+        for i in range(x.shape[1]):
+            arc[b, i] = math.floor((x[b, i] % circumference) / arc_length)
+            back_arc[b, i] = math.floor(((x[b, i] - length) % circumference) / arc_length)
 
 
 @njit(cache=True)
@@ -197,40 +213,38 @@ def _idm(gap, v, v_leader, v0, min_gap, tau, two_sqrt_ab, accel, delta, dt):
 
 
 @njit(cache=True)
-def _step(x, v, v0, min_gap, ego_mode, rings, command, params):
-    """One sim step of ``rings`` in place (the class docstring's rules); which collided."""
+def _step(x, v, v0, min_gap, ego_mode, ring_arc, ring_back_arc, rings, command, params):
+    """One sim step of ``rings`` in place (the class docstring's rules); which collided.
+    ``ring_arc`` / ``ring_back_arc`` hold each car's arcs, read at the start and rewritten
+    after the move."""
     circumference, arc_length, length, dt, accel, tau, delta = params[:7]
     two_sqrt_ab, max_speed, comfort_brake, emergency_brake, ego_brake = params[7:]
     n = x.shape[1]
     arcs = NUM_ARCS
     collided = np.zeros(rings.shape[0], dtype=np.bool_)
-    arc = np.empty(n, dtype=np.int64)
-    back_arc = np.empty(n, dtype=np.int64)
     ahead = np.empty(n, dtype=np.int64)
     new_v = np.empty(n)
     for r in range(rings.shape[0]):
         b = rings[r]
         xb, vb = x[b], v[b]
-        for i in range(n):
-            arc[i] = math.floor((xb[i] % circumference) / arc_length)
-            back_arc[i] = math.floor(((xb[i] - length) % circumference) / arc_length)
+        arc, back_arc = ring_arc[b], ring_back_arc[b]
         # The first car ahead on another arc: nobody overtakes on one lane, so the cars on
         # one arc are consecutive in ring order; walk backwards from an arc change.
         change = -1
         for i in range(n):
-            if arc[(i + 1) % n] != arc[i]:
+            if arc[i + 1 if i + 1 < n else 0] != arc[i]:
                 change = i
                 break
         if change < 0:  # every car on one arc (a tiny fleet): only the leader is seen
             for i in range(n):
-                ahead[i] = (i + 1) % n
+                ahead[i] = i + 1 if i + 1 < n else 0
         else:
             for k in range(n):
-                i = (change - k) % n
-                after = (i + 1) % n
+                i = change - k if change >= k else change - k + n
+                after = i + 1 if i + 1 < n else 0
                 ahead[i] = after if arc[after] != arc[i] else ahead[after]
         for i in range(n):
-            lead = (i + 1) % n
+            lead = i + 1 if i + 1 < n else 0
             gap = (xb[lead] - xb[i]) % circumference - length
             planned = _idm(gap, vb[i], vb[lead], v0[b, i], min_gap[b, i], tau, two_sqrt_ab,
                            accel, delta, dt)  # fmt: skip
@@ -266,8 +280,8 @@ def _step(x, v, v0, min_gap, ego_mode, rings, command, params):
             arc[i] = math.floor((xb[i] % circumference) / arc_length)
             back_arc[i] = math.floor(((xb[i] - length) % circumference) / arc_length)
         for i in range(n):
-            lead = (i + 1) % n
-            behind = (i - 1) % n
+            lead = i + 1 if i + 1 < n else 0
+            behind = i - 1 if i > 0 else n - 1
             alone = arc[behind] != arc[i] and arc[lead] != arc[i]
             checked = arc[lead] == arc[i] or (back_arc[lead] == arc[i] and alone)
             gap = (xb[lead] - xb[i]) % circumference - length

@@ -1,4 +1,4 @@
-"""perp's own TRPO update (``update = "fast"``, design §4.4): sb3-contrib's algorithm with
+"""perp's own TRPO update (``update = "fast"``, design §4.6): sb3-contrib's algorithm with
 its two costs taken out, for the twin, where the update and not the simulator sets the pace.
 
 sb3-contrib's ``TRPO.train`` spends, per update of 2,000 decisions (the PCP at δ = 1), about
@@ -14,13 +14,13 @@ minibatch sampling and Adam's per-tensor Python loop); the twin collects those d
   logits, ``diag(1/σ²)`` for a Gaussian mean, 2 per log σ). One forward- and one
   reverse-mode pass through the actor's MLP, written out on activations cached once per
   update, replace each double backward.
-- **The gradients and the line search** use the same written-out MLP; the critic takes the
-  same epochs, the same minibatches (the same numpy permutations as SB3's buffer) and the
-  same Adam, with its tensors updated together (``foreach``).
+- **The gradients and the line search** use the same written-out MLP.
+- **The critic** takes the same epochs, the same minibatches (the same numpy permutations
+  as SB3's buffer) and the same Adam steps, in one compiled call (``critic.py``).
 
 The same hyperparameters and random draws (the CG's torch noise, the permutations) in the
-same order, so the same algorithm: ``tests/test_fast_trpo.py`` holds its search direction,
-step and updated weights to sb3-contrib's on one batch. Not the same bits: float32 sums in
+same order, so the same algorithm: ``tests/test_fast_trpo.py`` holds every parameter's step
+to sb3-contrib's on one real batch. Not the same bits: float32 sums in
 another order, so a training drifts apart from sb3-contrib's over iterations, and "fast" is
 its own artifact id.
 """
@@ -97,20 +97,6 @@ class _Layers:
             grads.append((gz.t() @ a, gz.sum(0)))
             g = gz @ linear.weight
         return grads[::-1]
-
-    def vjp_into(self, cache: list, g: th.Tensor, out: list[tuple[th.Tensor, th.Tensor]]):
-        """``vjp`` written into ``out``'s (dW, db) tensors (views of one flat gradient)."""
-        layers = list(zip(self.layers, cache, out, strict=True))
-        for index in range(len(layers) - 1, -1, -1):
-            (linear, activation), (a, _), (dw, db) = layers[index]
-            if activation == "tanh":
-                g = th.ops.aten.tanh_backward(g, cache[index + 1][0])
-            elif activation == "relu":
-                g = th.ops.aten.threshold_backward(g, cache[index + 1][0], 0)
-            th.mm(g.t(), a, out=dw)
-            th.sum(g, 0, out=db)
-            if index:
-                g = g @ linear.weight
 
 
 class _Actor:
@@ -285,108 +271,64 @@ class FastTRPO(TRPO):
         the same numpy permutations, each one Adam step (the policy optimizer's state and
         hyperparameters) on the squared error of the value net alone.
 
-        For the loop the value net's parameters, gradients and Adam moments each live in
-        one flat tensor, the backward pass is written out into the gradient's views and
-        Adam is torch's fused kernel: SB3's sampling, autograd and Adam's per-tensor loop
-        cost about 1.5 ms a step in Python, this about 0.2 ms."""
+        The loop is one compiled call (``critic.fit_value_net``) on flat copies of
+        the value net's parameters and Adam moments, written back in torch's layout: SB3's
+        sampling, autograd and Adam's per-tensor loop cost about 1.5 ms a step in Python,
+        this about 0.15 ms (design §4.6)."""
+        from perp_cli.fast_trpo.critic import fit_value_net
+
         policy, buffer = self.policy, self.rollout_buffer
         critic = _Layers([*policy.mlp_extractor.value_net, policy.value_net])
         params = [t for linear, _ in critic.layers for t in (linear.weight, linear.bias)]
         named = [p for name, p in policy.named_parameters() if "value" in name]
+        activations = {activation for _, activation in critic.layers[:-1]}
         optimizer = policy.optimizer
         group = optimizer.param_groups[0]
         if (
             {id(p) for p in params} != {id(p) for p in named}
+            or len(activations) > 1
+            or critic.layers[-1][1] is not None
+            or critic.layers[-1][0].out_features != 1
             or group["weight_decay"] != 0
             or group["amsgrad"]
             or group["maximize"]
         ):
             raise ValueError(
-                "update 'fast' fits the default critic with plain Adam only: "
-                "use update 'sb3-contrib'."
+                "update 'fast' fits the default critic (one activation, a linear output) "
+                "with plain Adam only: use update 'sb3-contrib'."
             )
         states = [optimizer.state[p] for p in params]
         steps = {float(state["step"]) for state in states if state}
         if len(steps) > 1 or (steps and not all(states)):
             raise ValueError("update 'fast': the critic's Adam steps differ between tensors.")
-        step = th.tensor(steps.pop() if steps else 0.0, dtype=th.float32)
 
-        def flat(tensors) -> th.Tensor:
-            return th.cat([t.detach().reshape(-1) for t in tensors])
-
-        sizes = [p.numel() for p in params]
-        offsets = np.cumsum([0, *sizes]).tolist()
-
-        def views(flat_tensor: th.Tensor) -> list[th.Tensor]:
-            return [
-                flat_tensor[a:b].view(p.shape)
-                for a, b, p in zip(offsets[:-1], offsets[1:], params, strict=True)
+        def flat(key: str | None) -> np.ndarray:
+            tensors = [
+                p if key is None else state.get(key, th.zeros_like(p))
+                for p, state in zip(params, states, strict=True)
             ]
+            return np.concatenate([t.detach().numpy().reshape(-1) for t in tensors])
 
-        weights = flat(params)
-        zeros = [th.zeros_like(p) for p in params]
-        exp_avg = flat([s.get("exp_avg", z) for s, z in zip(states, zeros, strict=True)])
-        exp_avg_sq = flat([s.get("exp_avg_sq", z) for s, z in zip(states, zeros, strict=True)])
-        grad = th.zeros_like(weights)
-        for p, view in zip(params, views(weights), strict=True):
-            p.data = view  # the loop updates ``weights``; the layers read it through these
-        grad_views = views(grad)
-        layer_grads = list(zip(grad_views[0::2], grad_views[1::2], strict=True))
-
+        weights, exp_avg, exp_avg_sq = flat(None), flat("exp_avg"), flat("exp_avg_sq")
         total = buffer.buffer_size * buffer.n_envs
-        # The buffer is flattened by get(); its arrays as tensors once, not per minibatch.
-        obs = th.as_tensor(buffer.observations.reshape(total, -1), device=self.device)
-        returns = th.as_tensor(buffer.returns.reshape(total, 1), device=self.device)
-        lr, (beta1, beta2), eps = group["lr"], group["betas"], group["eps"]
-        # (W, Wᵀ, b, activation, dW, db) per layer; Wᵀ is a view, so it follows W's updates.
-        layers = [
-            (linear.weight, linear.weight.t(), linear.bias, activation, dw, db)
-            for (linear, activation), (dw, db) in zip(critic.layers, layer_grads, strict=True)
-        ]
-        tanh_backward = th.ops.aten.tanh_backward.default
-        relu_backward = th.ops.aten.threshold_backward.default
-        fused_adam = th.ops.aten._fused_adam_.default
-        squared = []
-        for _ in range(self.n_critic_updates):
-            order = th.as_tensor(np.random.permutation(total))
-            epoch_obs, epoch_returns = obs[order], returns[order]
-            for start in range(0, total, self.batch_size):
-                x = epoch_obs[start : start + self.batch_size]
-                outputs = [x]
-                for _, wt, b, activation, _, _ in layers:
-                    z = th.addmm(b, outputs[-1], wt)
-                    if activation == "tanh":
-                        z = th.tanh(z)
-                    elif activation == "relu":
-                        z = th.relu(z)
-                    outputs.append(z)
-                error = outputs[-1] - epoch_returns[start : start + self.batch_size]
-                flat_error = error.view(-1)
-                squared.append((th.dot(flat_error, flat_error), len(x)))
-                # d/dv of mean((v − r)²), then back through the layers into ``grad``
-                g = error.mul_(2.0 / len(x))
-                for index in range(len(layers) - 1, -1, -1):
-                    w, _, _, activation, dw, db = layers[index]
-                    if activation == "tanh":
-                        g = tanh_backward(g, outputs[index + 1])
-                    elif activation == "relu":
-                        g = relu_backward(g, outputs[index + 1], 0)
-                    th.mm(g.t(), outputs[index], out=dw)
-                    th.sum(g, 0, out=db)
-                    if index:
-                        g = th.mm(g, w)
-                step += 1
-                fused_adam(
-                    [weights], [grad], [exp_avg], [exp_avg_sq], [], [step],
-                    lr=lr, beta1=beta1, beta2=beta2, weight_decay=0.0, eps=eps,
-                    amsgrad=False, maximize=False,
-                )  # fmt: skip
+        # The buffer is flattened by get(); one permutation per epoch, as get() draws them.
+        orders = np.stack([np.random.permutation(total) for _ in range(self.n_critic_updates)])
+        dims = np.array(
+            [critic.layers[0][0].in_features] + [lin.out_features for lin, _ in critic.layers]
+        )
+        (beta1, beta2) = group["betas"]
+        step, losses = fit_value_net(
+            np.ascontiguousarray(buffer.observations.reshape(total, -1), dtype=np.float32),
+            np.ascontiguousarray(buffer.returns.reshape(total), dtype=np.float32),
+            orders, self.batch_size, weights, exp_avg, exp_avg_sq,
+            steps.pop() if steps else 0.0, group["lr"], beta1, beta2, group["eps"], dims,
+            activations != {"relu"},
+        )  # fmt: skip
 
-        for p, view, m, v, state in zip(
-            params, views(weights), views(exp_avg), views(exp_avg_sq), states, strict=True
-        ):
-            p.data = view.clone()
-            state["step"] = step.clone()
-            state["exp_avg"] = m.clone()
-            state["exp_avg_sq"] = v.clone()
-        return [float(total_sq) / n for total_sq, n in squared]
+        offsets = np.cumsum([0, *(p.numel() for p in params)])
+        for p, state, a, b in zip(params, states, offsets[:-1], offsets[1:], strict=True):
+            p.data = th.from_numpy(weights[a:b].reshape(p.shape).copy())
+            state["step"] = th.tensor(step, dtype=th.float32)
+            state["exp_avg"] = th.from_numpy(exp_avg[a:b].reshape(p.shape).copy())
+            state["exp_avg_sq"] = th.from_numpy(exp_avg_sq[a:b].reshape(p.shape).copy())
+        return losses.tolist()
