@@ -95,6 +95,18 @@ def test_fast_update_takes_sb3_contribs_step(action, env_kwargs):
         np.testing.assert_allclose(fast_state[key]["exp_avg"], state["exp_avg"], atol=1e-6)
 
 
+def test_the_critics_tanh_is_float32_rounding_of_the_exact_one():
+    from perp_cli.fast_trpo.critic import _tanh
+
+    x = np.concatenate([np.linspace(-12, 12, 100_001), [0.0, -0.0, 1e-30, -1e-8, 3e-4]])
+    x = x.astype(np.float32)
+    y = x.copy()
+    _tanh(y)
+    exact = np.tanh(x.astype(np.float64))
+    ulp = np.spacing(np.maximum(np.abs(exact), 1e-38).astype(np.float32)).astype(np.float64)
+    assert np.max(np.abs(y - exact) / ulp) <= 0.51
+
+
 def test_fast_update_refuses_what_it_does_not_compute():
     _, fast = _models("pcp")
     fast.sub_sampling_factor = 2

@@ -1,53 +1,42 @@
-"""The critic's Adam loop of perp's TRPO update (``update = "fast"``, design §4.6) in one compiled
-call: SB3's loop costs some 25 torch operations and 0.4-0.6 ms per minibatch of 128 on
+"""The critic's Adam loop of perp's TRPO update (``update = "fast"``, design §4.6) in one
+compiled call: SB3's loop costs some 25 torch operations and 0.4-0.6 ms per minibatch of 128 on
 these tiny layers, almost all of it dispatch; here a minibatch is three BLAS matrix
 products and plain loops, about 0.15 ms.
 
-float32 throughout, as torch's; tanh is Eigen's float32 rational approximation, within 4
-ulp of libm's (torch's own tanh is another such approximation), so a step agrees with the
-torch computation of it to float32 rounding, not bit for bit.
+float32 throughout, as torch's, with tanh computed in float64 and rounded (``_tanh``), so a
+step agrees with the torch computation of it to float32 rounding, not bit for bit.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
-_TANH_LIMIT = np.float32(7.90531110763549805)
-# Eigen's float32 tanh: a 13/6 rational approximation, within a few ulp of libm's tanhf.
-_P = np.array(
-    [
-        -2.76076847742355e-16,
-        2.00018790482477e-13,
-        -8.60467152213735e-11,
-        5.12229709037114e-08,
-        1.48572235717979e-05,
-        6.37261928875436e-04,
-        4.89352455891786e-03,
-    ],
-    dtype=np.float32,
-)
-_Q = np.array(
-    [1.19825839466702e-06, 1.18534705686654e-04, 2.26843463243900e-03, 4.89352518554385e-03],
-    dtype=np.float32,
-)
+_LN2 = math.log(2.0)
+_INV_LN2 = 1.0 / _LN2
 
 
 @njit(cache=True, error_model="numpy")
 def _tanh(z):
+    """tanh in place on a float32 array, computed in float64 as e/(e + 2) with
+    e = expm1(2|x|): 2|x| = n·ln 2 + r, |r| ≤ ln 2 / 2, expm1(r) by its Taylor series to
+    r⁹ (the next term is below 1e-10 of it), e = 2ⁿ·expm1(r) + 2ⁿ − 1. Within 0.5001 ulp of
+    the exact tanh in float32 (torch's is within about 1.4), and plain arithmetic that the
+    compiler vectorises, where libm's tanhf is a call per element."""
     flat = z.reshape(-1)
     for k in range(flat.shape[0]):
-        x = flat[k]
-        x = _TANH_LIMIT if x > _TANH_LIMIT else x
-        x = -_TANH_LIMIT if x < -_TANH_LIMIT else x
-        x2 = x * x
-        p = _P[0]
-        for c in _P[1:]:
-            p = p * x2 + c
-        q = _Q[0]
-        for c in _Q[1:]:
-            q = q * x2 + c
-        flat[k] = p * x / q
+        x = np.float64(flat[k])
+        y = 2.0 * min(abs(x), 10.0)  # tanh(10) is 1 in float32
+        n = np.int64(y * _INV_LN2 + 0.5)
+        r = y - np.float64(n) * _LN2
+        e = r * (1.0 + r * (1 / 2 + r * (1 / 6 + r * (1 / 24 + r * (1 / 120 + r * (
+            1 / 720 + r * (1 / 5040 + r * (1 / 40320 + r * (1 / 362880)))))))))  # fmt: skip
+        scale = np.float64(np.int64(1) << n)
+        e = scale * e + (scale - 1.0)
+        t = e / (e + 2.0)
+        flat[k] = np.float32(t if x >= 0 else -t)
 
 
 @njit(cache=True, error_model="numpy")
