@@ -121,14 +121,14 @@ def _setup(name: str, args) -> list[str]:
 def _projection(args, root: str) -> None:
     print(
         f"projected wall time of 1000 iterations (from {args.timing_iterations} timed "
-        f"iterations each after a first one; 1 env on SUMO, {args.twin_rings} rings on the "
+        f"iterations each after two; 1 env on SUMO, {args.twin_rings} rings on the "
         "twin, warm-up bursts left out):"
     )
     for delta in PAPER_DELTAS:
         per_iteration = {}
         for name in args.setups.split(","):
             timing = resolve_config(
-                [], [f"pcp.iterations={args.timing_iterations + 1}", *_setup(name, args)]
+                [], [f"pcp.iterations={args.timing_iterations + 2}", *_setup(name, args)]
             )
             timing_run = Run(
                 cfg=timing, store=ArtifactStore(f"{root}/t{delta}-{name}"), command=["b"]
@@ -136,8 +136,9 @@ def _projection(args, root: str) -> None:
             timed = train_pcp.run(timing_run, delta)
             wall = pq.read_table(timed.file(train_pcp.CURVE_FILE)).column("wall_seconds")
             wall = wall.to_pylist()
-            # The first iteration pays for start-up (numba's compile, SUMO's start).
-            per_iteration[name] = (wall[-1] - wall[0]) / args.timing_iterations
+            # The first two iterations pay for start-up (SUMO's start, the first warm-ups,
+            # numba compiling the twin and then, in the first update, the fast critic).
+            per_iteration[name] = (wall[-1] - wall[1]) / args.timing_iterations
         line = "  ".join(
             f"{b}: {t:6.3f} s/it → {t * 1000 / 60:5.1f} min" for b, t in per_iteration.items()
         )

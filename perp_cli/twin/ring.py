@@ -203,6 +203,16 @@ def _place(x, rings, arc, back_arc, params):
             back_arc[b, i] = math.floor(((x[b, i] - length) % circumference) / arc_length)
 
 
+@njit(cache=True, inline="always")
+def _ahead(d, circumference):
+    """``d % circumference`` (Python's float modulo) without its fmod call in the one case
+    that occurs on a ring, a difference of odometers within one lap: there fmod(d, c) is
+    d, so the result is d, or d + c when d < 0, the same float either way."""
+    if -circumference < d < circumference:
+        return d + circumference if d < 0 else d
+    return d % circumference
+
+
 @njit(cache=True)
 def _idm(gap, v, v_leader, v0, min_gap, tau, two_sqrt_ab, accel, delta, dt):
     """``MSCFModel_IDM::_v`` with one iteration: the next speed behind a leader."""
@@ -245,13 +255,13 @@ def _step(x, v, v0, min_gap, ego_mode, ring_arc, ring_back_arc, rings, command, 
                 ahead[i] = after if arc[after] != arc[i] else ahead[after]
         for i in range(n):
             lead = i + 1 if i + 1 < n else 0
-            gap = (xb[lead] - xb[i]) % circumference - length
+            gap = _ahead(xb[lead] - xb[i], circumference) - length
             planned = _idm(gap, vb[i], vb[lead], v0[b, i], min_gap[b, i], tau, two_sqrt_ab,
                            accel, delta, dt)  # fmt: skip
             j = ahead[i]
             seen = (arc[j] - arc[i]) % arcs == 1 or (back_arc[j] - arc[i]) % arcs == 1
             if seen:
-                gap_j = (xb[j] - xb[i]) % circumference - length
+                gap_j = _ahead(xb[j] - xb[i], circumference) - length
                 following = _idm(gap_j, vb[i], vb[j], v0[b, i], min_gap[b, i], tau,
                                  two_sqrt_ab, accel, delta, dt)  # fmt: skip
                 planned = min(planned, following) if arc[lead] == arc[i] else following
@@ -284,7 +294,7 @@ def _step(x, v, v0, min_gap, ego_mode, ring_arc, ring_back_arc, rings, command, 
             behind = i - 1 if i > 0 else n - 1
             alone = arc[behind] != arc[i] and arc[lead] != arc[i]
             checked = arc[lead] == arc[i] or (back_arc[lead] == arc[i] and alone)
-            gap = (xb[lead] - xb[i]) % circumference - length
+            gap = _ahead(xb[lead] - xb[i], circumference) - length
             if checked and gap - COLLISION_MIN_GAP_FACTOR * min_gap[b, i] < -NUMERICAL_EPS:
                 collided[r] = True
     return collided
