@@ -85,15 +85,16 @@ class _Layers:
         for (linear, _), (a, slope), (dw, db) in zip(self.layers, cache, direction, strict=True):
             dz = F.linear(a, dw, db)
             if da is not None:
-                dz = dz + da @ linear.weight.t()
-            da = dz if slope is None else dz * slope
+                dz.addmm_(da, linear.weight.t())
+            da = dz if slope is None else dz.mul_(slope)
         return da
 
     def vjp(self, cache: list, g: th.Tensor) -> list[tuple[th.Tensor, th.Tensor]]:
-        """(dW, db) of every layer for an output gradient ``g``, at the cached activations."""
+        """(dW, db) of every layer for an output gradient ``g``, at the cached activations
+        (``g`` is consumed: updated in place)."""
         grads = []
         for (linear, _), (a, slope) in zip(reversed(self.layers), reversed(cache), strict=True):
-            gz = g if slope is None else g * slope
+            gz = g if slope is None else g.mul_(slope)
             grads.append((gz.t() @ a, gz.sum(0)))
             g = gz @ linear.weight
         return grads[::-1]
@@ -163,13 +164,20 @@ class _Actor:
         d_log_std = (weight.view(-1, 1) * (diff * diff / var - 1.0)).sum(0)
         return d_out, d_log_std
 
-    def fisher(self, out: th.Tensor, u: th.Tensor) -> th.Tensor:
-        """Mᵢ uᵢ for every sample: the Fisher metric of the distribution on its output."""
+    def fisher_point(self, out: th.Tensor) -> th.Tensor:
+        """What the Fisher metric at ``out`` needs, computed once per update: the
+        categorical's probabilities, or the Gaussian's variances."""
         if self.discrete:
-            p = th.softmax(out, dim=1)
-            pu = p * u
-            return pu - p * pu.sum(1, keepdim=True)
-        return u / (2 * self.policy.log_std).exp()
+            return th.softmax(out, dim=1)
+        return (2 * self.policy.log_std).exp()
+
+    def fisher(self, point: th.Tensor, u: th.Tensor) -> th.Tensor:
+        """Mᵢ uᵢ for every sample: the Fisher metric of the distribution on its output, at
+        ``fisher_point``'s ``point``."""
+        if self.discrete:
+            pu = point * u
+            return pu.sub_(point * pu.sum(1, keepdim=True))
+        return u / point
 
     def kl(self, out: th.Tensor, old_out: th.Tensor, old_log_std) -> th.Tensor:
         """Mean over samples of KL(new ‖ old), as sb3-contrib's ``kl_divergence``."""
@@ -219,9 +227,11 @@ class FastTRPO(TRPO):
 
             damping = self.cg_damping
 
+            point = actor.fisher_point(old_out)
+
             def fisher_vector_product(vector: th.Tensor) -> th.Tensor:
                 layer_step, log_std_step = actor.split(vector)
-                metric = actor.fisher(old_out, actor.mlp.jvp(cache, layer_step)) / n
+                metric = actor.fisher(point, actor.mlp.jvp(cache, layer_step)).div_(n)
                 d_std = 2.0 * log_std_step if log_std_step is not None else None
                 return actor.join(actor.mlp.vjp(cache, metric), d_std) + damping * vector
 

@@ -347,7 +347,7 @@ def train_trpo(
                 speeds = speed_of_reward(self.locals["rewards"])
             else:
                 speeds = np.asarray(self.locals["new_obs"])[:, 0] * MAX_SPEED
-            self._speeds.extend(float(v) for v in speeds)
+            self._speeds.extend(np.asarray(speeds).tolist())
             if self.tracker is not None:
                 self.tracker.step(self.locals["clipped_actions"], bool(self.locals["dones"][0]))
             return True
