@@ -75,6 +75,23 @@ def test_trials_on_the_twin_keep_the_best_by_sumo_fleet_speed(trained, make_run)
     assert m["trials"][0]["seed"] == artifacts["vrp"].manifest.metrics["seed"]
 
 
+def test_a_residual_trains_with_the_fast_update_on_the_twin(trained, make_run):
+    run, artifacts = trained
+    fast = make_run(
+        "residual.backend=twin", "residual.twin_rings=4", "residual.update=fast",
+        root=run.store.root,
+    )  # fmt: skip
+    artifact = train_perp.run(fast, 20, "tarp")
+    assert artifact.id != artifacts["tarp"].id
+    assert artifact.manifest.metrics["update"] == "fast"
+    assert artifact.manifest.config["residual"]["update"] == "fast"
+    from perp_cli.policies.trpo import load_model
+
+    model = load_model(artifact, "perp train-perp")  # an ordinary sb3-contrib TRPO zip
+    action, _ = model.predict(np.zeros(model.observation_space.shape, dtype=np.float32))
+    assert action.shape == model.action_space.shape and np.isfinite(action).all()
+
+
 def _rollout(run, artifact, variant, steps=15):
     from perp_cli.sim import RingEnv
 
