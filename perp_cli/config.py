@@ -129,7 +129,7 @@ class TRPOConfig(_Model):
         description=(
             "'sb3-contrib': its TRPO update; 'fast': perp's computation of the same update "
             "(perp_cli/fast_trpo/: the KL's Hessian as the exact Fisher-vector product, "
-            "the critic's loop compiled), 5–8× faster per update, equal to sb3-contrib's "
+            "the critic's loop compiled), about 5× faster per update, equal to sb3-contrib's "
             "up to float32 rounding on one batch but not bit for bit"
         ),
     )

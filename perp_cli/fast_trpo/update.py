@@ -5,7 +5,7 @@ sb3-contrib's ``TRPO.train`` spends, per update of 2,000 decisions (the PCP at Î
 0.15 s in Hessian-vector products (autograd's double backward through the KL, once per
 parameter tensor and 16 times per update) and 0.25 s in the critic's 160 Adam steps (SB3's
 minibatch sampling and Adam's per-tensor Python loop); the twin collects those decisions in
-0.1 s. This update computes the same quantities another way:
+about 0.06 s with 128 rings. This update computes the same quantities another way:
 
 - **The KL's Hessian is the Fisher matrix.** The conjugate gradient runs at the old
   parameters, where the mean KL's gradient is zero and its Hessian is exactly the policy's
