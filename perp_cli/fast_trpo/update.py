@@ -57,21 +57,19 @@ class _Layers:
                     f"{type(module).__name__}: use update 'sb3-contrib'."
                 )
 
-    def forward(self, x: th.Tensor, cache: list | None = None, slopes: bool = True) -> th.Tensor:
-        """The network's output; with ``cache``, each layer's input and (with ``slopes``)
-        its activation's slope."""
+    def forward(self, x: th.Tensor, cache: list | None = None) -> th.Tensor:
+        """The network's output; with ``cache``, each layer's input and its activation's
+        slope."""
         a = x
         for linear, activation in self.layers:
             z = F.linear(a, linear.weight, linear.bias)
             slope = None
             if activation == "tanh":
                 y = th.tanh(z)
-                if slopes:
-                    slope = 1.0 - y * y
+                slope = 1.0 - y * y
             elif activation == "relu":
                 y = th.relu(z)
-                if slopes:
-                    slope = (z > 0).to(z.dtype)
+                slope = (z > 0).to(z.dtype)
             else:
                 y = z
             if cache is not None:

@@ -256,10 +256,14 @@ def make_training_env(settings: TRPOConfig, seed: int, **env_kwargs: Any):
     return VecMonitor(venv)
 
 
+def _episodes_decisions(settings: TRPOConfig, hold_length: int) -> int:
+    """An iteration's decisions on any backend: one episode per env (``n_envs``)."""
+    return settings.n_envs * decisions_per_episode(settings.horizon, hold_length)
+
+
 def twin_rings(settings: TRPOConfig, hold_length: int) -> int:
     """Rings the twin steps: ``twin_rings``, but no more than an iteration's decisions."""
-    decisions = settings.n_envs * decisions_per_episode(settings.horizon, hold_length)
-    return min(settings.twin_rings, decisions)
+    return min(settings.twin_rings, _episodes_decisions(settings, hold_length))
 
 
 def decisions_per_iteration(settings: TRPOConfig, hold_length: int) -> int:
@@ -271,8 +275,7 @@ def decisions_per_iteration(settings: TRPOConfig, hold_length: int) -> int:
 def rollout_steps(settings: TRPOConfig, hold_length: int, num_envs: int) -> int:
     """TRPO's ``n_steps`` per env: one episode per env on SUMO; on the twin, the same
     ``n_envs`` episodes' worth of decisions per iteration, spread over its rings."""
-    decisions = settings.n_envs * decisions_per_episode(settings.horizon, hold_length)
-    return math.ceil(decisions / num_envs)
+    return math.ceil(_episodes_decisions(settings, hold_length) / num_envs)
 
 
 def train_trpo(

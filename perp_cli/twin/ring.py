@@ -194,13 +194,18 @@ def _advance(x, v, v0, min_gap, ego_mode, arc, back_arc, rings, command, params,
 
 @njit(cache=True)
 def _place(x, rings, arc, back_arc, params):
-    """The arcs of every car's front and back bumper in ``rings`` (as ``_step`` computes
-    them after a move)."""
-    circumference, arc_length, length = params[0], params[1], params[2]
+    """The arcs of every car's front and back bumper in ``rings``, as ``_step`` leaves
+    them after a move."""
     for b in rings:
-        for i in range(x.shape[1]):
-            arc[b, i] = math.floor((x[b, i] % circumference) / arc_length)
-            back_arc[b, i] = math.floor(((x[b, i] - length) % circumference) / arc_length)
+        _place_ring(x[b], arc[b], back_arc[b], params[0], params[1], params[2])
+
+
+@njit(cache=True, inline="always")
+def _place_ring(xb, arc, back_arc, circumference, arc_length, length):
+    """One ring's arcs of each car's front and back bumper (the lane SUMO has it on)."""
+    for i in range(xb.shape[0]):
+        arc[i] = math.floor((xb[i] % circumference) / arc_length)
+        back_arc[i] = math.floor(((xb[i] - length) % circumference) / arc_length)
 
 
 @njit(cache=True, inline="always")
@@ -286,9 +291,7 @@ def _step(x, v, v0, min_gap, ego_mode, ring_arc, ring_back_arc, rings, command, 
             vb[i] = new_v[i]
             xb[i] += new_v[i] * dt
         # SUMO's collision check, on the arcs after the move (the module docstring).
-        for i in range(n):
-            arc[i] = math.floor((xb[i] % circumference) / arc_length)
-            back_arc[i] = math.floor(((xb[i] - length) % circumference) / arc_length)
+        _place_ring(xb, arc, back_arc, circumference, arc_length, length)
         for i in range(n):
             lead = i + 1 if i + 1 < n else 0
             behind = i - 1 if i > 0 else n - 1
