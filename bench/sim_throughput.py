@@ -4,7 +4,7 @@ set when the env was built, design §1.6).
 Prints, measured in one run on the same scenario after the same 600-step warm-up:
 (a) bare ``libsumo.simulationStep()`` in a Python loop, (b) ``RingEnv`` with
 ``record="ego"``, (c) ``record="all"``, (d) two processes through ``make_vec_env``
-(total sim steps/s of both), and the ratios b/a, c/a, d/b (goals 0.85, 0.6, 1.7).
+(total sim steps/s of both), and the ratios b/a, c/a, d/b (goals 0.9, 0.6, 1.7).
 Each round measures all four in turn; a ratio is the median over rounds of that round's
 ratio, so background load on a shared machine drifting between rounds cancels. Usage:
 
@@ -117,7 +117,7 @@ def main() -> None:
     for key, label in labels.items():
         spread = ", ".join(f"{v:,.0f}" for v in figures[key])
         print(f"{label:38s} median {med[key]:>7,.0f} sim steps/s  (rounds: {spread})")
-    goals = {"b/a": 0.85, "c/a": 0.6, "d/b": 1.7}
+    goals = {"b/a": 0.9, "c/a": 0.6, "d/b": 1.7}
     for name, value in ratios.items():
         print(f"{name} = {value:.3f}  (median of per-round ratios; goal ≥ {goals[name]})")
 

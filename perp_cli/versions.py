@@ -32,8 +32,11 @@ VERSIONS_FILE = PACKAGE_DIR / "code_versions.json"
 
 #: The modules of each component, as globs relative to the package directory.
 COMPONENTS: dict[str, tuple[str, ...]] = {
-    # The ring, the driver, the env and its metrics: everything a rollout's numbers depend on.
+    # The ring, the driver, the env and its metrics: everything a rollout's numbers depend on
+    # (but its emissions, below).
     "env": ("sim/*.py", "seeding.py"),
+    # The fleet's CO2 and fuel: only an eval keeps an emission figure.
+    "emissions": ("sim/emissions.py",),
     # Frozen advisors and TRPO training: how a policy artifact turns states into advice.
     "policies": ("policies/*.py",),
     "dti": ("dti/*.py",),
@@ -56,7 +59,7 @@ KIND_COMPONENTS: dict[str, tuple[str, ...]] = {
     "dataset": ("env", "policies", "dti", "dataset"),
     "dti": ("dti", "train_dti"),
     "residual": ("env", "policies", "dti", "residual"),
-    "eval": ("env", "policies", "dti", "eval"),
+    "eval": ("env", "emissions", "policies", "dti", "eval"),
     "report": ("report",),
 }
 
@@ -95,10 +98,20 @@ def _strip_docstrings(tree: ast.AST) -> ast.AST:
 
 
 def component_files(component: str) -> list[Path]:
+    """The component's modules. A module one component names outright (no wildcard) is
+    that component's alone and leaves every other's globs (``sim/emissions.py`` is not
+    ``env``'s)."""
+    claimed = {
+        PACKAGE_DIR / pattern
+        for name, patterns in COMPONENTS.items()
+        if name != component
+        for pattern in patterns
+        if not any(c in pattern for c in "*?[")
+    }
     files: set[Path] = set()
     for pattern in COMPONENTS[component]:
         files.update(PACKAGE_DIR.glob(pattern))
-    return sorted(files)
+    return sorted(files - claimed)
 
 
 def fingerprint(component: str) -> str:

@@ -14,6 +14,7 @@ from perp_cli.config import TRAITS, ScenarioConfig
 from perp_cli.errors import SimulationError, UserError
 from perp_cli.policies.osl import OSLPolicy, equilibrium_speed
 from perp_cli.sim import ENV_ID, RingEnv, make_vec_env
+from perp_cli.sim.emissions import fleet_co2_rate
 from perp_cli.sim.metrics import METRIC_KEYS
 from perp_cli.sim.ring_env import check_env_kwargs, libsumo
 
@@ -396,6 +397,22 @@ def test_all_vehicle_metrics_and_trajectory_at_the_episodes_end(ring):
     drift = np.abs((position[-1] - on_lanes + L / 2) % L - L / 2)
     assert drift.max() < 1e-3
     np.testing.assert_allclose(speed[-1], env.fleet_speeds(), rtol=1e-6)
+
+
+def test_the_fleets_co2_read_per_arc_is_the_sum_of_every_vehicles(ring):
+    # emissions.fleet_co2_rate reads SUMO's per-arc sums: the same per-vehicle HBEFA values
+    # added in another order, so equal to rounding, through waves, and never missing a car.
+    env = ring(hold_length=20, warmup_steps=300, horizon=100, record="all")
+    env.reset(seed=5)
+    read = fleet_co2_rate(env.files.edges)
+    ids = env.vehicle_ids
+    worst = 0.0
+    for _ in range(1500):
+        libsumo.simulationStep()
+        per_vehicle = sum(map(libsumo.vehicle.getCO2Emission, ids))
+        assert per_vehicle > 0
+        worst = max(worst, abs(read() - per_vehicle) / per_vehicle)
+    assert worst < 1e-13
 
 
 def test_fuel_from_the_calibrated_carbon_factor_matches_sumos_fuel(ring):

@@ -28,25 +28,22 @@ METRIC_KEYS: tuple[str, ...] = (
 
 
 class FleetRecorder:
-    """Every vehicle's speed, the fleet's CO2 (and optionally positions) at each sim step.
+    """Every vehicle's speed, the fleet's CO2 rate (and optionally positions) at each sim step.
 
-    Fuel is not read per step: SUMO's HBEFA4 fuel rate is its CO2 rate times a carbon
-    factor that barely moves (0.32418–0.32423 for PC_petrol_Euro-4 over 3,000 steps of
-    stop-and-go here), so the env calibrates that factor from SUMO's own rates once per
-    episode (``rollout_metrics``'s ``fuel_per_co2``) instead of paying 40 more calls per
-    sim step; tests hold it to SUMO's summed fuel within 0.1 %.
+    The CO2 rate comes from ``read_co2``, a reader with no arguments (``emissions.
+    fleet_co2_rate``); fuel is derived from it at the episode's end (``fuel_per_co2``).
     """
 
     def __init__(
         self,
         vehicle_ids: Sequence[str],
         get_speed: Callable[[str], float],
-        get_co2: Callable[[str], float],
+        read_co2: Callable[[], float],
         get_distance: Callable[[str], float] | None = None,
     ) -> None:
         self._ids = list(vehicle_ids)
         self._get_speed = get_speed
-        self._get_co2 = get_co2
+        self._read_co2 = read_co2
         self._get_distance = get_distance
         # Flat buffers of doubles, row-major (H, N): a list of 40 floats per step is an
         # object the garbage collector tracks and rescans as the episode grows; the flat
@@ -62,7 +59,7 @@ class FleetRecorder:
         speeds = self.speeds
         n = len(speeds)
         speeds.extend(map(self._get_speed, ids))
-        self.co2.append(sum(map(self._get_co2, ids)))
+        self.co2.append(self._read_co2())
         if self._get_distance is not None:
             self.distances.extend(map(self._get_distance, ids))
         return speeds[n]

@@ -28,6 +28,7 @@ from gymnasium.error import ClosedEnvironmentError, ResetNeeded
 from perp_cli.errors import SimulationError, UserError
 from perp_cli.sim import network
 from perp_cli.sim.driver import DriverModel, episode_trait
+from perp_cli.sim.emissions import fleet_co2_rate, fuel_per_co2
 from perp_cli.sim.mdp import Observation, State, advice_for, base_advice, reward_for
 from perp_cli.sim.metrics import FleetRecorder
 from perp_cli.sim.options import (
@@ -174,6 +175,9 @@ class RingEnv(gymnasium.Env):
         self._set_speed = native("vehicle", "setSpeed") if self._advice.applies else _no_advice
         self._get_speed = native("vehicle", "getSpeed")
         self._colliding = native("simulation", "getCollidingVehiclesNumber")
+        # libsumo.simulationStep adds two Python frames and a pass over traci's step
+        # listeners, which perp never registers: about 1 µs of a 70 µs step.
+        self._advance = native("simulation", "step")
         self._running = False
         self._sumo = SumoSlot()
 
@@ -232,10 +236,10 @@ class RingEnv(gymnasium.Env):
             self._recorder = FleetRecorder(
                 self.vehicle_ids,
                 native("vehicle", "getSpeed"),
-                native("vehicle", "getCO2Emission"),
+                fleet_co2_rate(self.files.edges),
                 get_distance,
             )
-            self._fuel_per_co2 = self._calibrate_fuel()
+            self._fuel_per_co2 = fuel_per_co2(self.vehicle_ids)
         self._running = True
 
         state = self._state()
@@ -265,7 +269,7 @@ class RingEnv(gymnasium.Env):
         driver_speeds = self._driver.speeds(advised, n)
 
         set_speed, get_speed, colliding = self._set_speed, self._get_speed, self._colliding
-        advance = libsumo.simulationStep
+        advance = self._advance
         ego = self.ego_id
         track_speed = self._reward.reads_ego_speed
         ego_speeds: list[float] = []
@@ -426,11 +430,6 @@ class RingEnv(gymnasium.Env):
             return  # no advice: the ego stays the IDM human it was in warm-up
         libsumo.vehicle.setSpeedMode(self.ego_id, SPEED_MODES[self.options.safety])
         libsumo.vehicle.setMinGap(self.ego_id, self.scenario.ego_min_gap)
-
-    def _calibrate_fuel(self) -> float:
-        co2 = sum(map(libsumo.vehicle.getCO2Emission, self.vehicle_ids))
-        fuel = sum(map(libsumo.vehicle.getFuelConsumption, self.vehicle_ids))
-        return fuel / co2 if co2 > 0 else float("nan")
 
     # ----------------------------------------------------------------- per decision
 
