@@ -9,6 +9,7 @@ must not import torch, libsumo or stable-baselines3.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import platform
 import subprocess
@@ -65,6 +66,10 @@ class Environment(BaseModel):
     gymnasium: str | None = None
     numpy: str | None = None
     pyarrow: str | None = None
+    #: The processor and numpy's SIMD dispatch level: float32 kernels (OpenBLAS's, numpy's
+    #: tanh) are chosen per CPU, so a residual advisor's last bit, and with it a rollout's
+    #: last digits, can differ between machines (design §8.1). None in older manifests.
+    cpu: str | None = None
 
 
 class Manifest(BaseModel):
@@ -186,7 +191,26 @@ def environment() -> Environment:
         gymnasium=_version("gymnasium"),
         numpy=_version("numpy"),
         pyarrow=_version("pyarrow"),
+        cpu=_cpu(),
     )
+
+
+def _cpu() -> str | None:
+    """``"<model name>; numpy SIMD <targets>"``, what is known of it."""
+    model = platform.processor() or None
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    simd = None
+    with contextlib.suppress(ImportError, AttributeError):
+        from numpy._core import _multiarray_umath as umath  # private, so guarded
+
+        features = umath.__cpu_features__
+        simd = " ".join(t for t in umath.__cpu_dispatch__ if features.get(t)) or "baseline"
+    parts = [part for part in (model, simd and f"numpy SIMD {simd}") if part]
+    return "; ".join(parts) or None
 
 
 def git_info() -> GitInfo:

@@ -59,6 +59,12 @@ def test_manifest_validates_and_round_trips(tmp_path):
     assert manifest.files[0].path == "model.zip" and manifest.files[0].bytes == 7
     assert manifest.environment.python and manifest.seed == 0
     assert manifest.metrics == {"lines": 1}
+    # The machine's CPU is recorded (float32 kernels are chosen per CPU); a manifest written
+    # before it was still validates.
+    assert manifest.environment.cpu and "numpy SIMD" in manifest.environment.cpu
+    older = json.loads(raw)
+    del older["environment"]["cpu"]
+    assert Manifest.model_validate(older).environment.cpu is None
 
 
 def test_rebuild_is_cached_unless_forced(tmp_path):
