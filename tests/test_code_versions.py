@@ -53,3 +53,19 @@ def test_a_version_bump_changes_the_ids_of_the_kinds_that_run_it(monkeypatch):
 def test_manifest_records_the_code_versions(kind):
     recorded = versions.code_versions(kind)
     assert recorded and all(isinstance(v, int) and v >= 1 for v in recorded.values())
+
+
+def test_a_module_named_outright_belongs_to_that_component_alone(monkeypatch):
+    # sim/emissions.py is matched by env's glob, but only the evals' `emissions` owns it: a
+    # change there re-ids evals and leaves the PCPs, datasets and residuals alone.
+    emissions = versions.PACKAGE_DIR / "sim" / "emissions.py"
+    assert versions.component_files("emissions") == [emissions]
+    assert emissions not in versions.component_files("env")
+    assert versions.PACKAGE_DIR / "sim" / "metrics.py" in versions.component_files("env")
+    bumped = json.loads(versions.VERSIONS_FILE.read_text())
+    before = {k: artifact_id(k, {"delta": 20}, [], k) for k in ("pcp", "residual", "eval")}
+    bumped["emissions"]["version"] += 1
+    monkeypatch.setattr(versions, "_recorded", lambda: bumped)
+    after = {k: artifact_id(k, {"delta": 20}, [], k) for k in before}
+    assert after["pcp"] == before["pcp"] and after["residual"] == before["residual"]
+    assert after["eval"] != before["eval"]

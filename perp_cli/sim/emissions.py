@@ -8,8 +8,8 @@ The fleet's rate is read per arc, not per vehicle. SUMO's ``edge.getCO2Emission`
 same per-vehicle HBEFA values in C++ (the ring has no internal lanes, so every front bumper
 is on one of the four arcs), in four calls instead of forty: the per-vehicle reads were a
 fifth of an eval step (``bench/sim_throughput.py``). Only the order of the additions
-differs; the two totals agree to 6e-16 relative over 3,000 stop-and-go steps
-(``tests/test_sim_env.py``).
+differs: the two totals agreed to 6e-16 relative over 3,000 steps of stop-and-go, and
+``tests/test_sim_env.py`` holds them within 1e-13.
 """
 
 from __future__ import annotations
