@@ -10,6 +10,7 @@ must not import torch, libsumo or stable-baselines3.
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import platform
 import subprocess
@@ -195,6 +196,7 @@ def environment() -> Environment:
     )
 
 
+@functools.cache  # the machine does not change within a process; a sweep writes many manifests
 def _cpu() -> str | None:
     """``"<model name>; numpy SIMD <targets>"``, what is known of it."""
     model = platform.processor() or None

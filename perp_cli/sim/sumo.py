@@ -35,9 +35,9 @@ _native = getattr(libsumo, "_libsumo", None)
 def native(domain: str, name: str):
     """libsumo's C entry point behind ``libsumo.<domain>.<name>`` (``vehicle_getSpeed``
     behind ``vehicle.getSpeed``): the same function, without the Python frame the SWIG
-    wrapper adds to every call. The per-step fleet read makes 80 such calls, so in the
-    eval loop that frame is a tenth of the time. Falls back to the wrapper where a libsumo
-    build has no such symbol."""
+    wrapper adds to every call. An eval's sim step makes 47 such calls (the step, the ego's
+    setSpeed, the collision count, 40 speeds, 4 arcs' CO2). Falls back to the wrapper where a
+    libsumo build has no such symbol."""
     wrapped = getattr(getattr(libsumo, domain), name)
     return getattr(_native, f"{domain}_{name}", wrapped)
 
