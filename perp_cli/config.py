@@ -243,6 +243,17 @@ class EvalConfig(_Model):
     confidence: float = Field(
         0.95, gt=0, lt=1, description="confidence level of the report's bootstrap intervals"
     )
+    # A study pairs every training seed's policies with one eval of the baselines, which
+    # depend on no training seed: the episodes must then come from a seed of their own.
+    seed: int | None = Field(
+        None,
+        ge=0,
+        lt=2**31,
+        description=(
+            "root of the episode seeds (None: the root seed); set, evals of every training "
+            "seed run the same episodes, so they pair with one eval of the baselines"
+        ),
+    )
     trajectory_rollout: int = Field(0, ge=0, description="rollout whose trajectories are kept")
     trajectory_stride: int = Field(
         10, ge=1, description="sim steps between kept trajectory samples (10 = every 1 s)"
@@ -419,6 +430,7 @@ NOT_HASHED: dict[str, tuple[str, ...]] = {
 HASHED_UNLESS_DEFAULT: dict[str, dict[str, Any]] = {
     "pcp": {"backend": "sumo", "update": "sb3-contrib"},
     "residual": {"backend": "sumo", "update": "sb3-contrib", "trials": 1, "trial_rollouts": 5},
+    "eval": {"seed": None},
 }
 #: Settings that change nothing unless another has a value: in the id only then.
 HASHED_ONLY_WITH: dict[str, tuple[str, Any]] = {"twin_rings": ("backend", "twin")}

@@ -108,6 +108,7 @@ class Progress:
     """The grid's state, for the one status line printed after every change."""
 
     total: int
+    label: str = "sweep"
     done: int = 0
     cached: int = 0
     failed: list[str] = field(default_factory=list)
@@ -122,7 +123,7 @@ class Progress:
             mean = sum(self.walls) / len(self.walls)
             eta = f", ~{_clock(mean * (left + len(self.running)) / lanes)} left"
         return (
-            f"sweep: {self.done + self.cached}/{self.total} done ({self.cached} cached), "
+            f"{self.label}: {self.done + self.cached}/{self.total} done ({self.cached} cached), "
             f"{len(self.running)} running, {left} waiting"
             + (f", {len(self.failed)} failed" if self.failed else "")
             + f", {_clock(time.monotonic() - self.started)} elapsed{eta}"
@@ -205,11 +206,13 @@ def execute(
     lanes: int,
     logs: Path,
     say: Callable[[str], None],
+    label: str = "sweep",
 ) -> Progress:
-    """Run every job whose artifact is missing or stale, each once its needs are done."""
+    """Run every job whose artifact is missing or stale, each once its needs are done; say
+    the grid's state after every change and each finished job's wall time."""
     from perp_cli.stages.common import existing
 
-    progress = Progress(total=len(jobs))
+    progress = Progress(total=len(jobs), label=label)
     done: set[str] = set()
     for job in jobs:
         if not run.force and existing(run, job.kind, job.artifact_id) is not None:
@@ -248,6 +251,7 @@ def execute(
                 done.add(job.key)
                 progress.done += 1
                 progress.walls.append(time.monotonic() - began)
+                say(f"{job.key}: built {job.artifact_id} in {progress.walls[-1]:.1f} s")
             else:
                 failed.add(job.key)
                 progress.failed.append(f"{job.key} ({why}; see {logs / (job.key + '.log')})")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Annotated
 
@@ -85,3 +86,65 @@ def sweep(
                 "which builds only what is missing."
             )
         typer.echo(grid.summary(run, plan))
+
+
+@stage_command("study")
+def study(
+    ctx: typer.Context,
+    common: Common,
+    study_file: Annotated[Path, typer.Argument(help="A study file, e.g. experiments/claims.toml.")],
+    executor: Annotated[str, typer.Option(help="local (processes) | ray.")] = "local",
+    jobs: Annotated[int, typer.Option(min=1, help="Jobs at a time (Ray: CPUs).")] = 2,
+    ray_address: Annotated[
+        str | None,
+        typer.Option("--ray-address", help="An existing Ray cluster [a local Ray]."),
+    ] = None,
+    fmt: Annotated[str, typer.Option("--format", help="The claims table's format.")] = "rich",
+    force: ForceOpt = False,
+) -> None:
+    """Build every missing artifact of a study (egos × δ × training seeds × policies, one
+    eval of the baselines per ego and δ), then print its claims table."""
+    import time
+
+    from perp_cli import study as studies
+    from perp_cli import sweep as grid
+    from perp_cli.names import FORMATS
+
+    with _user_errors():
+        if common.seed is not None:
+            raise UserError("perp study takes its training seeds from the study file, not --seed.")
+        if common.config or common.set_ or _parent(ctx)["config"] or _parent(ctx)["set"]:
+            raise UserError(
+                "perp study takes its configs from the study file (study.egos, study.configs): "
+                "put --config/--set values in one of those files."
+            )
+        _one_of(executor, "--executor", ("local", "ray"))
+        fmt = _one_of(fmt, "--format", FORMATS)
+        spec = studies.load(study_file, quick=common.quick)
+        run = _make_run(ctx, dataclasses.replace(common, quick=False), force=force)
+        root = _store_root(ctx, common.artifacts).resolve()
+        shared = ["--artifacts", str(root), "--no-progress"]
+        shared += ["--no-shipped"] * common.no_shipped + ["-v"] * common.verbose
+        plan = studies.plan(run, spec)
+        if executor == "ray":
+            submit, close = grid.ray_executor(ray_address, jobs)
+        else:
+            submit, close = grid.local_executor(jobs)
+        logs = root / "logs" / "study" / spec.name
+        began = time.monotonic()
+        say = lambda line: typer.echo(line, err=True)  # noqa: E731
+        try:
+            progress = grid.execute(run, plan, shared, submit, jobs, logs, say, label="study")
+        finally:
+            close()
+        say(
+            f"study {spec.name}: {len(plan)} jobs ({progress.cached} cached, {progress.done} "
+            f"built) in {time.monotonic() - began:.1f} s wall on {jobs} lane(s); logs in {logs}"
+        )
+        if progress.failed:
+            raise UserError(
+                f"{len(progress.failed)} job(s) of the study failed or could not run: "
+                f"{'; '.join(progress.failed[:3])}; fix the cause and rerun the same study, "
+                "which builds only what is missing."
+            )
+        typer.echo(studies.claims_report(run, spec, plan, fmt), nl=False)

@@ -41,11 +41,20 @@ def eval_config(run: Run, delta: int, policies: list[str] | tuple[str, ...]) -> 
         "policies": ordered_policies(policies),
         **section,
     }
+    if run.cfg.eval.seed is not None:
+        # The episodes then follow eval.seed alone, and a trained policy's root seed is in
+        # its input's id: an eval of the baselines is one artifact for every training seed.
+        del config["seed"]
     # A wave damper's settings change its rollouts: hashed only when it is evaluated.
     for name in ("fs", "pi"):
         if name in policies:
             config[name] = stage_config(run.cfg, name)[name]
     return config
+
+
+def episode_root(run: Run) -> int:
+    """The root of an eval's episode seeds: ``eval.seed`` when set, else the root seed."""
+    return run.cfg.seed if run.cfg.eval.seed is None else run.cfg.eval.seed
 
 
 def input_ids(run: Run, delta: int, policies: list[str] | tuple[str, ...]) -> list[str]:
@@ -177,7 +186,7 @@ def _evaluate(run: Run, delta: int, specs: list[PolicySpec], directory: Path, ai
     import pandas as pd
 
     e = run.cfg.eval
-    seeds = episode_seeds(run.cfg.seed, f"eval-d{delta}", e.rollouts)
+    seeds = episode_seeds(episode_root(run), f"eval-d{delta}", e.rollouts)
     tasks = [
         RolloutTask(
             policy=spec,

@@ -1,0 +1,362 @@
+"""The claims table: one row per claim of the PeRP paper, one column per ego, a verdict a cell.
+
+A claim is tested with the unit of replication a training run has, the training seed: per
+seed, the mean paired difference over the rollouts with the same episode seed where neither
+policy collided; then a two-sided Student-t interval over the seeds (``report.seeds``, as
+``perp sweep``). A difference claim *holds* when its interval lies on the claimed side of 0,
+*fails* when it lies on the other side, and is *not significant* otherwise; a claim that
+compares several pairs (every learned policy against OSL) holds only if each does, fails if
+any does, and shows its weakest comparison. With fewer than ``MIN_SEEDS`` seeds or
+``MIN_PAIRS`` pooled pairs it says *too few* instead of a verdict. Several claims are tested
+at once at 95% each, with no correction for multiplicity: read a lone "holds" next to a
+"not significant" with that in mind.
+
+The paper's figure beside each verdict comes from ``report.paper`` (its tables), labelled as
+the paper's; nothing here uses it as a result.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from perp_cli.config import TRAITS
+from perp_cli.names import DISPLAY_NAMES
+from perp_cli.report import paper
+from perp_cli.report.model import Cell, Row, Table
+from perp_cli.report.seeds import _t_interval, paired_over_seeds
+
+MIN_SEEDS = 3
+MIN_PAIRS = 10
+CHANCE = 1.0 / len(TRAITS)
+HOLDS, FAILS, NOT_SIGNIFICANT, TOO_FEW, NOT_RUN = (
+    "holds",
+    "fails",
+    "not significant",
+    "too few",
+    "not run",
+)
+LEARNED = ("pcp", "vrp", "tarp", "perp")
+
+
+@dataclass(frozen=True)
+class Evidence:
+    """One ego's data: its rollouts (``training_seed`` column, baselines repeated under
+    every seed they pair with), each seed's DTI k-NN accuracy, and, for the hold-length
+    claim, per-δ PCP rollouts from a store with every paper δ (or None)."""
+
+    rollouts: pd.DataFrame
+    knn_accuracy: dict[int, float]
+    hold_lengths: pd.DataFrame | None = None
+    hold_lengths_source: str = ""
+
+
+@dataclass(frozen=True)
+class Finding:
+    verdict: str
+    value: float | None = None
+    ci_low: float | None = None
+    ci_high: float | None = None
+    detail: str = ""
+
+    def text(self) -> str:
+        number = ""
+        if self.value is not None and math.isfinite(self.value):
+            number = f" {self.value:+.3f}"
+            if self.ci_low is not None and math.isfinite(self.ci_low):
+                number += f" [{self.ci_low:+.3f}, {self.ci_high:+.3f}]"
+        detail = f" ({self.detail})" if self.detail else ""
+        return f"{self.verdict}:{number}{detail}" if number or detail else self.verdict
+
+
+@dataclass(frozen=True)
+class Claim:
+    key: str
+    statement: str
+    quote: str
+    paper_figure: str
+    test: Callable[[Evidence, Sequence[int]], Finding]
+
+
+# --------------------------------------------------------------------------- the tests
+
+
+def _name(policy: str) -> str:
+    return DISPLAY_NAMES.get(policy, policy)
+
+
+def _difference(
+    ev: Evidence, policy: str, baseline: str, delta: int, metric: str, sign: int
+) -> Finding:
+    """``sign`` · (policy − baseline) > 0 is the claim; ``sign`` 0 claims "at least equal"."""
+    label = f"{_name(policy)} − {_name(baseline)}, δ={delta}"
+    frame = ev.rollouts
+    if frame.empty or not {policy, baseline} <= set(frame.loc[frame.delta == delta, "policy"]):
+        return Finding(NOT_RUN, detail=label)
+    frame = frame.loc[(frame.delta == delta) & frame.policy.isin([policy, baseline])]
+    table = paired_over_seeds(frame, baseline=baseline, metric=metric)
+    rows = table.loc[table.policy == policy] if not table.empty else table
+    if rows.empty:
+        return Finding(TOO_FEW, detail=f"{label}: no pair without a collision")
+    r = rows.iloc[0]
+    detail = f"{label}, {r.n_seeds} seeds, {r.n_pairs} pairs"
+    value, low, high = float(r.mean_diff), float(r.ci_low), float(r.ci_high)
+    if r.n_seeds < MIN_SEEDS or r.n_pairs < MIN_PAIRS:
+        return Finding(TOO_FEW, value, low, high, detail)
+    if sign == 0:  # at least equal: fails only when clearly worse (higher is better)
+        verdict = FAILS if high < 0 else HOLDS
+    else:
+        near, far = sorted((sign * low, sign * high))
+        verdict = HOLDS if near > 0 else FAILS if far < 0 else NOT_SIGNIFICANT
+    return Finding(verdict, value, low, high, detail)
+
+
+def _all_of(findings: list[Finding], sign: int = 1) -> Finding:
+    """Holds if every comparison holds, fails if any fails; shows the weakest one."""
+    run = [f for f in findings if f.verdict != NOT_RUN]
+    if not run:
+        return Finding(NOT_RUN)
+    for verdict in (FAILS, TOO_FEW, NOT_SIGNIFICANT):
+        if any(f.verdict == verdict for f in run):
+            pick = [f for f in run if f.verdict == verdict]
+            break
+    else:
+        verdict, pick = HOLDS, run
+    weakest = min(pick, key=lambda f: sign * (f.ci_low if f.ci_low is not None else -math.inf))
+    return Finding(verdict, weakest.value, weakest.ci_low, weakest.ci_high, weakest.detail)
+
+
+def _beats_osl(ev: Evidence, deltas: Sequence[int]) -> Finding:
+    return _all_of([_difference(ev, p, "osl", d, "avg_speed", +1) for p in LEARNED for d in deltas])
+
+
+def _perp_vs(baseline: str, metric: str, sign: int, delta: int):
+    def test(ev: Evidence, deltas: Sequence[int]) -> Finding:
+        if delta not in deltas:
+            return Finding(NOT_RUN, detail=f"no δ={delta} in this study")
+        return _difference(ev, "perp", baseline, delta, metric, sign)
+
+    return test
+
+
+def _dti_separates(ev: Evidence, deltas: Sequence[int]) -> Finding:
+    values = np.array([ev.knn_accuracy[s] for s in sorted(ev.knn_accuracy)], dtype=float)
+    if values.size == 0:
+        return Finding(NOT_RUN)
+    low, high = _t_interval(values, 0.95)
+    detail = f"k-NN accuracy, {values.size} seeds, chance {CHANCE:.2f}"
+    mean = float(values.mean())
+    if values.size < MIN_SEEDS:
+        return Finding(TOO_FEW, mean, low, high, detail)
+    verdict = HOLDS if low > CHANCE else FAILS if high < CHANCE else NOT_SIGNIFICANT
+    return Finding(verdict, mean, low, high, detail)
+
+
+def _no_collisions(ev: Evidence, deltas: Sequence[int]) -> Finding:
+    frame = ev.rollouts
+    wanted = [d for d in (20, 50) if d in deltas]
+    if frame.empty or not wanted:
+        return Finding(NOT_RUN)
+    mine = frame.loc[frame.policy.isin(["pcp", "perp"]) & frame.delta.isin(wanted)]
+    if mine.empty:
+        return Finding(NOT_RUN)
+    seeds = mine.training_seed.nunique()
+    per = mine.groupby(["policy", "delta"]).collided.agg(["sum", "size"])
+    parts = [f"{_name(p)} δ={d}: {int(s)}/{n}" for (p, d), (s, n) in per.iterrows()]
+    detail = f"{', '.join(parts)}; {seeds} seeds"
+    total = int(mine.collided.sum())
+    if seeds < MIN_SEEDS or per["size"].min() < MIN_PAIRS:
+        return Finding(TOO_FEW, detail=f"{total} collisions: {detail}")
+    return Finding(HOLDS if total == 0 else FAILS, detail=f"{total} collisions: {detail}")
+
+
+def _best_hold_length(ev: Evidence, deltas: Sequence[int]) -> Finding:
+    frame = ev.hold_lengths
+    if frame is None or frame.empty:
+        return Finding(NOT_RUN, detail="no five-δ grid")
+    kept = frame.loc[~frame.collided.astype(bool)]
+    means = kept.groupby("delta").avg_speed.mean()
+    seeds = int(frame.training_seed.nunique())
+    best = int(means.idxmax())
+    others = means.drop(best)
+    margin = float(means[best] - others.max()) if not others.empty else math.nan
+    spread = ", ".join(f"δ={d}: {v:.3f}" for d, v in means.items())
+    detail = f"best δ={best}, {ev.hold_lengths_source}; {spread}; {seeds} training seed(s)"
+    if seeds < MIN_SEEDS:
+        return Finding(TOO_FEW, detail=detail)
+    if 20 not in means.index:
+        return Finding(NOT_RUN, detail=detail)
+    return Finding(HOLDS if best == 20 else FAILS, margin if best == 20 else None, detail=detail)
+
+
+def _beats_no_advice(ev: Evidence, deltas: Sequence[int]) -> Finding:
+    pairs = [
+        _difference(ev, p, "human", d, "avg_speed", +1) for p in ("pcp", "perp") for d in deltas
+    ]
+    return _all_of(pairs)
+
+
+# --------------------------------------------------------------------------- the claims
+
+
+def _paper_diff(policy: str, baseline: str, delta: int, field: str = "avg_speed") -> str:
+    a, b = paper.speed(policy, delta), paper.speed(baseline, delta)
+    if a is None or b is None:
+        return "–"
+    return f"{getattr(a, field) - getattr(b, field):+.3f}"
+
+
+def _paper_beats_osl() -> str:
+    lows = [paper.speed(p, d).avg_speed for p in LEARNED for d in (20, 50)]
+    return f"learned {min(lows):.3f}–{max(lows):.3f} vs OSL {paper.OSL_RESULT.avg_speed:.3f}"
+
+
+def _paper_best_delta() -> str:
+    speeds = {d: paper.speed("pcp", d).avg_speed for d in paper.PAPER_DELTAS}
+    best = max(speeds, key=speeds.get)
+    return f"PCP best at δ={best} ({speeds[best]:.3f})"
+
+
+def _paper_collisions() -> str:
+    parts = [
+        f"{_name(p)} δ={d}: {paper.collisions(p, d)}" for p in ("pcp", "perp") for d in (20, 50)
+    ]
+    return "text: 0; appendix table: " + ", ".join(parts) + f" (of {paper.ROLLOUTS})"
+
+
+CLAIMS: tuple[Claim, ...] = (
+    Claim(
+        "1",
+        "every learned policy beats OSL on average speed (δ = each of the study's)",
+        '"all policies significantly outperform the OSL" (§V-B)',
+        _paper_beats_osl(),
+        _beats_osl,
+    ),
+    Claim(
+        "2a",
+        "PeRP beats the PCP on average speed, δ = 20",
+        '"PeRP indeed outperforms the baseline models as evidenced by the high average '
+        'speeds" (§V-B, Table I)',
+        _paper_diff("perp", "pcp", 20),
+        _perp_vs("pcp", "avg_speed", +1, 20),
+    ),
+    Claim(
+        "2b",
+        "PeRP beats the PCP on average speed, δ = 50",
+        'as 2a; "significant differences … for larger hold lengths (δ = 50, 100) where PeRP '
+        'outperforms" (appendix, on emissions)',
+        _paper_diff("perp", "pcp", 50),
+        _perp_vs("pcp", "avg_speed", +1, 50),
+    ),
+    Claim(
+        "2c",
+        "PeRP's ego speed std is below the PCP's, δ = 20",
+        '"… with low average standard deviations in speed" (§V-B, Table I)',
+        _paper_diff("perp", "pcp", 20, "avg_std"),
+        _perp_vs("pcp", "speed_std", -1, 20),
+    ),
+    Claim(
+        "2d",
+        "PeRP's ego speed std is below the PCP's, δ = 50",
+        "as 2c",
+        _paper_diff("perp", "pcp", 50, "avg_std"),
+        _perp_vs("pcp", "speed_std", -1, 50),
+    ),
+    Claim(
+        "3a",
+        "PeRP beats V-RP on average speed (the trait helps), δ = 20",
+        'V-RP: "a simple residual policy … without any trait knowledge" (§IV-E); PeRP '
+        '"outperforms the baseline models" (§V-B)',
+        _paper_diff("perp", "vrp", 20),
+        _perp_vs("vrp", "avg_speed", +1, 20),
+    ),
+    Claim(
+        "3b",
+        "PeRP beats V-RP on average speed, δ = 50",
+        "as 3a",
+        _paper_diff("perp", "vrp", 50),
+        _perp_vs("vrp", "avg_speed", +1, 50),
+    ),
+    Claim(
+        "3c",
+        "PeRP is at least TA-RP's equal on average speed, δ = 20",
+        '"TA-RP, do not perform proportionately with PeRP" (§V-B)',
+        _paper_diff("perp", "tarp", 20),
+        _perp_vs("tarp", "avg_speed", 0, 20),
+    ),
+    Claim(
+        "3d",
+        "PeRP is at least TA-RP's equal on average speed, δ = 50",
+        "as 3c",
+        _paper_diff("perp", "tarp", 50),
+        _perp_vs("tarp", "avg_speed", 0, 50),
+    ),
+    Claim(
+        "4",
+        f"the DTI separates the traits: k-NN accuracy above chance ({CHANCE:.1f})",
+        '"The VAE model is successful in clustering the trajectories of the different '
+        'driving styles" (§V-A, Fig. 4)',
+        "a latent plot, no number",
+        _dti_separates,
+    ),
+    Claim(
+        "5",
+        "PCP and PeRP have 0 collisions at δ = 20 and 50",
+        '"PeRP and PCP were both careful to have 0 collisions in all evaluation iterations '
+        'for δ = {20, 50}" (§V-B)',
+        _paper_collisions(),
+        _no_collisions,
+    ),
+    Claim(
+        "6",
+        "δ = 20 is the PCP's best hold length",
+        '"such an optimal δ* exists … In our case, δ = 20" (§V-B)',
+        _paper_best_delta(),
+        _best_hold_length,
+    ),
+    Claim(
+        "7",
+        "advice (PCP, PeRP) beats no advice on average speed (δ = each of the study's)",
+        "not asked by the paper, which has no no-advice row",
+        "–",
+        _beats_no_advice,
+    ),
+)
+
+
+def claims_table(
+    evidence: dict[str, Evidence], deltas: Sequence[int], banner: str = "", footnote: str = ""
+) -> Table:
+    """The claims table over the egos of ``evidence`` (in its order)."""
+    egos = list(evidence)
+    rows = []
+    for claim in CLAIMS:
+        cells = [Cell(claim.quote)]
+        for ego in egos:
+            found = claim.test(evidence[ego], deltas)
+            cells.append(
+                Cell(found.text(), value=found.value, ci_low=found.ci_low, ci_high=found.ci_high)
+            )
+        cells.append(Cell(claim.paper_figure))
+        rows.append(Row(f"{claim.key}. {claim.statement}", tuple(cells)))
+    note = (
+        "Each cell: the verdict, then the mean over training seeds of the per-seed mean paired "
+        "difference (m/s; for 2c–2d the ego's speed std, lower is the claim) with its 95% t "
+        f"interval over seeds. Holds / fails: the interval excludes 0 on the claimed / other "
+        f"side; too few: under {MIN_SEEDS} seeds or {MIN_PAIRS} pairs. 3c–3d claim "
+        "'at least equal', so only a clearly worse PeRP fails. Claim 4: the mean k-NN trait "
+        "accuracy of the seeds' DTIs (chance 0.2). The paper's column is the paper's own figure "
+        "(its Table I difference of means, one trained policy each), never ours."
+    )
+    return Table(
+        key="claims",
+        title="The paper's claims, tested over training seeds on each ego",
+        columns=("Claim", "Where the paper says it", *egos, "The paper's figure"),
+        rows=tuple(rows),
+        footnote=" ".join(p for p in (note, footnote) if p),
+        banner=banner,
+    )

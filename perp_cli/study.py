@@ -1,0 +1,273 @@
+"""``perp study FILE.toml``: a grid of egos × δ × training seeds × policies, built by the stages.
+
+A study file names config files (the *egos*: what drives the advised car), the hold lengths,
+the training seeds and the policies, plus config files every ego shares (how to train, the
+eval's scale). Each ego is a ``perp sweep`` of its own (``perp_cli.sweep.plan``: the same
+jobs, ids and commands), with one change that makes the evaluation affordable: the
+baselines that learn nothing (``human``, ``osl``, ``fs``, ``pi``) depend on no training
+seed, so they are evaluated once per ego and δ, and every training seed's policies are
+evaluated on the same episodes (``eval.seed``, which a study must set), so that rollout i of
+a seed's PCP pairs with rollout i of the one baselines eval.
+
+Every job is a plain ``perp`` command with the ego's ``--config`` files, so a job typed by
+hand builds the same id; the grid is cached and resumable like a sweep's.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import tomllib
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from perp_cli.errors import UserError
+from perp_cli.names import POLICIES, RESIDUAL_POLICIES, VARIANTS
+from perp_cli.runtime import EXPERIMENTS_DIR, Run
+from perp_cli.sweep import Job, parse_seeds
+
+#: Policies that learn nothing and need no training seed: evaluated once per ego and δ.
+UNTRAINED = ("human", "osl", "fs", "pi")
+QUICK_CONFIG = EXPERIMENTS_DIR / "quick.toml"
+
+
+class _Grid(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    egos: tuple[str, ...] | None = Field(None, description="ego names (file stems) to run")
+    deltas: tuple[int, ...] | None = Field(None, description="hold lengths")
+    seeds: str | None = Field(None, description="training seeds, e.g. '0-4'")
+
+
+class StudyFile(_Grid):
+    """The ``[study]`` table of a study file; paths are relative to the file."""
+
+    name: str = Field(min_length=1, pattern=r"^[a-z0-9][a-z0-9-]*$")
+    egos: tuple[str, ...] = Field(min_length=1)
+    configs: tuple[str, ...] = ()
+    deltas: tuple[int, ...] = Field(min_length=1)
+    seeds: str = "0-4"
+    variants: tuple[str, ...] = ("perp", "vrp", "tarp")
+    baselines: tuple[str, ...] = UNTRAINED
+    quick: _Grid = _Grid()
+
+
+@dataclass(frozen=True)
+class Ego:
+    """One column of a study: a config file that says what drives the advised car."""
+
+    name: str
+    path: Path
+
+
+@dataclass(frozen=True)
+class Study:
+    name: str
+    path: Path
+    egos: tuple[Ego, ...]
+    configs: tuple[Path, ...]
+    deltas: tuple[int, ...]
+    seeds: tuple[int, ...]
+    variants: tuple[str, ...]
+    baselines: tuple[str, ...]
+    quick: bool = False
+
+    def config_files(self, ego: Ego) -> list[Path]:
+        """The config files of every job of ``ego``, in order: the ego, the shared ones,
+        then (``--quick``) the tiny scale, which must win over the study's own scale."""
+        return [ego.path, *self.configs, *([QUICK_CONFIG] if self.quick else [])]
+
+
+def load(path: Path, quick: bool = False) -> Study:
+    """The study of ``path`` (its ``[quick]`` grid under ``quick``), checked before any work."""
+    if not path.is_file():
+        raise UserError(f"study file {path} does not exist: check the path given to perp study.")
+    try:
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise UserError(f"study file {path} is not valid TOML: {exc}.") from None
+    if set(raw) != {"study"}:
+        raise UserError(f"study file {path}: expected one [study] table, found {sorted(raw)}.")
+    try:
+        spec = StudyFile.model_validate(raw["study"])
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        key = ".".join(str(p) for p in first["loc"])
+        raise UserError(f"study file {path}: study.{key}: {first['msg']}.") from None
+    base = path.resolve().parent
+    egos = tuple(Ego(Path(e).stem, _existing(base / e, path, "ego")) for e in spec.egos)
+    if len({e.name for e in egos}) != len(egos):
+        raise UserError(f"study file {path}: two egos share a file name; rename one.")
+    deltas, seeds = spec.deltas, spec.seeds
+    if quick:
+        wanted = spec.quick.egos or tuple(e.name for e in egos)
+        unknown = sorted(set(wanted) - {e.name for e in egos})
+        if unknown:
+            raise UserError(f"study file {path}: study.quick.egos names no ego: {unknown}.")
+        egos = tuple(e for e in egos if e.name in wanted)
+        deltas = spec.quick.deltas or deltas
+        seeds = spec.quick.seeds or seeds
+    for name in spec.variants:
+        if name not in VARIANTS:
+            raise UserError(f"study file {path}: unknown variant {name!r} ({', '.join(VARIANTS)}).")
+    for name in spec.baselines:
+        if name not in UNTRAINED:
+            raise UserError(
+                f"study file {path}: baseline {name!r} is not one of {', '.join(UNTRAINED)} "
+                "(the trained policies are the PCP and study.variants)."
+            )
+    if any(d < 1 for d in deltas):
+        raise UserError(f"study file {path}: every δ must be a positive integer.")
+    return Study(
+        name=spec.name,
+        path=path.resolve(),
+        egos=egos,
+        configs=tuple(_existing(base / c, path, "config") for c in spec.configs),
+        deltas=tuple(deltas),
+        seeds=tuple(parse_seeds(seeds)),
+        variants=spec.variants,
+        baselines=spec.baselines,
+        quick=quick,
+    )
+
+
+def _existing(path: Path, study: Path, what: str) -> Path:
+    if not path.is_file():
+        raise UserError(f"study file {study}: its {what} file {path} does not exist.")
+    return path.resolve()
+
+
+def ego_run(run: Run, study: Study, ego: Ego) -> Run:
+    """``run`` (the study's store and flags) with the config of ``ego``'s jobs."""
+    from perp_cli.config import resolve_config
+
+    cfg = resolve_config(study.config_files(ego))
+    if cfg.eval.seed is None:
+        raise UserError(
+            f"study {study.name}: its configs leave eval.seed unset, so each training seed "
+            "would be evaluated on other episodes and could not pair with one eval of the "
+            "baselines: set eval.seed in a shared config file."
+        )
+    return replace(run, cfg=cfg)
+
+
+def config_args(study: Study, ego: Ego) -> tuple[str, ...]:
+    args: list[str] = []
+    for path in study.config_files(ego):
+        args += ["--config", str(path)]
+    return tuple(args)
+
+
+def plan(run: Run, study: Study) -> list[Job]:
+    """Every job of the study, each after the jobs it needs (keys prefixed by the ego)."""
+    from perp_cli import sweep
+    from perp_cli.stages import evaluate
+
+    jobs: list[Job] = []
+    trained = [v for v in study.variants if v in RESIDUAL_POLICIES]
+    for ego in study.egos:
+        r = ego_run(run, study, ego)
+        extra = config_args(study, ego)
+        for job in sweep.plan(r, study.deltas, study.seeds, trained, []):
+            jobs.append(
+                replace(
+                    job,
+                    key=f"{ego.name}/{job.key}",
+                    argv=(*job.argv, *extra),
+                    needs=tuple(f"{ego.name}/{n}" for n in job.needs),
+                )
+            )
+        baselines = [p for p in POLICIES if p in study.baselines]
+        if not baselines:
+            continue
+        for d in study.deltas:
+            argv = ("eval", "--delta", str(d), "--policy", baselines[0])
+            argv += ("--baselines", ",".join(baselines[1:]), *extra)
+            aid = evaluate.eval_id(r, d, baselines)
+            jobs.append(Job(f"{ego.name}/baselines-d{d}", "eval", aid, argv, (), -1, d))
+    return jobs
+
+
+def evidence(run: Run, study: Study, jobs: Sequence[Job]) -> dict[str, object]:
+    """Per ego, what its claims are computed from (``report.claims.Evidence``), read from
+    the store: every eval and DTI of the study must be built."""
+    import pandas as pd
+
+    from perp_cli.report.claims import Evidence
+    from perp_cli.stages.evaluate import ROLLOUTS_FILE
+
+    out: dict[str, object] = {}
+    for ego in study.egos:
+        frames, knn = [], {}
+        for job in (j for j in jobs if j.key.startswith(f"{ego.name}/")):
+            if job.kind not in ("eval", "dti"):
+                continue
+            if not run.store.exists(job.kind, job.artifact_id):
+                raise UserError(
+                    f"study {study.name}: {job.kind} {job.artifact_id} ({job.key}) is not in "
+                    f"{run.store.root}: run `perp study {study.path}` to build it."
+                )
+            artifact = run.store.open(job.kind, job.artifact_id)
+            if job.kind == "dti":
+                knn[job.seed] = float(artifact.manifest.metrics["knn_accuracy"])
+                continue
+            frame = pd.read_parquet(artifact.file(ROLLOUTS_FILE))
+            # The baselines' one eval pairs with every seed's: the same episodes (eval.seed).
+            for seed in study.seeds if job.seed < 0 else (job.seed,):
+                frames.append(frame.assign(training_seed=seed))
+        rollouts = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
+        grid, source = _hold_lengths(run, study, ego, rollouts)
+        out[ego.name] = Evidence(rollouts, knn, grid, source)
+    return out
+
+
+def _hold_lengths(run: Run, study: Study, ego: Ego, rollouts):
+    """The PCP's rollouts at every paper δ: the study's own when it has them all, else the
+    newest eval per δ in the store (its shipped layers included) of this ego's scenario."""
+    from perp_cli.config import PAPER_DELTAS
+    from perp_cli.stages.evaluate import ROLLOUTS_FILE
+
+    if set(PAPER_DELTAS) <= set(study.deltas):
+        return rollouts.loc[rollouts.policy == "pcp"], "this study"
+    import pandas as pd
+
+    scenario = ego_run(run, study, ego).cfg.scenario.model_dump(mode="json")
+    newest: dict[int, object] = {}
+    for manifest in run.store.manifests("eval"):
+        config = manifest.config
+        if config.get("scenario") != scenario or "pcp" not in config.get("policies", ()):
+            continue
+        delta = config.get("delta")
+        if delta in PAPER_DELTAS and (
+            delta not in newest or manifest.created_utc > newest[delta].created_utc
+        ):
+            newest[delta] = manifest
+    if set(newest) != set(PAPER_DELTAS):
+        return None, ""
+    frames = []
+    for _delta, manifest in sorted(newest.items()):
+        frame = pd.read_parquet(run.store.open("eval", manifest.id).file(ROLLOUTS_FILE))
+        seed = manifest.config.get("seed", -1)
+        frames.append(frame.loc[frame.policy == "pcp"].assign(training_seed=seed))
+    ids = ", ".join(m.id for _, m in sorted(newest.items()))
+    return pd.concat(frames, ignore_index=True), f"from {ids}"
+
+
+def claims_report(run: Run, study: Study, jobs: Sequence[Job], fmt: str) -> str:
+    """The claims table of a built study in ``fmt`` (``report.formats``)."""
+    from perp_cli.report.builders import QUICK_SCALE_BANNER, quick_scale
+    from perp_cli.report.claims import claims_table
+    from perp_cli.report.formats import render
+
+    found = evidence(run, study, jobs)
+    configs = [run.store.open("eval", j.artifact_id).config for j in jobs if j.kind == "eval"]
+    banner = QUICK_SCALE_BANNER if quick_scale(configs) is not None else ""
+    evals = ", ".join(j.artifact_id for j in jobs if j.kind == "eval")
+    table = claims_table(
+        found,
+        study.deltas,
+        banner=banner,
+        footnote=f"Study {study.name} ({study.path.name}); from {evals}.",
+    )
+    return render([table], fmt)
