@@ -26,6 +26,7 @@ from perp_cli.cli import (
     _user_errors,
     stage_command,
 )
+from perp_cli.errors import UserError
 from perp_cli.names import FORMATS, POLICIES, VARIANTS
 
 
@@ -241,6 +242,14 @@ def report(
         bool,
         typer.Option("--mixed", help="Allow evals of different configs or seeds in one report."),
     ] = False,
+    claims: Annotated[
+        Path | None,
+        typer.Option(
+            "--claims",
+            metavar="STUDY",
+            help="The claims table of a built study (e.g. experiments/claims.toml).",
+        ),
+    ] = None,
     force: ForceOpt = False,
 ) -> None:
     """Render the tables and figures of evaluated policies (reads artifacts, never simulates)."""
@@ -248,6 +257,18 @@ def report(
 
     with _user_errors():
         fmt = _one_of(fmt, "--format", FORMATS)
+        if claims is not None:
+            from perp_cli import study
+
+            if eval_ids or latest or out is not None:
+                raise UserError(
+                    "--claims reads its evals from the study file: drop the eval ids, --latest "
+                    "and --out."
+                )
+            spec = study.load(claims, quick=common.quick)
+            run = _make_run(ctx, dataclasses.replace(common, quick=False))
+            typer.echo(study.claims_report(run, spec, study.plan(run, spec), fmt), nl=False)
+            return
         run = _make_run(ctx, common, force=force)
         evals = stage.select_evals(run, eval_ids or [], latest=latest, mixed=mixed)
         stage.run(run, evals, fmt=fmt, out=out, compare_paper=compare_paper)
