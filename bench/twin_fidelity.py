@@ -16,7 +16,13 @@ Prints, measured in one run:
 3. **Throughput.** Sim steps per second: RingEnv's training path, and the twin's kernel at
    batch 1, 16 and 64 (ring steps/s), with the ratios to SUMO.
 
+Parts 1 and 2 run once per ``--ego`` (a config file of ``experiments/egos/``: its scenario,
+speed mode and ego minGap; the default is perp's own defaults, the authors-code ego), and
+the summary line of each says whether the deterministic parity (no vehicle off by more
+than 1e-6 m/s over the warm-up) and the noisy fleet speed (within 1%) hold.
+
     python bench/twin_fidelity.py [--rollouts 100] [--horizon 4000] [--pcp DIR]
+    python bench/twin_fidelity.py --ego experiments/egos/human-gap.toml --ego ...
 """
 
 from __future__ import annotations
@@ -27,10 +33,11 @@ from pathlib import Path
 
 import numpy as np
 
-from perp_cli.config import TRAITS, ScenarioConfig
+from perp_cli.config import TRAITS, ScenarioConfig, resolve_config
 from perp_cli.names import pcp_speed
 from perp_cli.policies.osl import equilibrium_speed
 from perp_cli.sim import RingEnv, network
+from perp_cli.sim.options import SPEED_MODES
 from perp_cli.sim.sumo import libsumo
 from perp_cli.twin import TwinRing, TwinVecEnv
 from perp_cli.twin.fidelity import sumo_trace, twin_trace
@@ -39,8 +46,12 @@ ROOT = Path(__file__).resolve().parent.parent
 SHIPPED_PCP = ROOT / "experiments" / "results" / "paper" / "pcp"
 
 
-def deterministic(args, speed_dev: float, label: str, constant: float | None = None) -> None:
-    scenario = ScenarioConfig(speed_dev=speed_dev)
+def deterministic(
+    args, base: ScenarioConfig, speed_dev: float, label: str, constant: float | None = None
+) -> float:
+    """The run's largest speed error up to its first collision (m/s)."""
+    scenario = base.model_copy(update={"speed_dev": speed_dev})
+    mode = SPEED_MODES[scenario.ego_safety]
     steps = args.warmup + args.horizon
     rng = np.random.default_rng(args.seed)
     levels = np.repeat(rng.integers(0, 18, steps // args.hold + 1), args.hold)[: steps + 1]
@@ -49,9 +60,9 @@ def deterministic(args, speed_dev: float, label: str, constant: float | None = N
         commands = np.full(steps + 1, constant)
     advise_at = args.warmup + 1
     sumo, factors, positions, sumo_hits = sumo_trace(
-        scenario, steps, args.seed, commands, advise_at
+        scenario, steps, args.seed, commands, advise_at, mode
     )
-    twin, twin_hits = twin_trace(scenario, positions, factors, steps, commands, advise_at)
+    twin, twin_hits = twin_trace(scenario, positions, factors, steps, commands, advise_at, mode)
     sumo_hit, twin_hit = (hits[0] if hits else None for hits in (sumo_hits, twin_hits))
     # An episode ends at its first collision (RingEnv terminates): compare up to it. After
     # it SUMO (collision.action warn) lets the two cars overlap, which nothing here copies.
@@ -71,14 +82,17 @@ def deterministic(args, speed_dev: float, label: str, constant: float | None = N
           f"{first_over(1e-3)}")  # fmt: skip
     print(f"    fleet mean speed over {end} steps: SUMO {sumo[1 : end + 1].mean():.4f}, twin "
           f"{twin[1 : end + 1].mean():.4f} m/s ({relative:+.2e})")  # fmt: skip
+    # Parity window: the warm-up and 600 steps of advice (or up to the first collision).
+    return float(error[: min(end, advise_at + 600) + 1].max())
 
 
 def _osl_action(obs, speed):
     return np.full((len(obs), 1), speed, dtype=np.float32)
 
 
-def noisy(args, scenario, name, action_kind, policy) -> None:
-    """Per-trait fleet speed and collisions of ``policy`` in SUMO and in the twin."""
+def noisy(args, scenario, name, action_kind, policy) -> float:
+    """Per-trait fleet speed and collisions of ``policy`` in SUMO and in the twin; the
+    fleet speed's relative difference, twin/SUMO − 1."""
     kwargs = dict(
         hold_length=args.delta, warmup_steps=args.warmup, horizon=args.horizon,
         action=action_kind, scenario=scenario,
@@ -130,6 +144,7 @@ def noisy(args, scenario, name, action_kind, policy) -> None:
     print(f"    all     {s:8.4f}   {w:8.4f}   {w / s - 1:+.4f}")
     print(f"    collisions per 100: SUMO {100 * sumo_hits / args.rollouts:.1f}, twin "
           f"{100 * twin_hits / args.rollouts:.1f}")  # fmt: skip
+    return float(w / s - 1)
 
 
 def throughput(args) -> None:
@@ -182,34 +197,54 @@ def main() -> None:
     parser.add_argument("--pcp", type=Path, help="a pcp artifact directory (the shipped δ=20)")
     parser.add_argument("--throughput-steps", type=int, default=6000)
     parser.add_argument("--skip-noisy", action="store_true")
+    parser.add_argument("--ego", type=Path, action="append", help="an ego config file (repeatable)")
+    parser.add_argument("--skip-throughput", action="store_true")
     args = parser.parse_args()
 
-    print("1. deterministic (authors' start, advice from step", args.warmup, "on):")
-    osl = equilibrium_speed(ScenarioConfig())
-    for constant, advice in ((None, f"PCP levels held {args.hold}"), (osl, f"OSL {osl:.3f}")):
-        deterministic(args, 0.0, f"{advice}, speedDev 0", constant)
-        deterministic(args, 0.1, f"{advice}, speedDev 0.1, SUMO's factors", constant)
-    if not args.skip_noisy:
-        scenario = ScenarioConfig()
-        print("2. with noise (trait drivers; each simulator draws its own speed factors):")
+    for ego in args.ego or [None]:
+        scenario = resolve_config([ego] if ego else []).scenario
+        name = ego.stem if ego else "perp's defaults (authors-code)"
+        mode = SPEED_MODES[scenario.ego_safety]
+        print(f"== ego: {name} (ego_safety {scenario.ego_safety}, mode {mode}, "
+              f"ego minGap {scenario.ego_min_gap} m)")  # fmt: skip
+        errors, speeds = [], []
+        print("1. deterministic (authors' start, advice from step", args.warmup, "on):")
         osl = equilibrium_speed(scenario)
-        noisy(args, scenario, f"OSL {osl:.3f} m/s", "speed", lambda obs: _osl_action(obs, osl))
-        directory = args.pcp or next(
-            (p for p in sorted(SHIPPED_PCP.glob(f"pcp-d{args.delta}-*"))), None
-        )
-        if directory is None:
-            print(f"  (no PCP for δ = {args.delta}: pass --pcp DIR)")
-        else:
-            from sb3_contrib import TRPO
+        for constant, advice in ((None, f"PCP levels held {args.hold}"), (osl, f"OSL {osl:.3f}")):
+            errors.append(deterministic(args, scenario, 0.0, f"{advice}, speedDev 0", constant))
+            errors.append(
+                deterministic(args, scenario, 0.1, f"{advice}, speedDev 0.1, SUMO's factors",
+                              constant)
+            )  # fmt: skip
+        if not args.skip_noisy:
+            print("2. with noise (trait drivers; each simulator draws its own speed factors):")
+            speeds.append(
+                noisy(args, scenario, f"OSL {osl:.3f} m/s", "speed",
+                      lambda obs, osl=osl: _osl_action(obs, osl))
+            )  # fmt: skip
+            directory = args.pcp or next(
+                (p for p in sorted(SHIPPED_PCP.glob(f"pcp-d{args.delta}-*"))), None
+            )
+            if directory is None:
+                print(f"  (no PCP for δ = {args.delta}: pass --pcp DIR)")
+            else:
+                from sb3_contrib import TRPO
 
-            model = TRPO.load(directory / "model.zip", device="cpu")
+                model = TRPO.load(directory / "model.zip", device="cpu")
 
-            def pcp(obs):
-                return model.predict(np.asarray(obs), deterministic=True)[0]
+                def pcp(obs, model=model):
+                    return model.predict(np.asarray(obs), deterministic=True)[0]
 
-            noisy(args, scenario, f"PCP {directory.name}", "pcp", pcp)
-    print("3. throughput:")
-    throughput(args)
+                speeds.append(noisy(args, scenario, f"PCP {directory.name}", "pcp", pcp))
+        parity = max(errors) <= 1e-6
+        worst = max((abs(x) for x in speeds), default=float("nan"))
+        close = "not run" if not speeds else "holds" if worst <= 0.01 else "FAILS"
+        print(f"  summary {name}: deterministic parity (warm-up + 600 advised steps, ≤ 1e-6 "
+              f"m/s) {'holds' if parity else 'FAILS'} (max {max(errors):.1e} m/s); noisy fleet "
+              f"speed within 1%: {close} (worst {worst:+.2%})")  # fmt: skip
+    if not args.skip_throughput:
+        print("3. throughput:")
+        throughput(args)
 
 
 if __name__ == "__main__":

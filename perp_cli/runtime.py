@@ -18,22 +18,24 @@ from perp_cli.store import ArtifactStore
 EXPERIMENTS_DIR = Path(__file__).resolve().parent.parent / "experiments"
 #: The trained artifacts of the paper-scale run, shipped with the repository.
 SHIPPED_STORE = EXPERIMENTS_DIR / "results" / "paper"
+#: The claims study's artifacts (``perp study experiments/claims.toml``), shipped beside it.
+SHIPPED_CLAIMS_STORE = EXPERIMENTS_DIR / "results" / "claims"
 
 
-def shipped_store() -> Path | None:
-    """The shipped store, or another from ``PERP_SHIPPED_STORE`` (empty: none at all)."""
+def shipped_stores() -> list[Path]:
+    """The shipped stores, or others from ``PERP_SHIPPED_STORE`` (paths joined by the OS's
+    path separator; empty: none at all)."""
     override = os.environ.get("PERP_SHIPPED_STORE")
     if override is not None:
-        return Path(override) if override else None
-    return SHIPPED_STORE
+        return [Path(p) for p in override.split(os.pathsep) if p]
+    return [SHIPPED_STORE, SHIPPED_CLAIMS_STORE]
 
 
 def open_store(root: Path, shipped: bool = True) -> ArtifactStore:
     """The user's store at ``root`` with the shipped store as a read-only layer under it
     (unless ``shipped`` is False): every lookup finds a shipped artifact by its id, what is
     built goes to ``root``, and the first read from the layer is said once on stderr."""
-    layer = shipped_store() if shipped else None
-    layers = [layer] if layer is not None and layer.is_dir() else []
+    layers = [layer for layer in shipped_stores() if layer.is_dir()] if shipped else []
 
     def said_once(used: Path) -> None:
         print(

@@ -271,3 +271,38 @@ def claims_report(run: Run, study: Study, jobs: Sequence[Job], fmt: str) -> str:
         footnote=f"Study {study.name} ({study.path.name}); from {evals}.",
     )
     return render([table], fmt)
+
+
+def ego_tables(run: Run, study: Study, jobs: Sequence[Job], confidence: float = 0.95) -> str:
+    """Per ego, as markdown: ``perp sweep``'s tables over the seeds (the baselines' one eval
+    paired with every seed's), then the ego's speed std over seeds."""
+    from perp_cli import sweep
+    from perp_cli.report import seeds
+    from perp_cli.report.tables import display_name
+
+    found = evidence(run, study, jobs)
+    parts = []
+    for ego in study.egos:
+        rollouts = found[ego.name].rollouts
+        evals = [j.artifact_id for j in jobs if j.kind == "eval" and j.key.startswith(ego.name)]
+        parts += [f"### Ego {ego.name}", "", sweep.summary_of(rollouts, evals, confidence)]
+        parts += [
+            f"Ego speed std (m/s, lower is smoother), mean of per-seed means "
+            f"[{confidence:.0%} t CI]:",
+            "",
+            "| δ | policy | seeds | mean | CI |",
+            "|---|---|---|---|---|",
+        ]
+        for r in seeds.over_seeds(rollouts, "speed_std", confidence).itertuples():
+            ci = "–" if r.n_seeds < 2 else f"[{r.ci_low:.3f}, {r.ci_high:.3f}]"
+            parts.append(
+                f"| {r.delta} | {display_name(r.policy)} | {r.n_seeds} | {r.mean:.3f} | {ci} |"
+            )
+        knn = found[ego.name].knn_accuracy
+        parts += [
+            "",
+            "DTI k-NN trait accuracy per training seed (chance 0.2): "
+            + ", ".join(f"seed {s}: {v:.3f}" for s, v in sorted(knn.items())),
+            "",
+        ]
+    return "\n".join(parts)

@@ -280,10 +280,15 @@ def grid_rollouts(run: Run, jobs: Sequence[Job]):
 def summary(run: Run, jobs: Sequence[Job], confidence: float = 0.95) -> str:
     """The report over training seeds, as markdown: means over seeds, paired differences
     against the PCP, and the labelled best-of-seeds view (design §6.4)."""
+    evals = [j.artifact_id for j in jobs if j.kind == "eval"]
+    return summary_of(grid_rollouts(run, jobs), evals, confidence)
+
+
+def summary_of(rollouts, evals: Sequence[str], confidence: float = 0.95) -> str:
+    """``summary`` of rollouts already read (a ``training_seed`` column), from ``evals``."""
     from perp_cli.report import seeds
     from perp_cli.report.tables import display_name
 
-    rollouts = grid_rollouts(run, jobs)
     pct = f"{confidence:.0%}"
     lines = [
         "## Over training seeds: average speed of all vehicles (m/s), mean of per-seed means "
@@ -326,8 +331,7 @@ def summary(run: Run, jobs: Sequence[Job], confidence: float = 0.95) -> str:
             f"| {r.delta} | {display_name(r.policy)} | {r.training_seed} | {r.mean:.3f} | "
             f"{r.collisions}/{r.n_rollouts} |"
         )
-    evals = ", ".join(j.artifact_id for j in jobs if j.kind == "eval")
-    lines += ["", f"From {evals}."]
+    lines += ["", f"From {', '.join(evals)}."]
     return "\n".join(lines) + "\n"
 
 
