@@ -169,3 +169,25 @@ def test_train_pcp_on_the_twin_is_its_own_artifact(make_run):
     again = train_pcp.run(make_run("pcp.backend=twin", "pcp.twin_rings=4", "pcp.iterations=3"), 20)
     assert again.id == artifact.id
     assert again.file("model.zip").read_bytes() == artifact.file("model.zip").read_bytes()
+
+
+@pytest.mark.parametrize("ego", ["authors-code", "human-gap", "no-safety-net"])
+def test_each_named_ego_is_copied_by_the_twin(ego):
+    # The claims study trains every ego on the twin: its speed mode and ego minGap must give
+    # SUMO's speeds after the advice starts (noise-free), and a crash at SUMO's step (under
+    # mode 32 this advice rear-ends the platoon within 40 steps).
+    from perp_cli.config import resolve_config
+    from perp_cli.runtime import EXPERIMENTS_DIR
+    from perp_cli.sim.options import SPEED_MODES
+
+    scenario = resolve_config([EXPERIMENTS_DIR / "egos" / f"{ego}.toml"]).scenario
+    scenario = scenario.model_copy(update={"speed_dev": 0.0})
+    mode = SPEED_MODES[scenario.ego_safety]
+    rng = np.random.default_rng(8)
+    commands = np.concatenate([np.zeros(301), np.repeat(rng.uniform(2.0, 9.0, 20), 20)])
+    sumo, factors, positions, sumo_hits = sumo_trace(scenario, 700, 2, commands, 301, mode)
+    twin, twin_hits = twin_trace(scenario, positions, factors, 700, commands, 301, mode)
+    end = min([700, *sumo_hits, *twin_hits])
+    assert sumo_hits[:1] == twin_hits[:1]
+    assert end > 330  # advised steps were compared
+    assert np.abs(twin[:end] - sumo[:end]).max() < 1e-6
