@@ -186,7 +186,10 @@ def plan(run: Run, study: Study) -> list[Job]:
             argv += ("--baselines", ",".join(baselines[1:]), *extra)
             aid = evaluate.eval_id(r, d, baselines)
             jobs.append(Job(f"{ego.name}/baselines-d{d}", "eval", aid, argv, (), -1, d))
-    return jobs
+    # Seed by seed over every ego (the baselines first): a study stopped part-way has whole
+    # seeds of every ego rather than every seed of one. A job's needs share its seed, so the
+    # stable sort keeps each after them.
+    return sorted(jobs, key=lambda job: job.seed)
 
 
 def evidence(run: Run, study: Study, jobs: Sequence[Job]) -> dict[str, object]:
