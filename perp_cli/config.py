@@ -287,6 +287,19 @@ class PISaturationConfig(_Model):
     initial_command: float = Field(0.0, ge=0, description="the filter's command before call 1")
 
 
+class RuntimeConfig(_Model):
+    """How a stage's process computes (design §8.1); in an artifact's id only when set."""
+
+    portable: bool = Field(
+        False,
+        description=(
+            "pin every float kernel (torch, MKL, numpy, OpenBLAS, numba, libm) to x86-64-v2 "
+            "and one thread, in a child process, so an id names the same bytes on any "
+            "x86-64 host (perp_cli/portable.py); slower"
+        ),
+    )
+
+
 class PerpConfig(_Model):
     """Everything an experiment sets. ``seed`` is the one root seed: every stage derives its
     own seeds from it (``perp_cli.seeding``), so one number reproduces a run."""
@@ -302,6 +315,7 @@ class PerpConfig(_Model):
     eval: EvalConfig = EvalConfig()
     fs: FollowerStopperConfig = FollowerStopperConfig()
     pi: PISaturationConfig = PISaturationConfig()
+    runtime: RuntimeConfig = RuntimeConfig()
 
     @field_validator("seed")
     @classmethod

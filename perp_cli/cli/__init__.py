@@ -232,6 +232,8 @@ def _make_run(
         files.append(EXPERIMENTS_DIR / "quick.toml")
     files += [*parent["config"], *(common.config or [])]
     cfg = resolve_config(files, [*parent["set"], *(common.set_ or []), *extra_sets], common.seed)
+    if cfg.runtime.portable:
+        _run_portable()
     store = open_store(_store_root(ctx, common.artifacts), shipped=not common.no_shipped)
     return Run(
         cfg=cfg,
@@ -241,6 +243,25 @@ def _make_run(
         force=force,
         build_missing=build_missing,
     )
+
+
+def _run_portable() -> None:
+    """In portable mode, run this very command again in a child process whose environment
+    pins every float kernel (``perp_cli.portable``), and exit with its code; in the child
+    itself, carry on."""
+    import sys
+
+    from perp_cli import portable
+
+    if portable.active():
+        return
+    program = Path(sys.argv[0])
+    if not (program.name == "perp" or program.parent.name == "perp_cli"):
+        raise UserError(
+            "runtime.portable runs a stage in a fresh process whose libraries load pinned: "
+            "run it from the perp command line, not from inside another Python program."
+        )
+    raise typer.Exit(portable.relaunch(sys.argv[1:]))
 
 
 def _parse_int_list(raw: str, option: str) -> list[int]:

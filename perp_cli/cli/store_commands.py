@@ -185,3 +185,30 @@ def _human_bytes(size: float) -> str:
             return f"{size:.0f} {unit}" if unit == "B" else f"{size:.1f} {unit}"
         size /= 1024
     return f"{size} B"
+
+
+@artifacts_app.command("reproduce")
+def artifacts_reproduce(
+    ctx: typer.Context,
+    artifact_id: Annotated[str, typer.Argument(help="The artifact to rebuild (or a prefix).")],
+    inputs_too: Annotated[
+        bool, typer.Option("--inputs-too", help="Rebuild its inputs too, none from the store.")
+    ] = False,
+    keep: Annotated[
+        Path | None, typer.Option("--keep", metavar="DIR", help="Keep the rebuilt store here.")
+    ] = None,
+    artifacts: ArtifactsOpt = None,
+    no_shipped: NoShippedOpt = False,
+) -> None:
+    """Rebuild an artifact from its manifest in a scratch store and compare every data file:
+    identical (exit 0), within float tolerance (exit 3) or diverged (exit 4)."""
+    from perp_cli import reproduce
+
+    with _user_errors():
+        store = _open_store(ctx, artifacts, no_shipped)
+        outcome = reproduce.reproduce(
+            store, artifact_id, inputs_too=inputs_too, keep=keep,
+            log=lambda line: typer.echo(line, err=True),
+        )  # fmt: skip
+        typer.echo(outcome.report())
+        raise typer.Exit(reproduce.EXIT_CODES[outcome.verdict])

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from perp_cli import portable
 from perp_cli.config import TRAITS, stage_config
 from perp_cli.progress import progress_bar
 from perp_cli.runtime import Run
@@ -24,7 +25,8 @@ DATASET_FILE = "windows.parquet"
 
 
 def dataset_config(run: Run, delta: int) -> dict:
-    return {"delta": delta, "seed": run.cfg.seed, **stage_config(run.cfg, "scenario", "collect")}
+    config = {"delta": delta, "seed": run.cfg.seed, **stage_config(run.cfg, "scenario", "collect")}
+    return config | portable.tag(run.cfg)
 
 
 def dataset_id(run: Run, delta: int) -> str:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from perp_cli import portable
 from perp_cli.config import TRAITS, stage_config
 from perp_cli.errors import UserError
 from perp_cli.evaluation import PolicySpec, RolloutTask, run_rollouts
@@ -45,6 +46,7 @@ def eval_config(run: Run, delta: int, policies: list[str] | tuple[str, ...]) -> 
         # The episodes then follow eval.seed alone, and a trained policy's root seed is in
         # its input's id: an eval of the baselines is one artifact for every training seed.
         del config["seed"]
+    config |= portable.tag(run.cfg)
     # A wave damper's settings change its rollouts: hashed only when it is evaluated.
     for name in ("fs", "pi"):
         if name in policies:

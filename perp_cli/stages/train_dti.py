@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from perp_cli import portable
 from perp_cli.config import TRAITS, stage_config
 from perp_cli.progress import progress_bar
 from perp_cli.runtime import Run
@@ -28,7 +29,7 @@ LATENT_FILE = "latent.png"
 
 
 def dti_config(run: Run) -> dict:
-    return {"seed": run.cfg.seed, **stage_config(run.cfg, "dti")}
+    return {"seed": run.cfg.seed, **stage_config(run.cfg, "dti")} | portable.tag(run.cfg)
 
 
 def dti_id(run: Run) -> str:

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from perp_cli import portable
 from perp_cli.config import TRAITS, stage_config
 from perp_cli.errors import UserError
 from perp_cli.policies.trpo import decisions_per_iteration, training_code
@@ -33,7 +34,7 @@ def pcp_config(run: Run, delta: int) -> dict:
     if run.cfg.pcp.source == "authors":
         return {"delta": delta, "source": "authors"}
     config = {"delta": delta, "seed": run.cfg.seed, **stage_config(run.cfg, "scenario", "pcp")}
-    return config | training_code(run.cfg.pcp)
+    return config | training_code(run.cfg.pcp) | portable.tag(run.cfg)
 
 
 def pcp_id(run: Run, delta: int) -> str:

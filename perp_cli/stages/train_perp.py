@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from perp_cli import portable
 from perp_cli.config import stage_config
 from perp_cli.errors import UserError
 from perp_cli.names import VARIANTS
@@ -30,7 +31,7 @@ def residual_config(run: Run, delta: int, variant: str) -> dict:
         "variant": variant,
         "seed": run.cfg.seed,
         **stage_config(run.cfg, "scenario", "residual"),
-    } | training_code(run.cfg.residual)
+    } | training_code(run.cfg.residual) | portable.tag(run.cfg)
 
 
 def input_ids(run: Run, delta: int, variant: str) -> list[str]:

@@ -1,0 +1,39 @@
+"""The shipped claims store (`experiments/results/claims/`): whole, verified, and its README's
+claims table is what `perp report --claims` prints from it today, byte for byte."""
+
+from __future__ import annotations
+
+from typer.testing import CliRunner
+
+from perp_cli import study
+from perp_cli.cli import app
+from perp_cli.config import resolve_config
+from perp_cli.runtime import EXPERIMENTS_DIR, Run, open_store
+
+runner = CliRunner()
+STORE = EXPERIMENTS_DIR / "results" / "claims"
+STUDY = EXPERIMENTS_DIR / "claims.toml"
+
+
+def test_the_shipped_claims_store_verifies():
+    result = runner.invoke(app, ["artifacts", "verify", "--artifacts", str(STORE), "--no-shipped"])
+    assert result.exit_code == 0, result.output
+    assert "STALE" not in result.output
+
+
+def test_it_holds_every_eval_and_dti_of_the_study(tmp_path):
+    spec = study.load(STUDY)
+    run = Run(cfg=resolve_config(), store=open_store(tmp_path))  # the shipped layers only
+    jobs = study.plan(run, spec)
+    needed = [j for j in jobs if j.kind in ("eval", "dti", "pcp", "residual")]
+    missing = [j.key for j in needed if not (STORE / j.kind / j.artifact_id).is_dir()]
+    assert not missing
+    assert len(spec.seeds) >= 3  # a verdict needs three training seeds
+
+
+def test_report_claims_reproduces_the_readme_table(tmp_path):
+    argv = ["report", "--claims", str(STUDY), "--format", "markdown", "--artifacts", str(tmp_path)]
+    result = runner.invoke(app, argv)
+    assert result.exit_code == 0, result.output
+    assert "| Claim |" in result.stdout
+    assert result.stdout in (STORE / "README.md").read_text()
