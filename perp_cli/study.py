@@ -286,9 +286,15 @@ def ego_tables(run: Run, study: Study, jobs: Sequence[Job], confidence: float = 
     found = evidence(run, study, jobs)
     parts = []
     for ego in study.egos:
-        rollouts = found[ego.name].rollouts
+        paired = found[ego.name].rollouts
+        # The baselines were evaluated once: over seeds they count once (no interval), while
+        # the paired table pairs that one eval with every seed's PCP.
+        once = paired.policy.isin(UNTRAINED)
+        rollouts = paired.loc[~once | (paired.training_seed == study.seeds[0])].copy()
+        rollouts.loc[rollouts.policy.isin(UNTRAINED), "training_seed"] = -1
         evals = [j.artifact_id for j in jobs if j.kind == "eval" and j.key.startswith(ego.name)]
-        parts += [f"### Ego {ego.name}", "", sweep.summary_of(rollouts, evals, confidence)]
+        summary = sweep.summary_of(rollouts, evals, confidence, paired=paired)
+        parts += [f"### Ego {ego.name}", "", summary]
         parts += [
             f"Ego speed std (m/s, lower is smoother), mean of per-seed means "
             f"[{confidence:.0%} t CI]:",

@@ -284,8 +284,10 @@ def summary(run: Run, jobs: Sequence[Job], confidence: float = 0.95) -> str:
     return summary_of(grid_rollouts(run, jobs), evals, confidence)
 
 
-def summary_of(rollouts, evals: Sequence[str], confidence: float = 0.95) -> str:
-    """``summary`` of rollouts already read (a ``training_seed`` column), from ``evals``."""
+def summary_of(rollouts, evals: Sequence[str], confidence: float = 0.95, paired=None) -> str:
+    """``summary`` of rollouts already read (a ``training_seed`` column), from ``evals``;
+    the paired table from ``paired`` where given (a study's baselines, evaluated once,
+    repeated under every seed they pair with)."""
     from perp_cli.report import seeds
     from perp_cli.report.tables import display_name
 
@@ -305,7 +307,7 @@ def summary_of(rollouts, evals: Sequence[str], confidence: float = 0.95) -> str:
             f"{std} | {r.seed_min_mean:.3f}–{r.seed_max_mean:.3f} | "
             f"{r.collisions}/{r.n_rollouts} |"
         )
-    paired = seeds.paired_over_seeds(rollouts, confidence=confidence)
+    paired = seeds.paired_over_seeds(rollouts if paired is None else paired, confidence=confidence)
     lines += [
         "",
         f"## Policy − PCP, paired within each seed's eval, mean over seeds [{pct} t CI]",
@@ -327,8 +329,9 @@ def summary_of(rollouts, evals: Sequence[str], confidence: float = 0.95) -> str:
         "|---|---|---|---|---|",
     ]
     for r in seeds.best_of_seeds(rollouts).itertuples():
+        seed = "one eval" if r.training_seed < 0 else r.training_seed
         lines.append(
-            f"| {r.delta} | {display_name(r.policy)} | {r.training_seed} | {r.mean:.3f} | "
+            f"| {r.delta} | {display_name(r.policy)} | {seed} | {r.mean:.3f} | "
             f"{r.collisions}/{r.n_rollouts} |"
         )
     lines += ["", f"From {', '.join(evals)}."]
