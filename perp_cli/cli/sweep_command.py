@@ -23,6 +23,21 @@ from perp_cli.cli import (
 from perp_cli.errors import UserError
 from perp_cli.names import POLICIES, VARIANTS
 
+ExecutorOpt = Annotated[str, typer.Option(help="local (processes) | ray.")]
+JobsOpt = Annotated[int, typer.Option(min=1, help="Jobs at a time (Ray: CPUs).")]
+RayAddressOpt = Annotated[
+    str | None, typer.Option("--ray-address", help="An existing Ray cluster [a local Ray].")
+]
+
+
+def _executor(executor: str, ray_address: str | None, jobs: int):
+    """The executor's ``(submit, close)`` (``perp_cli.sweep``): Ray's or local processes."""
+    from perp_cli import sweep as grid
+
+    if executor == "ray":
+        return grid.ray_executor(ray_address, jobs)
+    return grid.local_executor(jobs)
+
 
 @stage_command("sweep")
 def sweep(
@@ -38,12 +53,9 @@ def sweep(
     baselines: Annotated[
         str, typer.Option(help="Policies evaluated beside the PCP and the residuals.")
     ] = "osl,human",
-    executor: Annotated[str, typer.Option(help="local (processes) | ray.")] = "local",
-    jobs: Annotated[int, typer.Option(min=1, help="Jobs at a time (Ray: CPUs).")] = 2,
-    ray_address: Annotated[
-        str | None,
-        typer.Option("--ray-address", help="An existing Ray cluster [a local Ray]."),
-    ] = None,
+    executor: ExecutorOpt = "local",
+    jobs: JobsOpt = 2,
+    ray_address: RayAddressOpt = None,
     force: ForceOpt = False,
 ) -> None:
     """Build every missing artifact of a δ × training seed × variant grid, then report over
@@ -68,10 +80,7 @@ def sweep(
         shared += ["--quick"] * common.quick + ["--no-shipped"] * common.no_shipped
         shared += ["-v"] * common.verbose
         plan = grid.plan(run, deltas, seed_list, variant_list, baseline_list)
-        if executor == "ray":
-            submit, close = grid.ray_executor(ray_address, jobs)
-        else:
-            submit, close = grid.local_executor(jobs)
+        submit, close = _executor(executor, ray_address, jobs)
         logs = root / "logs" / "sweep"
         try:
             progress = grid.execute(
@@ -93,12 +102,9 @@ def study(
     ctx: typer.Context,
     common: Common,
     study_file: Annotated[Path, typer.Argument(help="A study file, e.g. experiments/claims.toml.")],
-    executor: Annotated[str, typer.Option(help="local (processes) | ray.")] = "local",
-    jobs: Annotated[int, typer.Option(min=1, help="Jobs at a time (Ray: CPUs).")] = 2,
-    ray_address: Annotated[
-        str | None,
-        typer.Option("--ray-address", help="An existing Ray cluster [a local Ray]."),
-    ] = None,
+    executor: ExecutorOpt = "local",
+    jobs: JobsOpt = 2,
+    ray_address: RayAddressOpt = None,
     fmt: Annotated[str, typer.Option("--format", help="The claims table's format.")] = "rich",
     force: ForceOpt = False,
 ) -> None:
@@ -126,10 +132,7 @@ def study(
         shared = ["--artifacts", str(root), "--no-progress"]
         shared += ["--no-shipped"] * common.no_shipped + ["-v"] * common.verbose
         plan = studies.plan(run, spec)
-        if executor == "ray":
-            submit, close = grid.ray_executor(ray_address, jobs)
-        else:
-            submit, close = grid.local_executor(jobs)
+        submit, close = _executor(executor, ray_address, jobs)
         logs = root / "logs" / "study" / spec.name
         began = time.monotonic()
         say = lambda line: typer.echo(line, err=True)  # noqa: E731
