@@ -209,7 +209,8 @@ def evidence(run: Run, study: Study, jobs: Sequence[Job]) -> dict[str, object]:
             if not run.store.exists(job.kind, job.artifact_id):
                 raise UserError(
                     f"study {study.name}: {job.kind} {job.artifact_id} ({job.key}) is not in "
-                    f"{run.store.root}: run `perp study {study.path}` to build it."
+                    f"{run.store.root}: run `perp study {study.path}"
+                    f"{' --quick' if study.quick else ''}` to build it (with the same --artifacts)."
                 )
             artifact = run.store.open(job.kind, job.artifact_id)
             if job.kind == "dti":

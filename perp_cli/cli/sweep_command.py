@@ -1,4 +1,5 @@
-"""``perp sweep``: the grid command; the scheduling lives in ``perp_cli.sweep``."""
+"""``perp sweep`` and ``perp study``: the grid commands; the scheduling lives in
+``perp_cli.sweep``, a study's plan and claims in ``perp_cli.study``."""
 
 from __future__ import annotations
 

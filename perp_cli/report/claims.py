@@ -228,6 +228,22 @@ def _paper_collisions() -> str:
     return "text: 0; appendix table: " + ", ".join(parts) + f" (of {paper.ROLLOUTS})"
 
 
+def _against_perp(
+    key: str,
+    statement: str,
+    quote: str,
+    baseline: str,
+    delta: int,
+    metric: str = "avg_speed",
+    at_least_equal: bool = False,
+) -> Claim:
+    """A claim that PeRP beats ``baseline`` on ``metric`` at ``delta`` (a lower std beats)."""
+    sign = 0 if at_least_equal else (-1 if metric == "speed_std" else +1)
+    field = "avg_std" if metric == "speed_std" else "avg_speed"
+    paper_figure = _paper_diff("perp", baseline, delta, field)
+    return Claim(key, statement, quote, paper_figure, _perp_vs(baseline, metric, sign, delta))
+
+
 CLAIMS: tuple[Claim, ...] = (
     Claim(
         "1",
@@ -236,64 +252,62 @@ CLAIMS: tuple[Claim, ...] = (
         _paper_beats_osl(),
         _beats_osl,
     ),
-    Claim(
+    _against_perp(
         "2a",
         "PeRP beats the PCP on average speed, δ = 20",
-        '"PeRP indeed outperforms the baseline models as evidenced by the high average '
-        'speeds" (§V-B, Table I)',
-        _paper_diff("perp", "pcp", 20),
-        _perp_vs("pcp", "avg_speed", +1, 20),
+        '"PeRP indeed outperforms the baseline models as evidenced by the high '
+        'average speeds" (§V-B, Table I)',
+        "pcp",
+        20,
     ),
-    Claim(
+    _against_perp(
         "2b",
         "PeRP beats the PCP on average speed, δ = 50",
-        'as 2a; "significant differences … for larger hold lengths (δ = 50, 100) where PeRP '
-        'outperforms" (appendix, on emissions)',
-        _paper_diff("perp", "pcp", 50),
-        _perp_vs("pcp", "avg_speed", +1, 50),
+        'as 2a; "significant differences … for larger hold lengths (δ = 50, 100) '
+        'where PeRP outperforms" (appendix, on emissions)',
+        "pcp",
+        50,
     ),
-    Claim(
+    _against_perp(
         "2c",
         "PeRP's ego speed std is below the PCP's, δ = 20",
         '"… with low average standard deviations in speed" (§V-B, Table I)',
-        _paper_diff("perp", "pcp", 20, "avg_std"),
-        _perp_vs("pcp", "speed_std", -1, 20),
+        "pcp",
+        20,
+        metric="speed_std",
     ),
-    Claim(
+    _against_perp(
         "2d",
         "PeRP's ego speed std is below the PCP's, δ = 50",
         "as 2c",
-        _paper_diff("perp", "pcp", 50, "avg_std"),
-        _perp_vs("pcp", "speed_std", -1, 50),
+        "pcp",
+        50,
+        metric="speed_std",
     ),
-    Claim(
+    _against_perp(
         "3a",
         "PeRP beats V-RP on average speed (the trait helps), δ = 20",
-        'V-RP: "a simple residual policy … without any trait knowledge" (§IV-E); PeRP '
-        '"outperforms the baseline models" (§V-B)',
-        _paper_diff("perp", "vrp", 20),
-        _perp_vs("vrp", "avg_speed", +1, 20),
+        'V-RP: "a simple residual policy … without any trait knowledge" (§IV-E); '
+        'PeRP "outperforms the baseline models" (§V-B)',
+        "vrp",
+        20,
     ),
-    Claim(
-        "3b",
-        "PeRP beats V-RP on average speed, δ = 50",
-        "as 3a",
-        _paper_diff("perp", "vrp", 50),
-        _perp_vs("vrp", "avg_speed", +1, 50),
-    ),
-    Claim(
+    _against_perp("3b", "PeRP beats V-RP on average speed, δ = 50", "as 3a", "vrp", 50),
+    _against_perp(
         "3c",
         "PeRP is at least TA-RP's equal on average speed, δ = 20",
         '"TA-RP, do not perform proportionately with PeRP" (§V-B)',
-        _paper_diff("perp", "tarp", 20),
-        _perp_vs("tarp", "avg_speed", 0, 20),
+        "tarp",
+        20,
+        at_least_equal=True,
     ),
-    Claim(
+    _against_perp(
         "3d",
         "PeRP is at least TA-RP's equal on average speed, δ = 50",
         "as 3c",
-        _paper_diff("perp", "tarp", 50),
-        _perp_vs("tarp", "avg_speed", 0, 50),
+        "tarp",
+        50,
+        at_least_equal=True,
     ),
     Claim(
         "4",
