@@ -228,17 +228,24 @@ def evidence(run: Run, study: Study, jobs: Sequence[Job]) -> dict[str, object]:
 
 def _hold_lengths(run: Run, study: Study, ego: Ego, rollouts):
     """The PCP's rollouts at every paper δ: the study's own when it has them all, else the
-    newest eval per δ in the store (its shipped layers included) of this ego's scenario."""
+    shipped paper store's (one eval per δ, unless --no-shipped left it out) where its
+    scenario is this ego's."""
     from perp_cli.config import PAPER_DELTAS
+    from perp_cli.runtime import SHIPPED_STORE
     from perp_cli.stages.evaluate import ROLLOUTS_FILE
+    from perp_cli.store import ArtifactStore
 
     if set(PAPER_DELTAS) <= set(study.deltas):
         return rollouts.loc[rollouts.policy == "pcp"], "this study"
     import pandas as pd
 
+    paper = [p for p in run.store.read_only if p.resolve() == SHIPPED_STORE.resolve()]
+    if not paper:
+        return None, ""
+    paper_store = ArtifactStore(paper[0])
     scenario = ego_run(run, study, ego).cfg.scenario.model_dump(mode="json")
     newest: dict[int, object] = {}
-    for manifest in run.store.manifests("eval"):
+    for manifest in paper_store.manifests("eval"):
         config = manifest.config
         if config.get("scenario") != scenario or "pcp" not in config.get("policies", ()):
             continue
@@ -251,11 +258,11 @@ def _hold_lengths(run: Run, study: Study, ego: Ego, rollouts):
         return None, ""
     frames = []
     for _delta, manifest in sorted(newest.items()):
-        frame = pd.read_parquet(run.store.open("eval", manifest.id).file(ROLLOUTS_FILE))
+        frame = pd.read_parquet(paper_store.open("eval", manifest.id).file(ROLLOUTS_FILE))
         seed = manifest.config.get("seed", -1)
         frames.append(frame.loc[frame.policy == "pcp"].assign(training_seed=seed))
     ids = ", ".join(m.id for _, m in sorted(newest.items()))
-    return pd.concat(frames, ignore_index=True), f"from {ids}"
+    return pd.concat(frames, ignore_index=True), f"the shipped paper store ({ids})"
 
 
 def claims_report(run: Run, study: Study, jobs: Sequence[Job], fmt: str) -> str:

@@ -153,8 +153,8 @@ def test_the_claims_plan_keeps_todays_ids(tmp_path):
     jobs = study.plan(run, spec)
     keys = {j.key for j in jobs}
     assert len(keys) == len(jobs)
-    # per ego: 10 PCPs, 10 datasets, 5 DTIs, 30 residuals, 10 seed evals, 2 baseline evals
-    assert len(jobs) == 3 * (10 + 10 + 5 + 30 + 10 + 2)
+    # per ego and seed: 2 PCPs, 2 datasets, a DTI, 6 residuals, 2 evals; per ego 2 baselines
+    assert len(jobs) == 3 * (len(spec.seeds) * (2 + 2 + 1 + 6 + 2) + 2)
     baselines = [j for j in jobs if j.key.endswith("baselines-d20")]
     assert len({j.artifact_id for j in baselines}) == 3  # one per ego, none per seed
     # The authors-code ego is perp's defaults: its PCP is the one `perp train-pcp` builds
