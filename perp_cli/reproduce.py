@@ -164,6 +164,7 @@ def rebuild(
     log: Callable[[str], None] = lambda line: None,
 ) -> Path:
     """Rebuild ``artifact`` into ``scratch``; the directory of the rebuilt copy."""
+    command = stage_argv(artifact)  # first: a report or an import is refused here
     cfg, sets = config_of(store, artifact)
     expected = _expected_id(cfg, store, artifact)
     if expected != artifact.id:
@@ -172,7 +173,7 @@ def rebuild(
             f"{expected} under this code (another code version made it, or an input is "
             "missing); check `python -m perp_cli.versions check` and the store."
         )
-    argv = [*stage_argv(artifact), "--artifacts", str(scratch), "--no-progress", "--force"]
+    argv = [*command, "--artifacts", str(scratch), "--no-progress", "--force"]
     for item in sets:
         argv += ["--set", item]
     if artifact.manifest.seed is not None:
@@ -184,7 +185,7 @@ def rebuild(
     else:
         layers = [store.root, *store.read_only]
         child["PERP_SHIPPED_STORE"] = os.pathsep.join(str(p) for p in layers)
-    log(f"rebuilding {artifact.id}: perp {' '.join(stage_argv(artifact))} (+ its config)")
+    log(f"rebuilding {artifact.id}: perp {' '.join(command)} (+ its config)")
     done = subprocess.run(
         [sys.executable, "-m", "perp_cli", *argv],
         env=child,
