@@ -3,8 +3,9 @@
 The manifest is plain JSON validated by pydantic on every read: the kind and id, the
 resolved config and its hash, the seed, the inputs (each by id, manifest hash and content
 hash), every file with its sha256, the code versions, the commit, the packages and the
-machine. ``artifact_id`` is the one rule that names an artifact (design §8). This module
-must not import torch, libsumo or stable-baselines3.
+machine. ``artifact_id`` is the one rule that names an artifact (design §8); what a manifest
+read from disk may say is ``perp_cli.manifest_rules``. This module must not import torch,
+libsumo or stable-baselines3.
 """
 
 from __future__ import annotations
@@ -23,13 +24,13 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from perp_cli.config import sha256_of
-from perp_cli.errors import ArtifactError
+from perp_cli.errors import ArtifactError, ArtifactValueError
+from perp_cli.manifest_rules import MANIFEST, inside
 from perp_cli.versions import code_versions
 
 SCHEMA_VERSION = 1
 KINDS: tuple[str, ...] = ("pcp", "dataset", "dti", "residual", "eval", "report")
 Kind = Literal["pcp", "dataset", "dti", "residual", "eval", "report"]
-MANIFEST = "manifest.json"
 
 
 class FileRecord(BaseModel):
@@ -125,7 +126,13 @@ class Artifact:
                 f"{self.kind} artifact {self.id} has no file '{name}': it was made by another "
                 f"version of perp; rebuild it with --force."
             )
-        return self.path / name
+        path = self.path / name
+        if not inside(self.path, path):
+            raise ArtifactValueError(
+                f"{self.kind} artifact {self.id}: its file '{name}' is a link out of the "
+                "artifact's directory, which perp never writes: it is refused and not read."
+            )
+        return path
 
     def ref(self) -> InputRecord:
         return InputRecord(

@@ -6,7 +6,10 @@ input ids), so the same inputs find the same artifact and nothing is rebuilt. Bu
 in a private temporary directory inside the store and are renamed into place only when
 complete, under a per-id lock, so a crash, a Ctrl-C or a concurrent build never leaves half
 an artifact. Every read verifies the files against the manifest's sha256. What a manifest
-holds and how an id is made: ``perp_cli.manifest``.
+holds and how an id is made: ``perp_cli.manifest``; what it may say (ids perp writes, file
+paths inside the artifact, a config the CLI's models parse): ``perp_cli.manifest_rules``,
+checked on every read before any path is made of an id or a file name, so a store from
+elsewhere can neither point perp outside itself nor hand a stage a value it cannot use.
 
 This module must not import torch, libsumo or stable-baselines3.
 Over 400 lines on purpose: one class whose reads, verification, staleness and builds share
@@ -31,7 +34,7 @@ from pydantic import ValidationError
 
 from perp_cli import __version__
 from perp_cli.config import canonical_json, sha256_of
-from perp_cli.errors import ArtifactError, UserError
+from perp_cli.errors import ArtifactError, ArtifactValueError, UserError
 from perp_cli.manifest import (
     KINDS,
     MANIFEST,
@@ -48,6 +51,15 @@ from perp_cli.manifest import (
     environment,
     git_info,
     sha256_file,
+)
+from perp_cli.manifest_rules import (
+    check_id,
+    check_manifest,
+    id_prefix_error,
+    inside,
+    is_any_artifact_id,
+    is_artifact_id,
+    is_id_prefix,
 )
 from perp_cli.versions import code_versions
 
@@ -122,7 +134,9 @@ class ArtifactStore:
     # ----------------------------------------------------------------- reading
 
     def _dir(self, kind: str, artifact_id: str) -> Path:
-        """Where an artifact is read from: the first layer that has it (else under root)."""
+        """Where an artifact is read from: the first layer that has it (else under root).
+        Only an id perp writes is ever made into a path (never ``../../tmp/x``)."""
+        check_id(kind, artifact_id)
         own = self.root / kind / artifact_id
         if own.is_dir():
             return own
@@ -166,8 +180,10 @@ class ArtifactStore:
 
     def get(self, artifact_id: str, verify: bool = True) -> Artifact:
         """Open an artifact by id (ids are unique across kinds) or by a unique id prefix."""
+        if not is_id_prefix(artifact_id):
+            raise UserError(id_prefix_error(artifact_id))
         for kind in KINDS:
-            if self._dir(kind, artifact_id).is_dir():
+            if is_artifact_id(kind, artifact_id) and self._dir(kind, artifact_id).is_dir():
                 return self.open(kind, artifact_id, verify=verify)
         matches = sorted(
             {(p.parent.name, p.name) for p in self._artifact_dirs(None)
@@ -192,7 +208,14 @@ class ArtifactStore:
         return f"{self.root} (or the read-only {', '.join(map(str, self.read_only))})"
 
     def _read_manifest(self, directory: Path, kind: str, artifact_id: str) -> Manifest:
+        check_id(kind, artifact_id, f"the directory {directory}")
         path = directory / MANIFEST
+        # perp renames directories into place and never makes links: one is a way out.
+        if directory.is_symlink() or path.is_symlink():
+            raise ArtifactValueError(
+                f"{kind} artifact {artifact_id}: {directory if directory.is_symlink() else path}"
+                " is a link, which perp never writes: it is refused and not followed."
+            )
         try:
             manifest = Manifest.model_validate_json(path.read_bytes())
         except FileNotFoundError:
@@ -213,6 +236,7 @@ class ArtifactStore:
                 f"{manifest.kind} {manifest.id}; the directory was renamed or copied over: "
                 f"delete it and rebuild it."
             )
+        check_manifest(manifest)
         return manifest
 
     def _file_problems(self, artifact: Artifact) -> list[str]:
@@ -220,7 +244,10 @@ class ArtifactStore:
         for record in artifact.manifest.files:
             path = artifact.path / record.path
             label = f"{artifact.kind} artifact {artifact.id}: file '{record.path}'"
-            if not path.is_file():
+            if not inside(artifact.path, path):
+                # Never hashed nor said whether it exists: that would answer for any path.
+                problems.append(f"{label} is a link out of its artifact's directory.")
+            elif not path.is_file():
                 problems.append(f"{label} is missing.")
             elif path.stat().st_size != record.bytes or sha256_file(path) != record.sha256:
                 problems.append(f"{label} does not match its sha256 in the manifest (edited?).")
@@ -351,6 +378,11 @@ class ArtifactStore:
     def resume_dir(self, artifact_id: str) -> Path:
         """Where a build of ``artifact_id`` keeps what an interrupted run resumes from (design
         §8.3): it outlives a failed build and is removed when the artifact is published."""
+        if not is_any_artifact_id(artifact_id):
+            raise ArtifactValueError(
+                f"{artifact_id!r} is not an artifact id perp writes: no resume directory is "
+                "made of it."
+            )
         return self.root / _RESUME / artifact_id
 
     @contextlib.contextmanager
@@ -384,6 +416,7 @@ class ArtifactStore:
         """
         if kind not in KINDS:
             raise ValueError(f"unknown artifact kind {kind!r}")
+        check_id(kind, artifact_id)
         self._ensure_writable()
         self.clean_stale()
         if not force and (cached := self._servable(kind, artifact_id)) is not None:

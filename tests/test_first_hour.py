@@ -29,7 +29,10 @@ def _stand_in(store: ArtifactStore, aid: str, kind: str = "pcp") -> None:
         (directory / "model.zip").write_text("stand-in")
         return {}
 
-    store.build(kind, aid, config={"delta": 20}, seed=0, inputs=[], make=make)
+    # The smallest config a pcp manifest holds (an imported PCP's): the store parses it.
+    store.build(
+        kind, aid, config={"delta": 20, "source": "authors"}, seed=0, inputs=[], make=make
+    )
 
 
 def test_progress_prints_plain_lines_when_not_at_a_terminal(capsys, monkeypatch):
@@ -61,7 +64,7 @@ def test_artifacts_list_of_a_mistyped_store_is_an_error(tmp_path):
 
 def test_list_shows_full_ids_even_in_a_narrow_pipe_and_as_json(tmp_path):
     store = ArtifactStore(tmp_path)
-    aid = "pcp-d20-0123456789ab-with-a-long-tail"
+    aid = "pcp-d100-authors-0123456789ab"  # the longest kind of id perp writes
     _stand_in(store, aid)
     env = {**os.environ, "COLUMNS": "40"}
     out = subprocess.run(

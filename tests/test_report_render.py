@@ -39,7 +39,7 @@ from perp_cli.report.tables import (
     summarize,
 )
 from perp_cli.runtime import EXPERIMENTS_DIR, Run
-from perp_cli.stages import evaluate
+from perp_cli.stages import evaluate, train_pcp, train_perp
 from perp_cli.store import ArtifactStore
 
 RESAMPLES = 300
@@ -621,18 +621,19 @@ def test_the_report_stage_writes_the_document_curves_and_banner(tmp_path, monkey
     pcp_curve = stand_in_curve(8, 6.0, trials=2)
     evals = []
     for delta in (20, 50):
+        # Stand-ins under the ids and configs the stages would write: the store parses both.
         pcp, _ = store.build(
             "pcp",
-            f"pcp-d{delta}-standin",
-            config={"delta": delta},
+            train_pcp.pcp_id(run, delta),
+            config=train_pcp.pcp_config(run, delta),
             seed=0,
             inputs=[],
             make=writes({"training_curve.parquet": pcp_curve}, {"best_trial": 1}),
         )
         perp, _ = store.build(
             "residual",
-            f"perp-d{delta}-standin",
-            config={"delta": delta, "variant": "perp"},
+            train_perp.residual_id(run, delta, "perp"),
+            config=train_perp.residual_config(run, delta, "perp"),
             seed=0,
             inputs=[pcp],
             make=writes({"training_curve.parquet": stand_in_curve(6, 6.5)}),
@@ -641,14 +642,14 @@ def test_the_report_stage_writes_the_document_curves_and_banner(tmp_path, monkey
         trajectories = stand_in_trajectories().assign(delta=delta)
         evaluation, _ = store.build(
             "eval",
-            f"eval-d{delta}-standin",
+            evaluate.eval_id(run, delta, list(POLICIES)),
             config=evaluate.eval_config(run, delta, list(POLICIES)),
             seed=0,
             inputs=[pcp, perp],
             make=writes({"rollouts.parquet": rollouts, "trajectories.parquet": trajectories}),
         )
         evals.append(evaluation)
-    shutil.rmtree(store.root / "pcp" / "pcp-d50-standin")
+    shutil.rmtree(store.root / "pcp" / train_pcp.pcp_id(run, 50))
 
     titles, curves = {}, {}
     time_space, training_curves = figures.time_space, figures.training_curves

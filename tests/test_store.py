@@ -23,8 +23,17 @@ def _write(files: dict[str, str]):
     return make
 
 
+def _pcp_config(iterations: int = 1) -> dict:
+    """The smallest config a pcp manifest may hold: the store parses it as perp wrote it."""
+    return {"delta": 20, "seed": 0, "scenario": {}, "pcp": {"iterations": iterations}}
+
+
+#: An id perp could write: the store makes no path of any other.
+PCP_ID = artifact_id("pcp", _pcp_config(), [], "pcp-d20")
+
+
 def _build(store, config=None, files=None, inputs=(), **kwargs):
-    config = config if config is not None else {"pcp": {"iterations": 1}}
+    config = config if config is not None else _pcp_config()
     aid = artifact_id("pcp", config, inputs, "pcp-d20")
     return store.build(
         "pcp",
@@ -115,12 +124,12 @@ def test_failed_build_leaves_nothing(tmp_path, failure):
         raise failure
 
     with pytest.raises(type(failure)):
-        store.build("pcp", "pcp-x", config={}, seed=0, inputs=[], make=make)
+        store.build("pcp", PCP_ID, config=_pcp_config(), seed=0, inputs=[], make=make)
     assert store.manifests() == []
     assert list((tmp_path / ".tmp").iterdir()) == []
-    assert not (tmp_path / "pcp" / "pcp-x").exists()
+    assert not (tmp_path / "pcp" / PCP_ID).exists()
     artifact, cached = store.build(
-        "pcp", "pcp-x", config={}, seed=0, inputs=[], make=_write({"model.zip": "ok"})
+        "pcp", PCP_ID, config=_pcp_config(), seed=0, inputs=[], make=_write({"model.zip": "ok"})
     )
     assert not cached and artifact.file("model.zip").read_text() == "ok"
 
@@ -136,7 +145,9 @@ def _concurrent_build(root, barrier, queue):
         return {}
 
     barrier.wait()
-    artifact, cached = store.build("pcp", "pcp-race", config={}, seed=0, inputs=[], make=make)
+    artifact, cached = store.build(
+        "pcp", PCP_ID, config=_pcp_config(), seed=0, inputs=[], make=make
+    )
     queue.put((cached, artifact.file("model.zip").read_text()))
 
 
@@ -197,7 +208,7 @@ def test_read_only_store_is_read_through_and_never_written(tmp_path):
     assert [m.id for m in user.manifests()] == [artifact.id]
     again, cached = _build(user)
     assert cached and again.path == artifact.path
-    other, cached = _build(user, config={"pcp": {"iterations": 2}})
+    other, cached = _build(user, config=_pcp_config(2))
     assert not cached and other.path.parent.parent == tmp_path / "user"
     assert [m.id for m in shipped.manifests()] == [artifact.id]
 
@@ -209,5 +220,5 @@ def test_staging_left_by_a_killed_build_is_cleaned_by_the_next(tmp_path):
     stale = tmp_path / ".tmp" / "pcp-d20-dead-abc123"
     stale.mkdir()
     (stale / "model.zip").write_text("half")
-    _build(store, config={"pcp": {"iterations": 3}})
+    _build(store, config=_pcp_config(3))
     assert not stale.exists()
