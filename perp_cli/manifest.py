@@ -25,7 +25,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from perp_cli.config import sha256_of
 from perp_cli.errors import ArtifactError, ArtifactValueError
-from perp_cli.manifest_rules import MANIFEST, inside
+from perp_cli.manifest_rules import MANIFEST, inside, parse_config
 from perp_cli.versions import code_versions
 
 SCHEMA_VERSION = 1
@@ -114,6 +114,12 @@ class Artifact:
     @property
     def config(self) -> dict[str, Any]:
         return self.manifest.config
+
+    @property
+    def settings(self) -> BaseModel:
+        """The config parsed by its kind's model (``manifest_rules``): every value typed and
+        every default filled in, where ``config`` is the JSON as written (and hashed)."""
+        return parse_config(self.kind, self.id, self.manifest.config)
 
     @property
     def manifest_sha256(self) -> str:

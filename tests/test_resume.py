@@ -83,7 +83,8 @@ def test_interrupted_pcp_resumes_to_the_same_bytes(make_run, tmp_path, monkeypat
     assert not run.store.exists("pcp", aid)
     assert list((run.store.root / ".tmp").iterdir()) == []
     assert [p.name for p in resume.iterdir()] == ["trial-0.ckpt"]
-    assert trpo._read_checkpoint(resume / "trial-0.ckpt")["iteration"] == 4
+    payload, _ = trpo._read_checkpoint(resume / "trial-0.ckpt")
+    assert payload["iteration"] == 4
     capsys.readouterr()
 
     resumed = train_pcp.run(run, 20)
@@ -168,7 +169,7 @@ def test_a_checkpoint_mid_episode_is_resumed_by_replaying_it(
         _interrupt_in(patch, 6)
         with pytest.raises(KeyboardInterrupt):
             train_pcp.run(run, 20)
-    payload = trpo._read_checkpoint(checkpoint)
+    payload, _ = trpo._read_checkpoint(checkpoint)
     assert payload["iteration"] == 5 and len(payload["env"]["actions"]) > 0
     capsys.readouterr()
     resumed = train_pcp.run(run, 20)

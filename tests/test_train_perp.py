@@ -85,9 +85,7 @@ def test_a_residual_trains_with_the_fast_update_on_the_twin(trained, make_run):
     assert artifact.id != artifacts["tarp"].id
     assert artifact.manifest.metrics["update"] == "fast"
     assert artifact.manifest.config["residual"]["update"] == "fast"
-    from perp_cli.policies.trpo import load_model
-
-    model = load_model(artifact, "perp train-perp")  # an ordinary sb3-contrib TRPO zip
+    model = residual_policy.load_model(artifact)  # an sb3-contrib TRPO, nothing unpickled
     action, _ = model.predict(np.zeros(model.observation_space.shape, dtype=np.float32))
     assert action.shape == model.action_space.shape and np.isfinite(action).all()
 

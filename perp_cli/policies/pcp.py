@@ -1,7 +1,9 @@
 """The piecewise-constant policy (PCP) as a frozen advisor: state s → one of 18 speeds.
 
-Loaded from a ``pcp`` artifact: perp's own (an SB3 zip; the actor runs in numpy,
-``MLPActor``) or the authors' imported release (``perp_cli.policies.authors``).
+Loaded from a ``pcp`` artifact: perp's own (an SB3 zip whose weights are read without
+unpickling and checked against the artifact's config, ``perp_cli.policies.weights``; the
+actor runs in numpy, ``MLPActor``) or the authors' imported release
+(``perp_cli.policies.authors``).
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from perp_cli.names import PCP_LEVELS, pcp_speed
-from perp_cli.policies import trpo
+from perp_cli.policies import trpo, weights
 from perp_cli.policies.mlp import MLPActor
 
 if TYPE_CHECKING:
@@ -59,9 +61,25 @@ def advisor_from_model(
     return PCPAdvisor(MLPActor.from_sb3(model), v_max, sample=sample, seed=seed)
 
 
+def architecture(artifact: Artifact) -> weights.Architecture:
+    """What the artifact's config says its network is: the 3-d state in, 18 logits out."""
+    config = artifact.settings
+    return weights.Architecture(
+        label=f"pcp artifact {artifact.id}",
+        rebuild=f"perp train-pcp --delta {config.delta}",
+        hidden=config.pcp.net_arch,
+        activation=config.pcp.activation,
+        observation_dim=weights.STATE_DIM,
+        actions=PCP_LEVELS,
+        continuous=False,
+    )
+
+
 def load_model(artifact: Artifact):
-    """The artifact's SB3 TRPO model; an unreadable zip is an error naming the file."""
-    return trpo.load_model(artifact, f"perp train-pcp --delta {artifact.config.get('delta')}")
+    """The artifact's policy as an sb3-contrib TRPO (for ``model.predict``), built from its
+    config and given its weights; nothing of the zip is unpickled."""
+    config = artifact.settings
+    return weights.sb3_model(artifact, architecture(artifact), config.pcp, config.delta)
 
 
 def load(
@@ -81,4 +99,6 @@ def load(
         from perp_cli.policies import authors
 
         return authors.load(artifact, scenario, seed=seed)
-    return advisor_from_model(load_model(artifact), scenario.max_speed, sample=sample, seed=seed)
+    shape = architecture(artifact)
+    actor = weights.actor(weights.read_weights(artifact, shape), shape)
+    return PCPAdvisor(actor, scenario.max_speed, sample=sample, seed=seed)

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from perp_cli.policies import trpo
+from perp_cli.policies import trpo, weights
 from perp_cli.policies.mlp import MLPActor
 
 if TYPE_CHECKING:
@@ -23,6 +23,8 @@ OBSERVE: dict[str, tuple[str, ...]] = {
     "perp": ("base_speed", "latent"),
 }
 MODEL_FILE = trpo.MODEL_FILE
+#: Observation values each extra adds after the 3-d state (a latent adds its DTI's size).
+_EXTRA_SIZES = {"base_speed": 1, "trait": 1}
 
 
 class ResidualAdvisor:
@@ -44,19 +46,43 @@ class ResidualAdvisor:
         return float(np.clip(base + self.residual(obs), 0.0, self.v_max))
 
 
-def load_model(artifact: Artifact):
-    config = artifact.config
-    return trpo.load_model(
-        artifact, f"perp train-perp --delta {config.get('delta')} --variant {config.get('variant')}"
+def architecture(artifact: Artifact, latent_dim: int | None = None) -> weights.Architecture:
+    """What the artifact's config says its network is: the state and its variant's extras
+    in, one residual out. A PeRP's latent is its DTI's size: ``latent_dim`` if known."""
+    config = artifact.settings
+    extras = OBSERVE[config.variant]
+    fixed = weights.STATE_DIM + sum(_EXTRA_SIZES.get(extra, 0) for extra in extras)
+    observed: int | None = fixed
+    if "latent" in extras:
+        observed = fixed + latent_dim if latent_dim is not None else None
+    return weights.Architecture(
+        label=f"residual artifact {artifact.id}",
+        rebuild=f"perp train-perp --delta {config.delta} --variant {config.variant}",
+        hidden=config.residual.net_arch,
+        activation=config.residual.activation,
+        observation_dim=observed,
+        actions=1,
+        continuous=True,
+        min_observation_dim=fixed + ("latent" in extras),
+        action_bound=config.residual.residual_bound,
     )
 
 
-def load(artifact: Artifact) -> ResidualAdvisor:
-    """The residual policy of a ``residual`` artifact."""
-    config = artifact.config
+def load_model(artifact: Artifact):
+    """The artifact's policy as an sb3-contrib TRPO (for ``model.predict``), built from its
+    config and given its weights; nothing of the zip is unpickled."""
+    config = artifact.settings
+    return weights.sb3_model(artifact, architecture(artifact), config.residual, config.delta)
+
+
+def load(artifact: Artifact, latent_dim: int | None = None) -> ResidualAdvisor:
+    """The residual policy of a ``residual`` artifact (``latent_dim``: its DTI's, to check a
+    PeRP's first layer against; the rest is checked against the artifact's config)."""
+    config = artifact.settings
+    shape = architecture(artifact, latent_dim)
     return ResidualAdvisor(
-        MLPActor.from_sb3(load_model(artifact)),
-        bound=float(config["residual"]["residual_bound"]),
-        variant=config["variant"],
-        v_max=float(config["scenario"]["max_speed"]),
+        weights.actor(weights.read_weights(artifact, shape), shape),
+        bound=config.residual.residual_bound,
+        variant=config.variant,
+        v_max=config.scenario.max_speed,
     )

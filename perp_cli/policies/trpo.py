@@ -5,11 +5,15 @@ the paper. The callback records a training curve row per iteration and drives th
 bar; Ctrl-C propagates so that the store discards the half-built artifact.
 
 With ``Checkpoints`` (one env only) the training also writes, every ``every`` iterations,
-everything it needs to go on as if it had never stopped (design §8.3): the SB3 zip, the
-python, numpy and torch RNG states, the env's (the entropy its current episode was reset
-with, the state of its ``np_random`` and the actions of that episode so far), the curve rows
-and the TensorBoard files. A rerun loads it, rebuilds the env's episode, and trains the
-remaining iterations: the same ``model.zip`` bytes and curve as an uninterrupted run.
+everything it needs to go on as if it had never stopped (design §8.3): the model's weights
+and optimizer state, its counters, last observation and episode buffers, the python, numpy
+and torch RNG states, the env's (the entropy its current episode was reset with, the state
+of its ``np_random`` and the actions of that episode so far), the curve rows and the
+TensorBoard files. A rerun builds the model from the config as a fresh training does, puts
+that state back, rebuilds the env's episode, and trains the remaining iterations: the same
+``model.zip`` bytes and curve as an uninterrupted run. The file holds data only, never a
+pickle (``perp_cli.policies.checkpoint``): its ids are predictable, so anyone able to write
+into the store could plant one.
 
 Over 400 lines on purpose: training, the byte-stable save and the resume checkpoint share
 one model, one callback and one RNG story; apart, each would have to restate the others.
@@ -17,21 +21,21 @@ one model, one callback and one RNG story; apart, each would have to restate the
 
 from __future__ import annotations
 
-import hashlib
-import io
 import math
-import os
-import pickle
 import random
 import re
 import time
 import warnings
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+from perp_cli.manifest_rules import file_path_problem, inside
+from perp_cli.policies import checkpoint
 
 if TYPE_CHECKING:
     from perp_cli.config import TRPOConfig
@@ -54,21 +58,44 @@ class TrainingRun:
         return self.curve[-1]["mean_ego_speed"] if self.curve else float("nan")
 
 
-def load_model(artifact, rebuild: str):
-    """An artifact's SB3 TRPO ``model.zip``; one that cannot be loaded is an error naming the
-    artifact, the file and the command that rebuilds it (``rebuild``)."""
+def trpo_class(settings: TRPOConfig):
+    """sb3-contrib's TRPO, or perp's computation of its update (``update = "fast"``)."""
+    if settings.update == "fast":
+        from perp_cli.fast_trpo import FastTRPO
+
+        return FastTRPO
     from sb3_contrib import TRPO
 
-    from perp_cli.errors import ArtifactError
+    return TRPO
 
-    path = artifact.file(MODEL_FILE)
-    try:
-        return TRPO.load(path, device="cpu")
-    except Exception as exc:  # SB3 raises zipfile, pickle or torch errors for a bad zip
-        raise ArtifactError(
-            f"{artifact.kind} artifact {artifact.id}: {MODEL_FILE} cannot be loaded "
-            f"({type(exc).__name__}): rebuild it with `{rebuild} --force`."
-        ) from None
+
+def new_model(
+    trpo, venv, settings: TRPOConfig, n_steps: int, tensorboard_dir: Path | None = None,
+    seed: int | None = None,
+):  # fmt: skip
+    """A fresh TRPO on ``venv`` with ``settings``: what a training starts from, what a
+    resumed one is rebuilt as, and what an artifact's weights are set into."""
+    import torch
+
+    activation_fn = torch.nn.Tanh if settings.activation == "tanh" else torch.nn.ReLU
+    with warnings.catch_warnings():
+        # SB3 warns when the critic's minibatch (128) does not divide the rollout; the last
+        # minibatch is then smaller, which is what the paper's setup did too.
+        warnings.filterwarnings("ignore", message="You have specified a mini-batch size")
+        return trpo(
+            "MlpPolicy",
+            venv,
+            learning_rate=settings.learning_rate,
+            n_steps=n_steps,
+            batch_size=min(128, n_steps * venv.num_envs),
+            gamma=settings.gamma,
+            target_kl=settings.target_kl,
+            policy_kwargs={"net_arch": list(settings.net_arch), "activation_fn": activation_fn},
+            tensorboard_log=str(tensorboard_dir) if tensorboard_dir is not None else None,
+            seed=seed,
+            device="cpu",
+            verbose=0,
+        )
 
 
 #: What SB3 would save that says when or where a model was trained, not what it is.
@@ -102,9 +129,8 @@ def save_model(model, path: Path) -> None:
             target.writestr(stable, data)
 
 
-#: The first bytes of a checkpoint file, then the sha256 of the pickle that follows.
-_CHECKPOINT_MAGIC = b"PERPCKP1"
-_CHECKPOINT_FORMAT = 1
+#: The payload's format; a checkpoint of any other is trained over, never resumed.
+_CHECKPOINT_FORMAT = 2
 
 
 @dataclass
@@ -121,46 +147,33 @@ class Checkpoints:
     code: dict[str, str] = field(default_factory=dict)
 
 
-class _Unusable(Exception):
-    """A checkpoint that cannot be resumed from; the message says why."""
+_Unusable = checkpoint.Unusable
 
 
-def _write_checkpoint(path: Path, payload: dict[str, Any]) -> None:
-    data = pickle.dumps(payload, protocol=pickle.HIGHEST_PROTOCOL)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_name(path.name + ".partial")
-    with partial.open("wb") as handle:
-        handle.write(_CHECKPOINT_MAGIC + hashlib.sha256(data).digest() + data)
-        handle.flush()
-        os.fsync(handle.fileno())
-    os.replace(partial, path)
-    fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _read_checkpoint(path: Path) -> dict[str, Any]:
-    """The payload of a checkpoint file; ``_Unusable`` if it is not one, or not intact."""
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise _Unusable(f"unreadable ({exc.strerror or exc})") from None
-    head = len(_CHECKPOINT_MAGIC)
-    if raw[:head] != _CHECKPOINT_MAGIC or len(raw) < head + 32:
-        raise _Unusable("not a perp checkpoint")
-    digest, data = raw[head : head + 32], raw[head + 32 :]
-    if hashlib.sha256(data).digest() != digest:
-        raise _Unusable("corrupted: its sha256 does not match")
-    try:
-        # Written by perp into the user's own store (a model.zip unpickles too, design §8.5).
-        payload = pickle.loads(data)
-    except Exception as exc:
-        raise _Unusable(f"corrupted ({type(exc).__name__})") from None
-    if not isinstance(payload, dict) or payload.get("format") != _CHECKPOINT_FORMAT:
+def _read_checkpoint(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
+    """``(payload, parameters)`` of a checkpoint file of this format; ``_Unusable`` else."""
+    payload, parameters = checkpoint.read(path)
+    if payload.get("format") != _CHECKPOINT_FORMAT:
         raise _Unusable("of another format")
-    return payload
+    return payload, parameters
+
+
+def _model_state(model) -> dict[str, Any]:
+    """What of a TRPO changes while it trains, besides its weights (``get_parameters``):
+    every other attribute the saved zip holds is the constructor's, or the env's."""
+    return {
+        "num_timesteps": int(model.num_timesteps),
+        # Set by learn(): a finished trial that is only reloaded must still save it.
+        "total_timesteps": int(model._total_timesteps),
+        "episode_num": int(model._episode_num),
+        "n_updates": int(model._n_updates),
+        "progress_remaining": float(model._current_progress_remaining),
+        "last_obs": np.asarray(model._last_obs),
+        "last_episode_starts": np.asarray(model._last_episode_starts),
+        # The curve's mean episode reward reads the buffer (an iteration may end no episode).
+        "ep_info_buffer": list(model.ep_info_buffer),
+        "ep_success_buffer": list(model.ep_success_buffer),
+    }
 
 
 class _EpisodeTracker:
@@ -299,11 +312,7 @@ def train_trpo(
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
 
-    if settings.update == "fast":
-        from perp_cli.fast_trpo import FastTRPO as TRPO
-    else:
-        from sb3_contrib import TRPO
-
+    trpo = trpo_class(settings)
     n_envs = venv.num_envs
     n_steps = rollout_steps(settings, hold_length, n_envs)
     iterations, warmup_steps = settings.iterations, settings.warmup_steps
@@ -388,15 +397,13 @@ def train_trpo(
                         "its episodes cannot be rebuilt: no more resume checkpoints."
                     )
                 return
-            saved = io.BytesIO()
-            self.model.save(saved)
-            _write_checkpoint(
+            checkpoint.write(
                 checkpoints.path,
                 {
                     "format": _CHECKPOINT_FORMAT,
                     "identity": identity,
                     "iteration": done,
-                    "model": saved.getvalue(),
+                    "model": _model_state(self.model),
                     "curve": [dict(row) for row in run.curve],
                     "wall_seconds": time.perf_counter() - started,
                     "rng": {
@@ -407,6 +414,7 @@ def train_trpo(
                     "env": env_state,
                     "tensorboard": _tensorboard_files(tensorboard_dir),
                 },
+                self.model.get_parameters(),
             )
 
     checkpoints_every = checkpoints.every if checkpoints is not None else iterations + 1
@@ -415,27 +423,26 @@ def train_trpo(
     # that SUMO needs; one thread also makes the float reductions, and so the trained
     # weights, the same on a machine with any number of cores.
     torch.set_num_threads(1)
-    activation_fn = torch.nn.Tanh if settings.activation == "tanh" else torch.nn.ReLU
-    # SB3 warns when the critic's minibatch (128) does not divide the rollout; the last
-    # minibatch is then smaller, which is what the paper's setup did too.
-    warnings.filterwarnings("ignore", message="You have specified a mini-batch size")
     model, done = None, 0
     if checkpoints is not None and checkpoints.path.is_file():
         try:
-            payload = _read_checkpoint(checkpoints.path)
+            payload, parameters = _read_checkpoint(checkpoints.path)
             if payload.get("identity") != identity:
                 raise _Unusable("written by other code or for another training")
-            model = _resume(TRPO, venv, payload, tensorboard_dir)
+            # Built as a fresh training is, then given the checkpoint's state: nothing of
+            # the file is ever more than data.
+            model = new_model(trpo, venv, settings, n_steps, tensorboard_dir, seed)
+            done, curve, wall = _resume(model, venv, payload, parameters, tensorboard_dir)
         except _Unusable as exc:
+            model = None
             checkpoints.log(
                 f"{checkpoints.label}: the checkpoint {checkpoints.path} is {exc}: "
                 "training from scratch."
             )
             checkpoints.path.unlink(missing_ok=True)
         else:
-            done = payload["iteration"]
-            run.curve = payload["curve"]
-            started -= payload["wall_seconds"]
+            run.curve = curve
+            started -= wall
             env = payload["env"]
             callback.tracker = _EpisodeTracker(
                 venv.unwrapped.envs[0], env["entropy"], env["actions"]
@@ -449,20 +456,7 @@ def train_trpo(
                 for row in run.curve:
                     on_iteration(row)
     if model is None:
-        model = TRPO(
-            "MlpPolicy",
-            venv,
-            learning_rate=settings.learning_rate,
-            n_steps=n_steps,
-            batch_size=min(128, n_steps * n_envs),
-            gamma=settings.gamma,
-            target_kl=settings.target_kl,
-            policy_kwargs={"net_arch": list(settings.net_arch), "activation_fn": activation_fn},
-            tensorboard_log=str(tensorboard_dir) if tensorboard_dir is not None else None,
-            seed=seed,
-            device="cpu",
-            verbose=0,
-        )
+        model = new_model(trpo, venv, settings, n_steps, tensorboard_dir, seed)
     if done < iterations:
         model.learn(
             total_timesteps=(iterations - done) * n_steps * n_envs,
@@ -482,38 +476,56 @@ def train_trpo(
     return run
 
 
-def _resume(trpo, venv, payload: dict[str, Any], tensorboard_dir: Path | None):
-    """The checkpointed model on ``venv``, the env and the RNGs as they were at the
-    checkpoint; ``_Unusable`` if that cannot be done."""
+def _resume(
+    model, venv, payload: dict[str, Any], parameters: dict[str, Any], tensorboard_dir: Path | None
+) -> tuple[int, list[dict[str, float]], float]:
+    """Put the checkpoint's state into the freshly built ``model``, the env and the RNGs as
+    they were at the checkpoint; (iteration, curve, wall seconds) of the checkpoint, or
+    ``_Unusable`` if it cannot be done (a value of the wrong type or shape included)."""
+    try:
+        return _restore(model, venv, payload, parameters, tensorboard_dir)
+    except _Unusable:
+        raise
+    except Exception as exc:  # a planted or damaged value: KeyError, TypeError, torch's ...
+        raise _Unusable(f"corrupted ({type(exc).__name__})") from None
+
+
+def _restore(model, venv, payload, parameters, tensorboard_dir):
     import torch
 
-    try:
-        model = trpo.load(
-            io.BytesIO(payload["model"]),
-            env=venv,
-            device="cpu",
-            force_reset=False,
-            tensorboard_log=str(tensorboard_dir) if tensorboard_dir is not None else None,
-        )
-    except Exception as exc:  # zipfile, pickle or torch errors
-        raise _Unusable(f"not loadable ({type(exc).__name__})") from None
-    # The env's own spaces, as an uninterrupted run has them (and its action space seeded
-    # the same way): unpickled ones pickle to other bytes in the saved zip.
-    model.observation_space, model.action_space = venv.observation_space, venv.action_space
-    model.action_space.seed(model.seed)
-    # Loading seeded every RNG and the env from the training seed: put back the
+    done, curve, wall = payload["iteration"], payload["curve"], float(payload["wall_seconds"])
+    if not isinstance(done, int) or not isinstance(curve, list) or len(curve) != done:
+        raise _Unusable("corrupted (its iteration and curve disagree)")
+    if set(parameters) != {"policy", "policy.optimizer"}:
+        raise _Unusable("corrupted (not a TRPO's parameters)")
+    model.set_parameters(parameters, exact_match=True, device="cpu")
+    state = payload["model"]
+    model.num_timesteps = int(state["num_timesteps"])
+    model._total_timesteps = int(state["total_timesteps"])
+    model._episode_num = int(state["episode_num"])
+    model._n_updates = int(state["n_updates"])
+    model._current_progress_remaining = float(state["progress_remaining"])
+    model._last_episode_starts = np.array(state["last_episode_starts"], dtype=bool)
+    model.ep_info_buffer = deque(state["ep_info_buffer"], maxlen=model._stats_window_size)
+    model.ep_success_buffer = deque(state["ep_success_buffer"], maxlen=model._stats_window_size)
+    # Building the model seeded every RNG and the env from the training seed: put back the
     # checkpoint's, after the env's episode is rebuilt (the replay draws none of them).
     obs = _restore_env(venv, payload["env"])
-    if model._last_obs is None or not np.array_equal(obs, model._last_obs):
+    if not np.array_equal(obs, state["last_obs"]):
         raise _Unusable("not for this env: its episode did not come back the same")
     model._last_obs = obs
     rng = payload["rng"]
     random.setstate(rng["python"])
     np.random.set_state(rng["numpy"])
-    torch.set_rng_state(torch.from_numpy(rng["torch"]))
+    torch.set_rng_state(torch.from_numpy(np.asarray(rng["torch"], dtype=np.uint8)))
     if tensorboard_dir is not None:
         for name, data in payload["tensorboard"].items():
             target = tensorboard_dir / name
+            # A name is a file below the training's TensorBoard folder, never a way out.
+            if file_path_problem(name) or not isinstance(data, bytes):
+                raise _Unusable(f"corrupted (a TensorBoard file named {name!r})")
+            if not inside(tensorboard_dir, target):
+                raise _Unusable(f"corrupted (a TensorBoard file out of its folder: {name!r})")
             target.parent.mkdir(parents=True, exist_ok=True)
             target.write_bytes(data)
-    return model
+    return done, curve, wall

@@ -135,9 +135,9 @@ def policy_specs(run: Run, delta: int, policies: list[str]) -> tuple[list[Policy
             upstream = train_perp.inputs_for(run, delta, name)
             kwargs = train_perp.env_kwargs(run, delta, name, upstream)
             inputs.append(residual)
-            specs.append(
-                PolicySpec(name, "residual", kwargs, advisor=residual_policy.load(residual))
-            )
+            # Its DTI's latent size, so that a PeRP's first layer is checked before any rollout.
+            advisor = residual_policy.load(residual, latent_dim=kwargs.get("latent_dim"))
+            specs.append(PolicySpec(name, "residual", kwargs, advisor=advisor))
     return specs, inputs
 
 
