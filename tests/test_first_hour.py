@@ -30,9 +30,7 @@ def _stand_in(store: ArtifactStore, aid: str, kind: str = "pcp") -> None:
         return {}
 
     # The smallest config a pcp manifest holds (an imported PCP's): the store parses it.
-    store.build(
-        kind, aid, config={"delta": 20, "source": "authors"}, seed=0, inputs=[], make=make
-    )
+    store.build(kind, aid, config={"delta": 20, "source": "authors"}, seed=0, inputs=[], make=make)
 
 
 def test_progress_prints_plain_lines_when_not_at_a_terminal(capsys, monkeypatch):

@@ -250,6 +250,13 @@ def report(
             help="The claims table of a built study (e.g. experiments/claims.toml).",
         ),
     ] = None,
+    overwrite: Annotated[
+        bool,
+        typer.Option(
+            "--overwrite",
+            help="Let --out replace files that no perp report wrote there (or that changed).",
+        ),
+    ] = False,
     force: ForceOpt = False,
 ) -> None:
     """Render the tables and figures of evaluated policies (reads artifacts, never simulates)."""
@@ -271,4 +278,4 @@ def report(
             return
         run = _make_run(ctx, common, force=force)
         evals = stage.select_evals(run, eval_ids or [], latest=latest, mixed=mixed)
-        stage.run(run, evals, fmt=fmt, out=out, compare_paper=compare_paper)
+        stage.run(run, evals, fmt=fmt, out=out, compare_paper=compare_paper, overwrite=overwrite)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
-from perp_cli.errors import ArtifactError, UserError
+from perp_cli.errors import ArtifactValueError, UserError
 from perp_cli.names import FORMATS
 from perp_cli.runtime import Run
 from perp_cli.stages import evaluate
@@ -117,8 +117,10 @@ def run(
     fmt: str = "rich",
     out: Path | None = None,
     compare_paper: bool = False,
+    overwrite: bool = False,
 ) -> Artifact:
-    """Render (or find) the report over ``evals`` and print its tables in ``fmt``."""
+    """Render (or find) the report over ``evals`` and print its tables in ``fmt``; with
+    ``out``, also copy its tables and figures there (``perp_cli.report.export``)."""
     if not evals:
         raise UserError(f"no eval artifact in {run.store.root}: run `perp eval` first.")
     if out is not None and out.exists() and not out.is_dir():
@@ -141,14 +143,20 @@ def run(
     )
     _print(artifact, fmt)
     if out is not None:
+        from perp_cli.report.export import export
+
+        files = [(record.path, artifact.file(record.path)) for record in artifact.manifest.files]
         try:
-            out.mkdir(parents=True, exist_ok=True)
-            for record in artifact.manifest.files:
-                shutil.copy2(artifact.path / record.path, out / Path(record.path).name)
+            left_out = export(files, out, overwrite=overwrite)
         except OSError as exc:
             raise UserError(
                 f"cannot write the report to {out} ({exc.strerror or exc}): pass another --out."
             ) from None
+        if left_out:
+            run.log(
+                f"left out of {out}: {', '.join(left_out)} (report {aid} lists them, but no "
+                "perp report makes such a file)"
+            )
         run.log(f"wrote the report's tables and figures to {out}")
     run.log(f"report {aid}: tables and figures in {artifact.path}")
     return artifact
@@ -161,21 +169,29 @@ def _print(artifact: Artifact, fmt: str) -> None:
 
 
 def _load_table(artifact: Artifact, name: str):
-    import pyarrow.parquet as pq
+    """An eval's rollouts or trajectories, their columns checked before any is used."""
+    from perp_cli import table_schemas
 
-    path = artifact.file(name)
-    try:
-        return pq.read_table(path).to_pandas()
-    except Exception as exc:  # pyarrow raises several types for a damaged file
-        raise ArtifactError(
-            f"eval artifact {artifact.id}: {name} cannot be read ({type(exc).__name__}): "
-            f"rerun `perp eval --force`."
-        ) from None
+    schema = table_schemas.ROLLOUTS if name == ROLLOUTS_FILE else table_schemas.TRAJECTORIES
+    delta = artifact.settings.delta
+    return table_schemas.read(artifact, name, schema, f"perp eval --delta {delta} --force")
+
+
+def _load_curve(upstream: Artifact, name: str):
+    """A policy's training curve, its columns checked before the figure draws them."""
+    from perp_cli import table_schemas
+
+    config = upstream.settings
+    rebuild = (
+        f"perp train-perp --delta {config.delta} --variant {config.variant} --force"
+        if upstream.kind == "residual"
+        else f"perp train-pcp --delta {config.delta} --force"
+    )
+    return table_schemas.read(upstream, name, table_schemas.TRAINING_CURVE, rebuild)
 
 
 def _render(run: Run, evals: list[Artifact], compare_paper: bool, directory: Path) -> dict:
     import pandas as pd
-    import pyarrow.parquet as pq
 
     from perp_cli.config import ScenarioConfig
     from perp_cli.policies.osl import equilibrium_speed
@@ -243,7 +259,9 @@ def _render(run: Run, evals: list[Artifact], compare_paper: bool, directory: Pat
                 upstream = run.store.open(record.kind, record.id)
                 if not any(r.path == curve_file for r in upstream.manifest.files):
                     continue
-                curve = pq.read_table(upstream.file(curve_file)).to_pandas()
+                curve = _load_curve(upstream, curve_file)
+            except ArtifactValueError:
+                raise  # not damage: a table perp never writes is refused, as a bad manifest is
             except Exception as exc:  # a damaged input must not cost the report its tables
                 run.log(f"left out the training curve of {record.id}: {exc}")
                 continue
