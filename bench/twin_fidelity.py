@@ -228,9 +228,13 @@ def main() -> None:
             if directory is None:
                 print(f"  (no PCP for δ = {args.delta}: pass --pcp DIR)")
             else:
-                from sb3_contrib import TRPO
+                from perp_cli.policies import pcp as pcp_policy
+                from perp_cli.store import ArtifactStore
 
-                model = TRPO.load(directory / "model.zip", device="cpu")
+                # Through the store: hashes verified, the model built from the manifest's
+                # config and the zip's weights (TRPO.load would unpickle its data member).
+                artifact = ArtifactStore(directory.parent.parent).open("pcp", directory.name)
+                model = pcp_policy.load_model(artifact)
 
                 def pcp(obs, model=model):
                     return model.predict(np.asarray(obs), deterministic=True)[0]
