@@ -112,8 +112,9 @@ def save_model(model, path: Path) -> None:
     and every zip member's mtime into its zip, so two identical trainings differed; and
     beside each pickled class (the policy's, the rollout buffer's) it writes a readable
     listing of the class whose functions carry their memory address (``<function
-    ActorCriticPolicy.forward at 0x7f…>``), which differs from process to process. Loading
-    reads the pickle alone, so the addresses are dropped from the listing."""
+    ActorCriticPolicy.forward at 0x7f…>``), which differs from process to process. SB3's
+    ``load`` reads the pickle alone, so the addresses are dropped from the listing (perp
+    itself reads neither: only the weights, ``perp_cli.policies.weights``)."""
     import zipfile
 
     model.save(path, exclude=list(_UNSTABLE))
