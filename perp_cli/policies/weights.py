@@ -85,7 +85,7 @@ class Architecture:
         return shapes
 
 
-def _model_path(artifact: Artifact, architecture: Architecture):
+def _model_path(artifact: Artifact):
     # Artifact.file refuses a name the manifest does not list, or a link out of the artifact.
     return artifact.file(trpo.MODEL_FILE)
 
@@ -102,7 +102,7 @@ def read_weights(artifact: Artifact, architecture: Architecture) -> Weights:
     never opened), checked against ``architecture``."""
     import torch
 
-    path = _model_path(artifact, architecture)
+    path = _model_path(artifact)
     try:
         with zipfile.ZipFile(path) as archive:
             raw = archive.read(POLICY_MEMBER)
@@ -141,8 +141,10 @@ def check(state: Any, architecture: Architecture) -> Weights:
         raise mismatch(f"an observation of {observed} values, fewer than the variant observes")
     missing = [name for name in expected if name not in state]
     extra = [name for name in state if name not in expected]
-    if missing or extra:
-        raise mismatch(f"{'no tensor ' + missing[0] if missing else 'an extra tensor ' + extra[0]}")
+    if missing:
+        raise mismatch(f"no tensor {missing[0]}")
+    if extra:
+        raise mismatch(f"an extra tensor {extra[0]}")
     weights = {}
     for name, shape in expected.items():
         tensor = state[name]
@@ -183,7 +185,7 @@ def sb3_model(artifact: Artifact, architecture: Architecture, settings: TRPOConf
     from stable_baselines3.common.save_util import load_from_zip_file
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    path = _model_path(artifact, architecture)
+    path = _model_path(artifact)
     try:
         _, params, _ = load_from_zip_file(path, load_data=False, device="cpu")
     except Exception as exc:  # zipfile, torch's refusal of a non-tensor, EOF, ...
