@@ -32,6 +32,7 @@ from perp_cli.config import (
     PCPConfig,
     PISaturationConfig,
     ResidualConfig,
+    RuntimeConfig,
     ScenarioConfig,
     canonical_json,
 )
@@ -130,7 +131,15 @@ Seed = Annotated[int, Field(ge=0, lt=2**31)]
 EvalId = Annotated[str, StringConstraints(pattern=f"^{ID_PATTERNS['eval'].pattern}$")]
 
 
-class TrainedPCPConfig(_Strict):
+class _Computed(_Strict):
+    """What every computed artifact's config may also hold: portable mode's tag
+    (``perp_cli.portable.tag``), present only when the artifact was computed pinned."""
+
+    runtime: RuntimeConfig | None = None
+    portable_level: str | None = None
+
+
+class TrainedPCPConfig(_Computed):
     delta: Delta
     seed: Seed
     scenario: ScenarioConfig
@@ -145,19 +154,19 @@ class ImportedPCPConfig(_Strict):
     source: Literal["authors"]
 
 
-class DatasetArtifactConfig(_Strict):
+class DatasetArtifactConfig(_Computed):
     delta: Delta
     seed: Seed
     scenario: ScenarioConfig
     collect: CollectConfig
 
 
-class DTIArtifactConfig(_Strict):
+class DTIArtifactConfig(_Computed):
     seed: Seed
     dti: DTIConfig
 
 
-class ResidualArtifactConfig(_Strict):
+class ResidualArtifactConfig(_Computed):
     delta: Delta
     variant: Literal[VARIANTS]
     seed: Seed
@@ -167,7 +176,7 @@ class ResidualArtifactConfig(_Strict):
     fast_trpo_code: int | None = None
 
 
-class EvalArtifactConfig(_Strict):
+class EvalArtifactConfig(_Computed):
     delta: Delta
     #: Absent when ``eval.seed`` is set: the episodes then follow it alone.
     seed: Seed | None = None
