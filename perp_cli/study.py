@@ -198,7 +198,6 @@ def evidence(run: Run, study: Study, jobs: Sequence[Job]) -> dict[str, object]:
     import pandas as pd
 
     from perp_cli.report.claims import Evidence
-    from perp_cli.stages.evaluate import ROLLOUTS_FILE
 
     out: dict[str, object] = {}
     for ego in study.egos:
@@ -216,7 +215,7 @@ def evidence(run: Run, study: Study, jobs: Sequence[Job]) -> dict[str, object]:
             if job.kind == "dti":
                 knn[job.seed] = float(artifact.manifest.metrics["knn_accuracy"])
                 continue
-            frame = pd.read_parquet(artifact.file(ROLLOUTS_FILE))
+            frame = _rollouts(artifact)
             # The baselines' one eval pairs with every seed's: the same episodes (eval.seed).
             for seed in study.seeds if job.seed < 0 else (job.seed,):
                 frames.append(frame.assign(training_seed=seed))
@@ -226,13 +225,22 @@ def evidence(run: Run, study: Study, jobs: Sequence[Job]) -> dict[str, object]:
     return out
 
 
+def _rollouts(artifact):
+    """An eval's rollouts table, checked against its schema first (one sentence if not)."""
+    from perp_cli import table_schemas
+    from perp_cli.stages.evaluate import ROLLOUTS_FILE
+
+    return table_schemas.read(
+        artifact, ROLLOUTS_FILE, table_schemas.ROLLOUTS, f"perp eval --force ({artifact.id})"
+    )
+
+
 def _hold_lengths(run: Run, study: Study, ego: Ego, rollouts):
     """The PCP's rollouts at every paper δ: the study's own when it has them all, else the
     shipped paper store's (one eval per δ, unless --no-shipped left it out) where its
     scenario is this ego's."""
     from perp_cli.config import PAPER_DELTAS
     from perp_cli.runtime import SHIPPED_STORE
-    from perp_cli.stages.evaluate import ROLLOUTS_FILE
     from perp_cli.store import ArtifactStore
 
     if set(PAPER_DELTAS) <= set(study.deltas):
@@ -258,7 +266,7 @@ def _hold_lengths(run: Run, study: Study, ego: Ego, rollouts):
         return None, ""
     frames = []
     for _delta, manifest in sorted(newest.items()):
-        frame = pd.read_parquet(paper_store.open("eval", manifest.id).file(ROLLOUTS_FILE))
+        frame = _rollouts(paper_store.open("eval", manifest.id))
         seed = manifest.config.get("seed", -1)
         frames.append(frame.loc[frame.policy == "pcp"].assign(training_seed=seed))
     ids = ", ".join(m.id for _, m in sorted(newest.items()))

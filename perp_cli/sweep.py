@@ -263,6 +263,7 @@ def grid_rollouts(run: Run, jobs: Sequence[Job]):
     """The rollouts of every eval of the grid, with a ``training_seed`` column."""
     import pandas as pd
 
+    from perp_cli import table_schemas
     from perp_cli.stages.evaluate import ROLLOUTS_FILE
 
     frames = []
@@ -270,7 +271,9 @@ def grid_rollouts(run: Run, jobs: Sequence[Job]):
         if job.kind != "eval":
             continue
         artifact = run.store.open("eval", job.artifact_id)
-        frame = pd.read_parquet(artifact.file(ROLLOUTS_FILE))
+        frame = table_schemas.read(
+            artifact, ROLLOUTS_FILE, table_schemas.ROLLOUTS, "perp eval --force"
+        )
         frames.append(frame.assign(training_seed=job.seed))
     if not frames:
         raise UserError("the sweep has no eval to report: give it at least one δ.")
