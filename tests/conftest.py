@@ -51,3 +51,51 @@ def make_run(tmp_path):
         )
 
     return make
+
+
+@pytest.fixture(scope="session")
+def display():
+    """An X display for sumo-gui: a private Xvfb for the test session (CI installs xvfb; a
+    DISPLAY inherited from a shell may name no server), else this session's own display; a
+    skip, saying why, only where there is neither."""
+    import os
+    import select
+    import shutil
+    import subprocess
+
+    xvfb = shutil.which("Xvfb")
+    if xvfb is None:
+        if os.environ.get("DISPLAY"):
+            yield os.environ["DISPLAY"]
+            return
+        pytest.skip("no display and no Xvfb (apt-get install xvfb): sumo-gui cannot open here")
+    read, write = os.pipe()
+    # -displayfd: Xvfb picks a free display number and writes it once it is ready.
+    process = subprocess.Popen(
+        [xvfb, "-displayfd", str(write), "-screen", "0", "1024x768x24", "-nolisten", "tcp"],
+        pass_fds=(write,),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    os.close(write)
+    written = b""
+    # Read up to the newline, and keep the pipe open while Xvfb runs: a write into a closed
+    # pipe would kill it.
+    while not written.endswith(b"\n") and select.select([read], [], [], 30)[0]:
+        chunk = os.read(read, 32)
+        if not chunk:
+            break
+        written += chunk
+    number = written.decode().strip()
+    if not number.isdigit():
+        process.kill()
+        os.close(read)
+        pytest.fail(f"Xvfb did not start within 30 s (it said {written!r})")
+    try:
+        with pytest.MonkeyPatch.context() as patch:
+            patch.setenv("DISPLAY", f":{number}")
+            yield f":{number}"
+    finally:
+        process.terminate()
+        process.wait(timeout=10)
+        os.close(read)

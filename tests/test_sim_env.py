@@ -153,17 +153,24 @@ def test_trait_is_drawn_fixed_set_or_overridden(ring):
 # Box(-6, 6) is the paper's residual action (design §4.3), not the checkers' advised [-1, 1].
 @pytest.mark.filterwarnings("ignore:.*symmetric and normalized.*:UserWarning")
 @pytest.mark.parametrize("action", ["pcp", "residual"])
-def test_gymnasium_and_sb3_check_env_pass(ring, action):
+def test_gymnasium_and_sb3_check_env_pass_with_no_skips(display, action):
+    """Gymnasium's checker in full: it makes an env per render mode from the spec while the
+    first is open (rgb_array on TraCI, human in sumo-gui on the ``display``), resets and
+    renders each, and makes and closes one more: every second env in this process."""
     from gymnasium.utils.env_checker import check_env as gym_check
     from stable_baselines3.common.env_checker import check_env as sb3_check
 
     kwargs = {"hold_length": 5, "warmup_steps": 60, "horizon": 50, "action": action}
     if action == "residual":
         kwargs |= {"base_policy": lambda s: 8.0, "observe": ("base_speed", "trait")}
-    env = ring(**kwargs)
-    gym_check(env, skip_render_check=True)
-    env.close()
-    sb3_check(ring(**kwargs), warn=True)
+    env = gymnasium.make(ENV_ID, render_mode="rgb_array", **kwargs)
+    try:
+        assert env.unwrapped.metadata["render_modes"] == ["human", "rgb_array"]
+        gym_check(env.unwrapped)
+        assert env.unwrapped.backend == "libsumo"
+        sb3_check(env.unwrapped, warn=True)
+    finally:
+        env.close()
 
 
 def test_registered_id_makes_the_env(ring):
@@ -438,10 +445,8 @@ def test_a_vehicle_leaving_the_ring_is_a_simulation_error(ring):
         env.step(4)
 
 
-def test_a_second_live_env_is_refused_until_the_first_is_closed(ring):
+def test_close_is_idempotent_and_a_closed_env_refuses_to_reset(ring):
     first = ring(warmup_steps=10, horizon=10)
-    with pytest.raises(UserError, match="one simulation per process"):
-        RingEnv(warmup_steps=10, horizon=10)
     first.reset(seed=0)
     first.close()
     first.close()  # idempotent
@@ -449,6 +454,7 @@ def test_a_second_live_env_is_refused_until_the_first_is_closed(ring):
         first.reset(seed=0)
     second = ring(warmup_steps=10, horizon=10)
     second.reset(seed=0)
+    assert second.backend == "libsumo"  # the first's close freed it
     assert libsumo.vehicle.getIDCount() == 40
 
 

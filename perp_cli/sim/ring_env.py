@@ -1,4 +1,4 @@
-"""``RingEnv``: the PeRP ring road on SUMO (libsumo) as a gymnasium environment.
+"""``RingEnv``: the PeRP ring road on SUMO as a gymnasium environment (``perp/Ring-v0``).
 
 One ``reset`` builds an episode — 40 standing vehicles (by default the authors' two packed
 platoons), then a warm-up of pure IDM out of which stop-and-go waves grow — and one ``step``
@@ -6,9 +6,10 @@ is one advice held for ``hold_length`` sim steps while the driver's noise is red
 0.1 s (design §1–3). The observation returned is the one at the end of the hold.
 
 The env is split by concern: ``options`` (the validated arguments), ``mdp`` (what an action
-means, what is observed and rewarded, each with its space), ``sumo`` (the process's one
-simulation and its guard), ``network`` (the ring's files and start), ``driver`` and
-``metrics``; this module is the reset/step loop. Speed is the point of how the loop is
+means, what is observed and rewarded, each with its space), ``sumo`` (libsumo's one
+simulation per process, TraCI's for any env beyond it), ``network`` (the ring's files and
+start), ``driver`` and ``metrics``; the drawing of ``render`` is ``perp_cli.viz.ring``; this
+module is the reset/step loop. Speed is the point of how the loop is
 written: a training step reads only the ego (set its speed, step, read its speed, check
 collisions); every vehicle is read only with ``record="all"``; warm-ups run inside SUMO with
 no Python per step. Nothing here imports the CLI. The file is over 400 lines only by the
@@ -38,10 +39,11 @@ from perp_cli.sim.options import (
     EnvOptions,
     check_env_kwargs,
 )
-from perp_cli.sim.sumo import SumoSlot, libsumo, native
+from perp_cli.sim.sumo import Simulation, check_display, libsumo, sumo_binary
 
 __all__ = [
     "EXTRAS",
+    "RENDER_MODES",
     "RESIDUAL_BOUND",
     "SPEED_MODES",
     "EnvClosed",
@@ -50,6 +52,10 @@ __all__ = [
     "check_env_kwargs",
     "libsumo",
 ]
+
+
+#: ``render_mode`` values: sumo-gui's window, or frames drawn headless (``perp_cli.viz.ring``).
+RENDER_MODES: tuple[str, ...] = ("human", "rgb_array")
 
 
 class EpisodeNotRunning(UserError, ResetNeeded):
@@ -134,12 +140,34 @@ class RingEnv(gymnasium.Env):
     ``horizon``, ``driver``, ``trait_mu``, ``traits``, ``ego_safety``, ``action``,
     ``base_policy``, ``observe``, ``trait_encoder``, ``latent_dim``, ``window_length``,
     ``reward``, ``residual_bound``, ``record``, ``return_window``, ``trajectory``,
-    ``scenario``, ``record_states``. A value that cannot work is a ``UserError`` before
-    any SUMO starts. libsumo runs one simulation per process: a second open env in the
-    process is refused, so parallel envs are processes (``perp_cli.sim.make_vec_env``).
+    ``scenario``, ``record_states``; and ``render_mode`` (below). A value that cannot work
+    is a ``UserError`` before any SUMO starts.
+
+    ## Simulations in one process
+    SUMO starts at the first ``reset()``, not in the constructor. libsumo runs one
+    simulation per process, inside it: the first env to reset while libsumo is free gets
+    it (``backend == "libsumo"``, every call in-process: what training and evals run on,
+    one env per worker process). An env that resets while another holds libsumo, or one
+    with ``render_mode="human"``, starts a ``sumo`` (``sumo-gui``) process of its own and
+    talks to it over TraCI under a label of its own (``backend == "traci"``): same SUMO,
+    same numbers, any number of envs side by side, each an independent simulation — at the
+    cost of a socket round trip per SUMO call: on the 2-core machine about 4× slower per
+    sim step with ``record="ego"`` (4 calls a step) and 15× with ``record="all"`` (45),
+    plus a fraction of a second to start the process (``python bench/traci_vs_libsumo.py``
+    prints both backends side by side). For fast parallel envs use
+    processes (``perp_cli.sim.make_vec_env``). ``close()`` frees libsumo for the next env.
     ``reset()`` or ``step()`` after ``close()`` raises ``EnvClosed``
     (``gymnasium.error.ClosedEnvironmentError``); ``step()`` with no episode running,
     ``EpisodeNotRunning`` (``gymnasium.error.ResetNeeded``).
+
+    ## Rendering
+    ``render_mode="rgb_array"``: ``render()`` returns the ring drawn headless as an
+    (H, W, 3) uint8 array of fixed shape — every car at its place, coloured by its speed,
+    the advised car ringed, its last advice and its driver's command written beside it
+    (``perp_cli.viz.ring``; for gymnasium's ``RecordVideo``). ``"human"``: the simulation
+    runs in sumo-gui (the advised car red) and ``render()`` returns None; without sumo-gui
+    or without a display the constructor says so in one sentence (``UserError``).
+    ``perp replay`` draws the same frames from an eval's stored trajectories.
 
     ## Version History
     * v0 (``perp/Ring-v0``): the ring of design §1; results change only with a bump of
@@ -149,14 +177,25 @@ class RingEnv(gymnasium.Env):
       the CO2 rate is SUMO's per-arc sum (design §6.2).
     """
 
-    metadata = {"render_modes": []}  # noqa: RUF012 (gymnasium's class attribute)
+    # gymnasium's class attribute; render_fps: the sim steps of one second.
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 10}  # noqa: RUF012
 
-    def __init__(self, options: EnvOptions | None = None, **kwargs: Any) -> None:
+    def __init__(
+        self, options: EnvOptions | None = None, render_mode: str | None = None, **kwargs: Any
+    ) -> None:
         super().__init__()
         if options is not None and kwargs:
             raise UserError("RingEnv takes EnvOptions or keyword arguments, not both.")
         if options is None:
             options = EnvOptions.of(**kwargs)
+        if render_mode is not None and render_mode not in RENDER_MODES:
+            raise UserError(
+                f"RingEnv: render_mode {render_mode!r} is not one of {', '.join(RENDER_MODES)}."
+            )
+        if render_mode == "human":
+            sumo_binary(gui=True)  # a sentence now, not a dead sumo-gui at the first reset
+            check_display()
+        self.render_mode = render_mode
         self.options = options
         self.scenario = options.scenario
         # Mutable: the trait of every later episode (train-pcp cycles it per worker).
@@ -173,15 +212,12 @@ class RingEnv(gymnasium.Env):
         self.ego_id = network.EGO_ID
         self._leader_id = self.vehicle_ids[1]
         self._needs_window = options.return_window or "latent" in options.observe
-        # The step loop's libsumo calls, looked up once (sumo.native).
-        self._set_speed = native("vehicle", "setSpeed") if self._advice.applies else _no_advice
-        self._get_speed = native("vehicle", "getSpeed")
-        self._colliding = native("simulation", "getCollidingVehiclesNumber")
-        # libsumo.simulationStep adds two Python frames and a pass over traci's step
-        # listeners, which perp never registers: about 1 µs of a 70 µs step.
-        self._advance = native("simulation", "step")
         self._running = False
-        self._sumo = SumoSlot()
+        self._api: Any = None  # libsumo or a traci.Connection, from the first reset on
+        self._started = False  # an episode was built: render() has a ring to draw
+        self._last_advice: tuple[float, float] | None = None  # (advised, commanded) m/s
+        # SUMO starts at the first reset, on libsumo if this process's is free, else TraCI.
+        self._sumo = Simulation(gui=render_mode == "human")
 
     # ----------------------------------------------------------------- gymnasium API
 
@@ -213,17 +249,19 @@ class RingEnv(gymnasium.Env):
         # Odometers give each front bumper's place on the ring without a lane lookup; on one
         # lane nobody overtakes, so the ego's leader is the same car all episode.
         self._headway_offset = float(positions[1] - positions[0] - self.scenario.vehicle_length)
-        self._sumo.start(
+        if self._sumo.start(
             network.sumo_command(self.files, self.scenario, sumo_seed), self.files.net_file.parent
-        )
+        ):
+            self._bind()
+        api = self._api
         steps = max(self.options.warmup_steps, 1) + self.options.horizon
         laps = network.route_laps(self.scenario, steps)
         try:
-            network.populate(libsumo, self.files, self.scenario, positions, laps)
+            network.populate(api, self.files, self.scenario, positions, laps)
             self._warm_up(perturbed)
             self._configure_ego()
-            count = libsumo.vehicle.getIDCount()
-        except libsumo.TraCIException as exc:
+            count = api.vehicle.getIDCount()
+        except self._sumo.errors as exc:
             raise SimulationError(f"SUMO failed while building the episode: {exc}.") from None
         if count != self.scenario.num_vehicles:
             raise SimulationError(
@@ -234,15 +272,21 @@ class RingEnv(gymnasium.Env):
         self._states: list[State] | None = [] if self.options.record_states else None
         self._recorder = None
         if self.options.record == "all":
-            get_distance = native("vehicle", "getDistance") if self.options.trajectory else None
+            lookup = self._sumo.native
+            get_distance = lookup("vehicle", "getDistance") if self.options.trajectory else None
             self._recorder = FleetRecorder(
                 self.vehicle_ids,
-                native("vehicle", "getSpeed"),
-                fleet_co2_rate(self.files.edges),
+                lookup("vehicle", "getSpeed"),
+                fleet_co2_rate(self.files.edges, lookup),
                 get_distance,
             )
-            self._fuel_per_co2 = fuel_per_co2(self.vehicle_ids)
+            self._fuel_per_co2 = fuel_per_co2(self.vehicle_ids, api.vehicle)
         self._running = True
+        self._started = True
+        self._last_advice = None
+        if self.render_mode == "human":
+            # sumo-gui draws every car yellow: the advised one in red.
+            api.vehicle.setColor(self.ego_id, (255, 0, 0, 255))
 
         state = self._state()
         self._base = self._base_speed(state)
@@ -313,8 +357,8 @@ class RingEnv(gymnasium.Env):
                     if colliding():
                         collided = True
                         break
-            count = libsumo.vehicle.getIDCount()
-        except libsumo.TraCIException as exc:
+            count = self._api.vehicle.getIDCount()
+        except self._sumo.errors as exc:
             self._running = False
             raise SimulationError(
                 f"SUMO failed at sim step {self._t + steps} after warm-up: {exc}."
@@ -346,6 +390,7 @@ class RingEnv(gymnasium.Env):
             "driver_speed": float(driver_speeds[steps - 1]),
             "collided": collided,
         }
+        self._last_advice = (float(advised), info["driver_speed"])
         if self.options.base_policy is not None:
             info["base_speed"] = base
         if self.options.return_window:
@@ -365,10 +410,45 @@ class RingEnv(gymnasium.Env):
                 )
         return obs, reward, terminated, truncated, info
 
+    def render(self) -> np.ndarray | None:
+        """The ring now: with ``render_mode="rgb_array"`` an (H, W, 3) uint8 frame of fixed
+        shape (``perp_cli.viz.ring.FRAME_SHAPE``); with ``"human"`` None (sumo-gui draws
+        every step itself); with no render mode, None and gymnasium's warning."""
+        if self.render_mode is None:
+            gymnasium.logger.warn(
+                "RingEnv.render() without a render_mode: make the env with "
+                'render_mode="rgb_array" (frames) or "human" (sumo-gui).'
+            )
+            return None
+        if self.render_mode == "human":
+            return None
+        if self._sumo.closed:
+            raise EnvClosed("this RingEnv is closed: create a new one to simulate again.")
+        if not self._started:
+            raise EpisodeNotRunning("nothing to draw yet: call reset() before render().")
+        from perp_cli.viz.ring import RingFrame, draw_ring
+
+        advised, commanded = self._last_advice or (None, None)
+        return draw_ring(
+            RingFrame(
+                positions=self.ring_positions(),
+                speeds=self.fleet_speeds(),
+                ego_index=0,
+                circumference=self.scenario.circumference,
+                # the lane's limit: on this ring free flow is about half of it (yellow-green)
+                speed_scale=self.scenario.lane_speed_limit,
+                time_s=self._t * self.scenario.step_length,
+                advised_speed=advised,
+                driver_speed=commanded,
+                title=f"perp/Ring-v0, δ = {self.options.hold_length}, driver trait "
+                f"{self._driver.trait_mu:+g} m/s",
+            )
+        )
+
     def close(self) -> None:
-        """Stop SUMO and free this process's simulation slot; safe to call again."""
+        """Stop SUMO and free what it held (libsumo's slot, a TraCI process); idempotent."""
         self._running = False
-        sumo = getattr(self, "_sumo", None)  # None when __init__ failed before claiming
+        sumo = getattr(self, "_sumo", None)  # None when __init__ failed before it
         if sumo is not None:
             sumo.close()
 
@@ -378,33 +458,51 @@ class RingEnv(gymnasium.Env):
 
     # ----------------------------------------------------------------- public helpers
 
+    @property
+    def backend(self) -> str | None:
+        """``"libsumo"`` or ``"traci"``: how this env talks to SUMO (None before a reset)."""
+        return self._sumo.backend
+
     def fleet_speeds(self) -> np.ndarray:
         """Every vehicle's speed now (m/s), in ring order from the ego."""
-        get_speed = libsumo.vehicle.getSpeed
+        get_speed = self._api.vehicle.getSpeed
         return np.fromiter(map(get_speed, self.vehicle_ids), float, len(self.vehicle_ids))
 
     def ring_positions(self) -> np.ndarray:
         """Every front bumper's place along the ring now (m, in [0, L)), ego first."""
-        get_distance = libsumo.vehicle.getDistance
+        get_distance = self._api.vehicle.getDistance
         odometer = np.fromiter(map(get_distance, self.vehicle_ids), float)
         return np.mod(self._start + odometer, self.scenario.circumference)
 
     # ----------------------------------------------------------------- episode building
 
+    def _bind(self) -> None:
+        """The step loop's SUMO calls, looked up once per simulation (``Simulation.native``)."""
+        lookup = self._sumo.native
+        self._api = self._sumo.api
+        self._set_speed = lookup("vehicle", "setSpeed") if self._advice.applies else _no_advice
+        self._get_speed = lookup("vehicle", "getSpeed")
+        self._colliding = lookup("simulation", "getCollidingVehiclesNumber")
+        # libsumo.simulationStep adds two Python frames and a pass over traci's step
+        # listeners, which perp never registers: about 1 µs of a 70 µs step.
+        self._advance = lookup("simulation", "step")
+
     def _warm_up(self, perturbed: str) -> None:
         dt = self.scenario.step_length
         total = max(self.options.warmup_steps, 1)
 
+        api = self._api
+
         def run_until(step: int) -> None:
             if step > done[0]:
-                libsumo.simulationStep(round(step * dt, 6))
+                api.simulationStep(round(step * dt, 6))
                 done[0] = step
 
         done = [0]
         run_until(1)  # the vehicles enter on the first step
-        if libsumo.vehicle.getIDCount() != self.scenario.num_vehicles:
+        if api.vehicle.getIDCount() != self.scenario.num_vehicles:
             raise SimulationError(
-                f"only {libsumo.vehicle.getIDCount()} of {self.scenario.num_vehicles} "
+                f"only {api.vehicle.getIDCount()} of {self.scenario.num_vehicles} "
                 "vehicles could enter the ring at t = 0: check scenario.initial_state and its gaps."
             )
         p = self.scenario.perturbation_step
@@ -412,7 +510,7 @@ class RingEnv(gymnasium.Env):
             run_until(p)
             # An option, off by default: with random gaps, some seeds stay nearly uniform at
             # step 600, and one car braking to a stop early starts a wave on every seed.
-            libsumo.vehicle.slowDown(perturbed, 0.0, self.scenario.perturbation_duration)
+            api.vehicle.slowDown(perturbed, 0.0, self.scenario.perturbation_duration)
         self._window = None
         if not self._needs_window:
             run_until(total)
@@ -421,7 +519,7 @@ class RingEnv(gymnasium.Env):
         self._window = deque(maxlen=window_length)
         run_until(max(total - window_length, done[0]))
         for _ in range(total - done[0]):
-            libsumo.simulationStep()
+            api.simulationStep()
             self._window.append(self._raw_state())
         done[0] = total
         if not self._window:
@@ -430,14 +528,14 @@ class RingEnv(gymnasium.Env):
     def _configure_ego(self) -> None:
         if self.options.action == "none":
             return  # no advice: the ego stays the IDM human it was in warm-up
-        libsumo.vehicle.setSpeedMode(self.ego_id, SPEED_MODES[self.options.safety])
-        libsumo.vehicle.setMinGap(self.ego_id, self.scenario.ego_min_gap)
+        self._api.vehicle.setSpeedMode(self.ego_id, SPEED_MODES[self.options.safety])
+        self._api.vehicle.setMinGap(self.ego_id, self.scenario.ego_min_gap)
 
     # ----------------------------------------------------------------- per decision
 
     def _raw_state(self) -> State:
-        get_speed = libsumo.vehicle.getSpeed
-        get_distance = libsumo.vehicle.getDistance
+        get_speed = self._api.vehicle.getSpeed
+        get_distance = self._api.vehicle.getDistance
         leader = self._leader_id
         headway = (
             get_distance(leader) - get_distance(self.ego_id) + self._headway_offset
