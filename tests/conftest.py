@@ -99,3 +99,23 @@ def display():
         process.terminate()
         process.wait(timeout=10)
         os.close(read)
+
+
+#: The baselines of the session's quick eval (the CLI's default policy, perp, is added).
+QUICK_BASELINES = "osl,human,fs,pi"
+
+
+@pytest.fixture(scope="session")
+def quick_eval(tmp_path_factory):
+    """``perp eval --quick`` run once for the session, into its own store: (store root, the
+    CliRunner result). The real pipeline at the quick scale (minutes on 2 cores), shared by
+    every test that reads what it made (its tables, report, trajectories)."""
+    from typer.testing import CliRunner
+
+    from perp_cli.cli import app
+
+    root = tmp_path_factory.mktemp("quick-store")
+    argv = ["eval", "--quick", "--no-progress", "--no-shipped", "--artifacts", str(root)]
+    result = CliRunner().invoke(app, [*argv, "--baselines", QUICK_BASELINES])
+    assert result.exit_code == 0, result.output
+    return root, result

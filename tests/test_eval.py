@@ -188,10 +188,8 @@ def test_no_advice_leaves_the_ego_an_idm_human_whatever_the_trait():
     assert speeds[-5.0] == speeds[5.0] and max(speeds[5.0]) > 0
 
 
-def test_quick_eval_prints_every_baseline_row(tmp_path):
-    argv = ["eval", "--quick", "--no-progress", "--no-shipped", "--artifacts", str(tmp_path)]
-    result = runner.invoke(app, [*argv, "--baselines", "osl,human,fs,pi"])
-    assert result.exit_code == 0, result.output
+def test_quick_eval_prints_every_baseline_row(quick_eval):
+    _, result = quick_eval  # `perp eval --quick --baselines osl,human,fs,pi` (conftest)
     tables = result.stdout.split("Table I")[1]
     for name in ("No advice", "OSL", "FollowerStopper", "PI-Sat", "PeRP"):
         assert name in tables, name
