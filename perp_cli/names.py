@@ -30,7 +30,7 @@ DISPLAY_NAMES: dict[str, str] = {
     "perp": "PeRP",
 }
 #: ``perp report --format`` choices.
-FORMATS: tuple[str, ...] = ("rich", "markdown", "latex", "csv", "json")
+FORMATS: tuple[str, ...] = ("rich", "markdown", "latex", "csv", "json", "html")
 #: The PCP's discrete advice: level i advises i · v_max / (PCP_LEVELS − 1) m/s (the paper's 18).
 PCP_LEVELS = 18
 

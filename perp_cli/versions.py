@@ -45,7 +45,7 @@ COMPONENTS: dict[str, tuple[str, ...]] = {
     "train_dti": ("stages/train_dti.py",),
     "residual": ("stages/train_perp.py",),
     "eval": ("stages/evaluate.py", "evaluation.py"),
-    "report": ("stages/report.py", "report/*.py"),
+    "report": ("stages/report.py", "stages/latest.py", "report/*.py"),
     # The numpy twin of the ring: in the id of what it trained only (``component_version``),
     # so a twin change never touches a SUMO-trained artifact.
     "twin": ("twin/*.py",),

@@ -153,7 +153,7 @@ def test_human_mode_without_a_display_is_one_sentence(monkeypatch):
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     monkeypatch.setattr(sumo_module.sys, "platform", "linux")
-    with pytest.raises(UserError, match="no display.*rgb_array"):
+    with pytest.raises(UserError, match=r"no display.*rgb_array"):
         RingEnv(render_mode="human")
 
 

@@ -1,13 +1,15 @@
-"""The table model of ``model`` written out: rich text, markdown, LaTeX (booktabs), CSV, JSON.
+"""The table model of ``model`` written out: rich text, markdown, LaTeX (booktabs), CSV, JSON,
+HTML.
 
-``render(tables, fmt)`` writes the tables in one format (CSV: one long table for all tables);
+``render(tables, fmt)`` writes the tables in one format (CSV: one long table for all tables;
+HTML: a self-contained page, ``html``, which the report stage also gives its figures);
 ``latex_document`` wraps the LaTeX in a document that pdflatex compiles as it is. A renderer
 prints what the cells say: it never computes a number or decides what is bold (``builders``
-does), so the five formats cannot disagree.
+does), so the formats cannot disagree.
 
 Over 400 lines on purpose: half of it is LaTeX (the character tables pdflatex needs, the
 booktabs layout, the split of a wide table); it stays beside the other four so that ``render``
-dispatches to five renderers in one place.
+dispatches to every renderer in one place (HTML's page is its own module, ``html``).
 
 Nothing here simulates or reads the artifact store.
 """
@@ -30,7 +32,7 @@ from perp_cli.errors import UserError
 from perp_cli.names import FORMATS
 from perp_cli.report.model import MISSING, Cell, Row, Table, _clean
 
-Format = Literal["rich", "markdown", "latex", "csv", "json"]
+Format = Literal["rich", "markdown", "latex", "csv", "json", "html"]
 
 
 # --------------------------------------------------------------------------- renderers
@@ -436,7 +438,8 @@ def render(tables: Iterable[Table], fmt: Format, width: int = 200) -> str:
     """The tables as one string in ``fmt`` (rich: plain text of the rich tables, ``width`` wide).
 
     A table's ``banner`` (the quick-scale warning) opens every format: a bold first line in
-    rich and markdown, a comment and a bold line in LaTeX, a field in CSV and JSON.
+    rich and markdown, a comment and a bold line in LaTeX, a field in CSV and JSON, a
+    highlighted first paragraph in HTML.
     """
     tables = list(tables)
     if fmt == "rich":
@@ -452,4 +455,8 @@ def render(tables: Iterable[Table], fmt: Format, width: int = 200) -> str:
         return _csv(tables)
     if fmt == "json":
         return _json(tables)
+    if fmt == "html":
+        from perp_cli.report.html import html_document
+
+        return html_document(tables)
     raise UserError(f"unknown report format '{fmt}': use one of {', '.join(FORMATS)}.")

@@ -1,12 +1,16 @@
 """``perp report``: the paper's tables and figures from eval artifacts (never simulates).
 
-Writes a ``report`` artifact holding the tables in every format, the figures and the eval
-ids it used; prints the tables in the format asked for.
+Writes a ``report`` artifact holding the tables in every format, the figures, one
+self-contained HTML page of both (``index.html``) and the eval ids it used; prints the tables
+in the format asked for. ``--latest`` finds this config's evals (``evaluate.latest``; when
+there are none, ``latest.no_latest_reason`` says what would find some).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
+import sys
 from pathlib import Path
 
 from perp_cli.errors import ArtifactError, UserError
@@ -15,6 +19,7 @@ from perp_cli.runtime import Run
 from perp_cli.stages import evaluate
 from perp_cli.stages.common import build
 from perp_cli.stages.evaluate import ROLLOUTS_FILE, TRAJECTORIES_FILE
+from perp_cli.stages.latest import first_difference, no_latest_reason
 from perp_cli.store import Artifact, artifact_id
 
 #: The file each format is stored in inside a report artifact.
@@ -24,6 +29,8 @@ FORMAT_FILES: dict[str, str] = {
     "csv": "tables.csv",
     "json": "tables.json",
     "rich": "tables.txt",
+    # The page with the figures embedded: the one file to open or send.
+    "html": "index.html",
 }
 assert tuple(sorted(FORMAT_FILES)) == tuple(sorted(FORMATS))
 
@@ -43,16 +50,7 @@ def select_evals(run: Run, eval_ids: list[str], latest: bool, mixed: bool) -> li
     elif latest:
         evals = evaluate.latest(run)
         if not evals:
-            others = len(run.store.manifests("eval"))
-            hint = (
-                f" ({others} eval(s) of other configs are there: pass their ids, which "
-                "`perp artifacts list --kind eval` shows)"
-                if others
-                else ""
-            )
-            raise UserError(
-                f"no eval of this config in {run.store.root}{hint}: run `perp eval` first."
-            )
+            raise UserError(no_latest_reason(run))
     else:
         raise UserError("say which evals to report: pass eval ids or --latest.")
     if not mixed:
@@ -73,17 +71,6 @@ def _provenance(run: Run, evaluation: Artifact) -> dict:
     return {"eval": config, "inputs": inputs}
 
 
-def _first_difference(a: dict, b: dict, path: str = "") -> str:
-    for key in sorted(set(a) | set(b)):
-        left, right = a.get(key), b.get(key)
-        if left != right:
-            where = f"{path}.{key}" if path else key
-            if isinstance(left, dict) and isinstance(right, dict):
-                return _first_difference(left, right, where)
-            return f"{where}: {left!r} vs {right!r}"
-    return ""
-
-
 def _refuse_mixed(run: Run, evals: list[Artifact]) -> None:
     deltas = [int(a.config["delta"]) for a in evals]
     repeated = sorted({d for d in deltas if deltas.count(d) > 1})
@@ -99,7 +86,7 @@ def _refuse_mixed(run: Run, evals: list[Artifact]) -> None:
         # A policy only one of the two evaluated is a row of its own, not a pooled cell:
         # only the inputs both evaluated must agree.
         shared = set(first["inputs"]) & set(theirs["inputs"])
-        difference = _first_difference(
+        difference = first_difference(
             {"eval": first["eval"], "inputs": {k: first["inputs"][k] for k in shared}},
             {"eval": theirs["eval"], "inputs": {k: theirs["inputs"][k] for k in shared}},
         )
@@ -131,14 +118,17 @@ def run(
         "seed": run.cfg.seed,
     }
     aid = artifact_id("report", config, evals, "report")
-    artifact, _ = build(
-        run,
-        "report",
-        aid,
-        config,
-        evals,
-        lambda directory: _render(run, evals, compare_paper, directory),
-    )
+
+    def make(directory: Path) -> dict:
+        return _render(run, evals, compare_paper, directory, aid, config)
+
+    artifact, _ = build(run, "report", aid, config, evals, make)
+    if not any(record.path == FORMAT_FILES[fmt] for record in artifact.manifest.files):
+        # Same id, older code: a report made before this format existed is made again (a
+        # report is an input of nothing, so nothing goes stale).
+        run.log(f"report {aid} was made before perp wrote {fmt}: rendering it again")
+        again = dataclasses.replace(run, force=True)
+        artifact, _ = build(again, "report", aid, config, evals, make)
     _print(artifact, fmt)
     if out is not None:
         try:
@@ -157,7 +147,12 @@ def run(
 def _print(artifact: Artifact, fmt: str) -> None:
     # The rich format is stored as its plain-text rendering, so a report prints the same
     # whether it was just made or found in the store.
-    print(artifact.file(FORMAT_FILES[fmt]).read_text(), end="")
+    path = artifact.file(FORMAT_FILES[fmt])
+    if fmt == "html" and sys.stdout.isatty():
+        # A page of embedded PNGs is for a browser, not a terminal; piped, it is printed.
+        print(f"the HTML report: {path} (open it in a browser; --out DIR copies it there)")
+        return
+    print(path.read_text(), end="")
 
 
 def _load_table(artifact: Artifact, name: str):
@@ -173,13 +168,21 @@ def _load_table(artifact: Artifact, name: str):
         ) from None
 
 
-def _render(run: Run, evals: list[Artifact], compare_paper: bool, directory: Path) -> dict:
+def _render(
+    run: Run,
+    evals: list[Artifact],
+    compare_paper: bool,
+    directory: Path,
+    report_id: str = "",
+    settings: dict | None = None,
+) -> dict:
     import pandas as pd
     import pyarrow.parquet as pq
 
     from perp_cli.config import ScenarioConfig
     from perp_cli.policies.osl import equilibrium_speed
     from perp_cli.report import figures
+    from perp_cli.report.html import Provenance, html_document
     from perp_cli.report.render import (
         QUICK_SCALE_BANNER,
         build_tables,
@@ -213,7 +216,8 @@ def _render(run: Run, evals: list[Artifact], compare_paper: bool, directory: Pat
         banner=QUICK_SCALE_BANNER if quick is not None else None,
     )
     for fmt, name in FORMAT_FILES.items():
-        (directory / name).write_text(render(tables, fmt))
+        if fmt != "html":  # written last, with the figures
+            (directory / name).write_text(render(tables, fmt))
     (directory / "tables_document.tex").write_text(latex_document(tables))
     summary.to_csv(directory / "summary.csv", index=False)
     figures.speed_vs_delta(
@@ -258,12 +262,52 @@ def _render(run: Run, evals: list[Artifact], compare_paper: bool, directory: Pat
     latent = _latent_figure(run, evals)
     if latent is not None:
         shutil.copy2(latent, directory / "dti_latent.png")
+    deltas = sorted({int(a.config["delta"]) for a in evals})
+    page = html_document(
+        tables,
+        figures=_figure_order(directory),
+        provenance=Provenance(report_id, settings or {}, [_eval_record(run, a) for a in evals]),
+        title=f"perp report: δ = {', '.join(map(str, deltas))}",
+    )
+    (directory / FORMAT_FILES["html"]).write_text(page, encoding="utf-8")
     return {
         "evals": [a.id for a in evals],
         "deltas": sorted({int(a.config["delta"]) for a in evals}),
         "optimal_speed": optimal,
         "quick_scale": quick,
         "training_curves": curve_figures,
+    }
+
+
+def _figure_order(directory: Path) -> list[Path]:
+    """The report's PNGs in reading order: speed against δ, then per δ its time–space
+    diagram and training curves, then the latent plot."""
+    from perp_cli.report.html import FIGURE_CAPTIONS
+
+    def key(path: Path) -> tuple[int, int, str]:
+        stem = path.stem
+        kind = next((i for i, p in enumerate(FIGURE_CAPTIONS) if stem.startswith(p)), 99)
+        delta = stem.rpartition("_d")[2]
+        return (kind if kind in (0, 3) else 1, int(delta) if delta.isdigit() else 0, stem)
+
+    return sorted(directory.glob("*.png"), key=key)
+
+
+def _eval_record(run: Run, evaluation: Artifact) -> dict:
+    """An eval's id, δ, policies, config and inputs (with their configs where the store has
+    them): the provenance the HTML page prints beside the tables."""
+    inputs = []
+    for record in evaluation.manifest.inputs:
+        entry: dict = {"kind": record.kind, "id": record.id}
+        if run.store.exists(record.kind, record.id):
+            entry["config"] = run.store.open(record.kind, record.id, verify=False).config
+        inputs.append(entry)
+    return {
+        "id": evaluation.id,
+        "delta": int(evaluation.config["delta"]),
+        "policies": list(evaluation.config.get("policies", [])),
+        "config": evaluation.config,
+        "inputs": inputs,
     }
 
 

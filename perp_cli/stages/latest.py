@@ -1,0 +1,125 @@
+"""What ``perp report --latest`` says when this config has no eval in the store.
+
+"Run `perp eval` first" is the wrong advice where the store holds evals of other configs: the
+shipped stores were built under their own ``config.toml``, a quick run under ``--quick``. So
+the reason names the flags that would find evals (this config with ``--quick``; each shipped
+store's ``config.toml``), checked by recomputing the ids those configs give, or else what the
+nearest eval's config differs in. Reads manifests only; never builds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+
+from perp_cli.runtime import Run
+from perp_cli.stages import evaluate
+
+
+def no_latest_reason(run: Run) -> str:
+    """Why ``--latest`` found nothing, and what would find something."""
+    others = run.store.manifests("eval")
+    where = f"no eval of this config in {run.store.root}"
+    if not others:
+        return f"{where}: run `perp eval` first."
+    found = [
+        f"{flag} to find {len(evals)} (δ = {', '.join(str(d) for d in sorted(evals))})"
+        for flag, evals in _matching_flags(run)
+    ]
+    listed = "`perp artifacts list --kind eval` lists them"
+    if found:
+        return (
+            f"{where} ({len(others)} eval(s) of other configs are there): "
+            f"{'; or '.join(found)}. Eval ids work too: {listed}."
+        )
+    return (
+        f"{where}: the {len(others)} eval(s) there were made under other configs ("
+        f"{_nearest_difference(run, others)}): pass their ids ({listed}), or the --config "
+        "and --set they were made with."
+    )
+
+
+def _matching_flags(run: Run) -> list[tuple[str, dict[int, str]]]:
+    """(the flag to add, {δ: eval id}) for each nearby config whose evals the store holds:
+    this config with ``--quick``, and each shipped store's own ``config.toml``."""
+    from perp_cli.config import PerpConfig, read_toml, resolve_config
+    from perp_cli.runtime import EXPERIMENTS_DIR, shipped_stores
+
+    candidates = []
+    quick = EXPERIMENTS_DIR / "quick.toml"
+    if quick.is_file():
+        tree = run.cfg.model_dump()
+        _merge(tree, read_toml(quick))
+        candidates.append(("add --quick", lambda: PerpConfig.model_validate(tree)))
+    stores = {*shipped_stores(), *(EXPERIMENTS_DIR / "results").glob("*")}
+    for path in sorted(store / "config.toml" for store in stores):
+        if path.is_file():
+            shown = _shown_path(path)
+            candidates.append((f"use --config {shown}", lambda path=path: resolve_config([path])))
+    matches = []
+    for flag, make in candidates:
+        try:
+            cfg = make()
+        except Exception:  # a config that no longer validates suggests nothing
+            continue
+        if cfg == run.cfg:
+            continue
+        evals = evaluate.latest(dataclasses.replace(run, cfg=cfg))
+        if evals:
+            matches.append((flag, {int(a.config["delta"]): a.id for a in evals}))
+    return matches
+
+
+def _merge(base: dict, layer: dict) -> None:
+    for key, value in layer.items():
+        if isinstance(value, dict) and isinstance(base.get(key), dict):
+            _merge(base[key], value)
+        else:
+            base[key] = value
+
+
+def _shown_path(path: Path) -> str:
+    """``path`` relative to the working directory where it is below it, else absolute."""
+    relative = os.path.relpath(path, Path.cwd())
+    return str(path) if relative.startswith("..") else relative
+
+
+def _nearest_difference(run: Run, manifests: list) -> str:
+    """What the eval whose config differs least from the one this config gives differs in."""
+    best: list[str] | None = None
+    for manifest in manifests:
+        theirs = manifest.config
+        ours = evaluate.eval_config(run, int(theirs["delta"]), theirs["policies"])
+        found = _differences(theirs, ours)
+        if best is None or len(found) < len(best):
+            best = found
+    if not best:
+        return "the nearest has these eval settings, but policies trained under other settings"
+    shown = "; ".join(best[:3]) + ("; …" if len(best) > 3 else "")
+    return f"the nearest differs in {shown}"
+
+
+def _differences(theirs: dict, ours: dict, path: str = "") -> list[str]:
+    """Every dotted key where two configs differ: "eval.rollouts = 50 there, 100 here"."""
+    found = []
+    for key in sorted(set(theirs) | set(ours)):
+        left, right = theirs.get(key), ours.get(key)
+        where = f"{path}.{key}" if path else key
+        if isinstance(left, dict) and isinstance(right, dict):
+            found += _differences(left, right, where)
+        elif left != right:
+            found.append(f"{where} = {left!r} there, {right!r} here")
+    return found
+
+
+def first_difference(a: dict, b: dict, path: str = "") -> str:
+    """The first key (dotted) where two configs differ, with both values."""
+    for key in sorted(set(a) | set(b)):
+        left, right = a.get(key), b.get(key)
+        if left != right:
+            where = f"{path}.{key}" if path else key
+            if isinstance(left, dict) and isinstance(right, dict):
+                return first_difference(left, right, where)
+            return f"{where}: {left!r} vs {right!r}"
+    return ""
