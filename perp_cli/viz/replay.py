@@ -97,9 +97,9 @@ def load_trajectory(artifact: Artifact, policy: str, rollout: int | None = None)
     )
 
 
-def frames(trajectory: Trajectory) -> Iterator[np.ndarray]:
-    """One ``viz.ring`` frame per stored sample, in time order."""
-    from perp_cli.viz.ring import RingFrame, draw_ring
+def frames(trajectory: Trajectory) -> Iterator:
+    """One ``viz.ring`` frame (an RGB ``PIL.Image``) per stored sample, in time order."""
+    from perp_cli.viz.ring import RingFrame, draw_ring_image
 
     name = DISPLAY_NAMES.get(trajectory.policy, trajectory.policy)
     title = f"{name}, δ = {trajectory.delta}, rollout {trajectory.rollout} of {trajectory.eval_id}"
@@ -107,7 +107,7 @@ def frames(trajectory: Trajectory) -> Iterator[np.ndarray]:
     fastest = float(np.nanmax(trajectory.speeds)) if trajectory.speeds.size else 0.0
     scale = fastest if fastest > 0 else 1.0
     for index, step in enumerate(trajectory.steps):
-        yield draw_ring(
+        yield draw_ring_image(
             RingFrame(
                 positions=trajectory.positions[index],
                 speeds=trajectory.speeds[index],
@@ -172,17 +172,33 @@ def replay(
     return out, count
 
 
-def _counted(images: Iterator[np.ndarray], advance: Callable[..., None]) -> Iterator[np.ndarray]:
+def _counted(images: Iterator, advance: Callable[..., None]) -> Iterator:
     for image in images:
         yield image
         advance()
 
 
-def _write_gif(images: Iterator[np.ndarray], out: Path, fps: float) -> None:
+def _gif_palette():
+    """One palette for every frame: 32 greys (the text's anti-aliasing) and 224 steps of the
+    speed colormap. Mapping onto a fixed palette is a table lookup; an adaptive palette per
+    frame cost more than drawing the frame."""
     from PIL import Image
 
-    # Each frame gets its own adaptive palette; a GIF keeps 1/100 s durations.
-    pictures = (Image.fromarray(image).quantize(colors=128) for image in images)
+    from perp_cli.viz.ring import _palette
+
+    greys = [(v, v, v) for v in np.linspace(0, 255, 32).round().astype(int)]
+    steps = np.linspace(0, 255, 224).round().astype(int)
+    colours = [tuple(int(c) for c in rgb) for rgb in _palette()[steps]]
+    palette = Image.new("P", (1, 1))
+    palette.putpalette([c for rgb in [*greys, *colours] for c in rgb][:768])
+    return palette
+
+
+def _write_gif(images: Iterator, out: Path, fps: float) -> None:
+    from PIL import Image
+
+    palette = _gif_palette()
+    pictures = (image.quantize(palette=palette, dither=Image.Dither.NONE) for image in images)
     first = next(pictures)
     first.save(
         out, save_all=True, append_images=pictures, duration=round(1000 / fps), loop=0,
@@ -204,7 +220,7 @@ def _write_mp4(images: Iterator[np.ndarray], out: Path, fps: float, ffmpeg: str)
     assert process.stdin is not None
     try:
         for image in images:
-            process.stdin.write(np.ascontiguousarray(image).tobytes())
+            process.stdin.write(image.tobytes())  # rgb24, row by row
     except BrokenPipeError:
         pass  # ffmpeg stopped early: its own message follows
     finally:

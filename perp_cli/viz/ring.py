@@ -122,18 +122,18 @@ def _wrap(text: str, width: int) -> list[str]:
 
 def draw_ring(frame: RingFrame) -> np.ndarray:
     """The frame as an array of ``FRAME_SHAPE``, dtype uint8."""
-    from PIL import Image, ImageDraw
+    array = np.asarray(draw_ring_image(frame), dtype=np.uint8)
+    assert array.shape == FRAME_SHAPE
+    return array
 
-    height, width, _ = FRAME_SHAPE
-    image = Image.new("RGB", (width, height), _BACKGROUND)
+
+def draw_ring_image(frame: RingFrame):
+    """The frame as an RGB ``PIL.Image`` of ``FRAME_SHAPE`` (what ``draw_ring`` returns as an
+    array; a replay writes it as it is)."""
+    from PIL import ImageDraw
+
+    image = _background(frame.title, frame.note, float(frame.speed_scale)).copy()
     draw = ImageDraw.Draw(image)
-    cx, cy = _CENTRE
-    road = 2 * _CAR_RADIUS + 4
-    draw.ellipse(
-        (cx - _RADIUS - road / 2, cy - _RADIUS - road / 2, cx + _RADIUS + road / 2,
-         cy + _RADIUS + road / 2),
-        outline=_ROAD, width=road,
-    )  # fmt: skip
     positions = np.asarray(frame.positions, dtype=float)
     speeds = np.asarray(frame.speeds, dtype=float)
     for index, (position, speed) in enumerate(zip(positions, speeds, strict=True)):
@@ -151,24 +151,49 @@ def draw_ring(frame: RingFrame) -> np.ndarray:
                  outline=_INK, width=3)  # fmt: skip
     # The advice beside the advised car, inside the ring where there is room for it.
     lx, ly = _place(ego_position, frame.circumference, _RADIUS - 62)
-    label = ego_label(frame)
     draw.line((x, y, *_place(ego_position, frame.circumference, _RADIUS - 22)), fill=_INK)
-    draw.multiline_text((lx, ly), label, fill=_INK, font=_font(13), anchor="mm", align="center")
-
-    # The side panel: what the frame is, the fleet, the colour scale.
-    font, small = _font(14), _font(12)
-    lines = _wrap(frame.title, 24) if frame.title else []
+    draw.multiline_text(
+        (lx, ly), ego_label(frame), fill=_INK, font=_font(13), anchor="mm", align="center"
+    )
+    lines = []
     if frame.time_s is not None:
         lines.append(f"t = {frame.time_s:.1f} s")
     lines.append(f"{len(speeds)} cars, mean {_speed_text(float(np.mean(speeds)))}")
-    draw.multiline_text((_PANEL_X, 16), "\n".join(lines), fill=_INK, font=font, spacing=5)
-    _colour_bar(draw, frame.speed_scale, small)
-    if frame.note:
-        note = "\n".join(_wrap(frame.note, 28))
-        draw.multiline_text((_PANEL_X, height - 70), note, fill=_MUTED, font=small, spacing=3)
-    array = np.asarray(image, dtype=np.uint8)
-    assert array.shape == FRAME_SHAPE
-    return array
+    top = 16 + len(_title_lines(frame.title)) * 20
+    draw.multiline_text((_PANEL_X, top), "\n".join(lines), fill=_INK, font=_font(14), spacing=5)
+    return image
+
+
+def _title_lines(title: str) -> list[str]:
+    return _wrap(title, 24) if title else []
+
+
+@functools.lru_cache(maxsize=8)
+def _background(title: str, note: str, scale: float):
+    """What every frame of one replay shares — the road, the title, the colour scale, the
+    note — drawn once (text is most of a frame's cost) and copied per frame."""
+    from PIL import Image, ImageDraw
+
+    height, width, _ = FRAME_SHAPE
+    image = Image.new("RGB", (width, height), _BACKGROUND)
+    draw = ImageDraw.Draw(image)
+    cx, cy = _CENTRE
+    road = 2 * _CAR_RADIUS + 4
+    draw.ellipse(
+        (cx - _RADIUS - road / 2, cy - _RADIUS - road / 2, cx + _RADIUS + road / 2,
+         cy + _RADIUS + road / 2),
+        outline=_ROAD, width=road,
+    )  # fmt: skip
+    small = _font(12)
+    if title:
+        draw.multiline_text(
+            (_PANEL_X, 16), "\n".join(_title_lines(title)), fill=_INK, font=_font(14), spacing=5
+        )
+    _colour_bar(draw, scale, small)
+    if note:
+        text = "\n".join(_wrap(note, 28))
+        draw.multiline_text((_PANEL_X, height - 70), text, fill=_MUTED, font=small, spacing=3)
+    return image
 
 
 def _colour_bar(draw, scale: float, font) -> None:
