@@ -344,7 +344,7 @@ def test_every_format_renders_and_an_unknown_one_is_a_user_error(paper_tables):
     for fmt in FORMATS:
         assert render(paper_tables, fmt).strip(), fmt
     with pytest.raises(UserError, match="markdown"):
-        render(paper_tables, "html")  # type: ignore[arg-type]
+        render(paper_tables, "docx")  # type: ignore[arg-type]
 
 
 def test_the_baselines_have_a_row_in_every_table_and_are_never_bold():

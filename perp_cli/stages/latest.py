@@ -49,8 +49,13 @@ def _matching_flags(run: Run) -> list[tuple[str, dict[int, str]]]:
     candidates = []
     quick = EXPERIMENTS_DIR / "quick.toml"
     if quick.is_file():
-        tree = run.cfg.model_dump()
+        # --quick puts quick.toml under the user's files and --set: the defaults, then
+        # quick.toml, then every setting where this config differs from the defaults. (With
+        # --quick given already, that is this config itself, and it suggests nothing.)
+        defaults = resolve_config().model_dump()
+        tree = resolve_config().model_dump()
         _merge(tree, read_toml(quick))
+        _overlay(tree, run.cfg.model_dump(), defaults)
         candidates.append(("add --quick", lambda: PerpConfig.model_validate(tree)))
     stores = {*shipped_stores(), *(EXPERIMENTS_DIR / "results").glob("*")}
     for path in sorted(store / "config.toml" for store in stores):
@@ -76,6 +81,16 @@ def _merge(base: dict, layer: dict) -> None:
         if isinstance(value, dict) and isinstance(base.get(key), dict):
             _merge(base[key], value)
         else:
+            base[key] = value
+
+
+def _overlay(base: dict, ours: dict, defaults: dict) -> None:
+    """Set in ``base`` every leaf where ``ours`` differs from ``defaults``."""
+    for key, value in ours.items():
+        default = defaults.get(key)
+        if isinstance(value, dict) and isinstance(default, dict):
+            _overlay(base.setdefault(key, {}), value, default)
+        elif value != default:
             base[key] = value
 
 
