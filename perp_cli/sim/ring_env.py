@@ -177,7 +177,8 @@ class RingEnv(gymnasium.Env):
       the CO2 rate is SUMO's per-arc sum (design §6.2).
     """
 
-    # gymnasium's class attribute; render_fps: the sim steps of one second.
+    # gymnasium's class attribute; render_fps: a recording's frame rate (RecordVideo records
+    # one frame per decision, so 10 plays a δ = 20 episode 20× faster than it ran).
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": 10}  # noqa: RUF012
 
     def __init__(
