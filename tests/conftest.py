@@ -51,3 +51,71 @@ def make_run(tmp_path):
         )
 
     return make
+
+
+@pytest.fixture(scope="session")
+def display():
+    """An X display for sumo-gui: a private Xvfb for the test session (CI installs xvfb; a
+    DISPLAY inherited from a shell may name no server), else this session's own display; a
+    skip, saying why, only where there is neither."""
+    import os
+    import select
+    import shutil
+    import subprocess
+
+    xvfb = shutil.which("Xvfb")
+    if xvfb is None:
+        if os.environ.get("DISPLAY"):
+            yield os.environ["DISPLAY"]
+            return
+        pytest.skip("no display and no Xvfb (apt-get install xvfb): sumo-gui cannot open here")
+    read, write = os.pipe()
+    # -displayfd: Xvfb picks a free display number and writes it once it is ready.
+    process = subprocess.Popen(
+        [xvfb, "-displayfd", str(write), "-screen", "0", "1024x768x24", "-nolisten", "tcp"],
+        pass_fds=(write,),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    os.close(write)
+    written = b""
+    # Read up to the newline, and keep the pipe open while Xvfb runs: a write into a closed
+    # pipe would kill it.
+    while not written.endswith(b"\n") and select.select([read], [], [], 30)[0]:
+        chunk = os.read(read, 32)
+        if not chunk:
+            break
+        written += chunk
+    number = written.decode().strip()
+    if not number.isdigit():
+        process.kill()
+        os.close(read)
+        pytest.fail(f"Xvfb did not start within 30 s (it said {written!r})")
+    try:
+        with pytest.MonkeyPatch.context() as patch:
+            patch.setenv("DISPLAY", f":{number}")
+            yield f":{number}"
+    finally:
+        process.terminate()
+        process.wait(timeout=10)
+        os.close(read)
+
+
+#: The baselines of the session's quick eval (the CLI's default policy, perp, is added).
+QUICK_BASELINES = "osl,human,fs,pi"
+
+
+@pytest.fixture(scope="session")
+def quick_eval(tmp_path_factory):
+    """``perp eval --quick`` run once for the session, into its own store: (store root, the
+    CliRunner result). The real pipeline at the quick scale (minutes on 2 cores), shared by
+    every test that reads what it made (its tables, report, trajectories)."""
+    from typer.testing import CliRunner
+
+    from perp_cli.cli import app
+
+    root = tmp_path_factory.mktemp("quick-store")
+    argv = ["eval", "--quick", "--no-progress", "--no-shipped", "--artifacts", str(root)]
+    result = CliRunner().invoke(app, [*argv, "--baselines", QUICK_BASELINES])
+    assert result.exit_code == 0, result.output
+    return root, result
