@@ -147,8 +147,12 @@ def test_colliding_rollouts_are_counted_and_left_out():
 
 
 def test_report_needs_evals(store_root):
+    # An empty store: run perp eval. Over the shipped store, whose evals are of its own
+    # config: the flag that finds them (tests/test_shipped_configs.py has the details).
+    result = runner.invoke(app, ["report", "--latest", "--no-shipped"])
+    assert result.exit_code == 2 and "run `perp eval` first" in result.output
     result = runner.invoke(app, ["report", "--latest"])
-    assert result.exit_code == 2 and "perp eval" in result.output
+    assert result.exit_code == 2 and "results/paper/config.toml to find 5" in result.output
 
 
 def test_jobs_do_not_change_results():
