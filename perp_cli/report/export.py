@@ -24,9 +24,11 @@ from perp_cli.errors import UserError
 #: What a report writes into ``DIR`` besides its files: which of them it wrote, by sha256.
 LEDGER = ".perp-report.json"
 #: The files of a report artifact (``perp_cli.stages.report``): its tables in every format,
-#: the LaTeX document, the summary and its figures (per δ where there is one per δ).
+#: the LaTeX document, the summary, the HTML page and its figures (per δ where there is
+#: one per δ).
 _REPORT_NAMES = re.compile(
-    r"tables\.(?:md|tex|csv|json|txt)|tables_document\.tex|summary\.csv|speed_vs_delta\.png"
+    r"tables\.(?:md|tex|csv|json|txt)|tables_document\.tex|summary\.csv|index\.html"
+    r"|speed_vs_delta\.png"
     r"|dti_latent\.png|(?:time_space|training_curves)_d[1-9][0-9]*\.png"
 )
 
