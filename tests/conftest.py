@@ -119,3 +119,28 @@ def quick_eval(tmp_path_factory):
     result = CliRunner().invoke(app, [*argv, "--baselines", QUICK_BASELINES])
     assert result.exit_code == 0, result.output
     return root, result
+
+
+@pytest.fixture(scope="module")
+def private_sumo_cache(tmp_path_factory):
+    """A module's own PERP_CACHE (the ring's network files), so its envs build their own."""
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("PERP_CACHE", str(tmp_path_factory.mktemp("cache")))
+        yield
+
+
+@pytest.fixture
+def ring():
+    """``ring(**kwargs)`` → a RingEnv closed after the test, whatever happens."""
+    from perp_cli.sim import RingEnv
+
+    made = []
+
+    def make(**kwargs):
+        env = RingEnv(**kwargs)
+        made.append(env)
+        return env
+
+    yield make
+    for env in made:
+        env.close()

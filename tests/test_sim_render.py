@@ -16,25 +16,8 @@ L = 640.0
 
 
 @pytest.fixture(scope="module", autouse=True)
-def _private_cache(tmp_path_factory):
-    with pytest.MonkeyPatch.context() as patch:
-        patch.setenv("PERP_CACHE", str(tmp_path_factory.mktemp("cache")))
-        yield
-
-
-@pytest.fixture
-def ring():
-    """``ring(**kwargs)`` → a RingEnv closed after the test, whatever happens."""
-    made = []
-
-    def make(**kwargs):
-        env = RingEnv(**kwargs)
-        made.append(env)
-        return env
-
-    yield make
-    for env in made:
-        env.close()
+def _private_cache(private_sumo_cache):
+    yield
 
 
 ACTIONS = [4, 9, 2, 17, 0, 6, 4, 4, 3, 5]

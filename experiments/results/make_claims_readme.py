@@ -83,13 +83,16 @@ def diagrams(run: Run, spec: study.Study, jobs: list) -> list[str]:
     return out
 
 
-def job_times(log: Path) -> str:
-    """The study's wall time per job kind, from the lines `perp study` printed."""
+def job_times(log: Path, keys: set[str]) -> str:
+    """The study's wall time per job kind, from the lines `perp study` printed (the jobs of
+    the shipped grid only: a run stopped part-way may have built others)."""
     if not log.is_file():
         return f"(no study log at {log})"
     text = log.read_text()
     walls: dict[str, list[float]] = defaultdict(list)
     for key, seconds in re.findall(r"^(\S+): built \S+ in ([0-9.]+) s$", text, re.M):
+        if key not in keys:
+            continue
         kind = re.sub(r"-d\d+.*$|-s\d+$", "", key.split("/", 1)[1])
         walls[kind].append(float(seconds))
     pattern = r"^study \S+: (\d+) jobs \((\d+) cached, (\d+) built\) in ([0-9.]+) s"
@@ -104,6 +107,8 @@ def job_times(log: Path) -> str:
         _, cached, built, seconds = total[-1]
         lines += ["", f"Wall time of the last run: {float(seconds) / 3600:.2f} h for {built} "
                   f"jobs built ({cached} cached) on 2 lanes of a 2-core machine."]  # fmt: skip
+    lines += ["", "Each job's wall time as `perp study` printed it, two jobs at a time; a "
+              "job's own compute is in its manifest (`metrics.wall_seconds`)."]  # fmt: skip
     return "\n".join(lines)
 
 
@@ -178,7 +183,7 @@ def main() -> None:
         "",
         "## Wall time",
         "",
-        job_times(CLAIMS / "logs" / "study.log"),
+        job_times(CLAIMS / "logs" / "study.log", {job.key for job in jobs}),
         "",
     ]
     (CLAIMS / "README.md").write_text("\n".join(parts))
