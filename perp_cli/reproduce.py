@@ -43,8 +43,6 @@ IDENTICAL, WITHIN, DIVERGED = "identical", "within float tolerance", "diverged"
 EXIT_CODES = {IDENTICAL: 0, WITHIN: 3, DIVERGED: 4}
 #: Relative difference below which a float is taken as the same number computed another way.
 RTOL = 1e-6
-#: Manifest keys that are not config sections (the stage's own arguments and code tags).
-_NOT_SECTIONS = ("delta", "variant", "policies", "seed")
 #: Columns that measure the machine, not the result.
 _WALL_COLUMNS = ("wall_seconds", "wall_time", "seconds")
 

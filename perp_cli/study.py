@@ -23,12 +23,12 @@ import tomllib
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from perp_cli.errors import UserError
-from perp_cli.names import POLICIES, RESIDUAL_POLICIES, VARIANTS
+from perp_cli.names import POLICIES, RESIDUAL_POLICIES, UNLEARNED_POLICIES, VARIANTS
 from perp_cli.runtime import EXPERIMENTS_DIR, Run
 from perp_cli.sweep import Job, parse_seeds
 
-#: Policies that learn nothing and need no training seed: evaluated once per ego and δ.
-UNTRAINED = ("human", "osl", "fs", "pi")
+#: The policies that learn nothing need no training seed: evaluated once per ego and δ.
+UNTRAINED = UNLEARNED_POLICIES
 QUICK_CONFIG = EXPERIMENTS_DIR / "quick.toml"
 
 
@@ -280,14 +280,16 @@ def claims_report(run: Run, study: Study, jobs: Sequence[Job], fmt: str) -> str:
     from perp_cli.report.formats import render
 
     found = evidence(run, study, jobs)
-    configs = [run.store.open("eval", j.artifact_id).config for j in jobs if j.kind == "eval"]
+    # The manifests alone: ``evidence`` has just opened (and hash-checked) every eval.
+    evals = [run.store.open("eval", j.artifact_id, verify=False) for j in jobs if j.kind == "eval"]
+    configs = [artifact.config for artifact in evals]
     banner = QUICK_SCALE_BANNER if quick_scale(configs) is not None else ""
-    evals = ", ".join(j.artifact_id for j in jobs if j.kind == "eval")
+    sources = ", ".join(artifact.id for artifact in evals)
     table = claims_table(
         found,
         study.deltas,
         banner=banner,
-        footnote=f"Study {study.name} ({study.path.name}); from {evals}.",
+        footnote=f"Study {study.name} ({study.path.name}); from {sources}.",
     )
     return render([table], fmt)
 

@@ -29,6 +29,7 @@ from perp_cli.names import DISPLAY_NAMES
 from perp_cli.report import paper
 from perp_cli.report.model import Cell, Row, Table
 from perp_cli.report.seeds import _t_interval, paired_over_seeds
+from perp_cli.report.tables import HIGHER_IS_BETTER
 
 MIN_SEEDS = 3
 MIN_PAIRS = 10
@@ -115,7 +116,7 @@ def _difference(
     return Finding(verdict, value, low, high, detail)
 
 
-def _all_of(findings: list[Finding], sign: int = 1) -> Finding:
+def _all_of(findings: list[Finding]) -> Finding:
     """Holds if every comparison holds, fails if any fails; shows the weakest one."""
     run = [f for f in findings if f.verdict != NOT_RUN]
     if not run:
@@ -126,7 +127,7 @@ def _all_of(findings: list[Finding], sign: int = 1) -> Finding:
             break
     else:
         verdict, pick = HOLDS, run
-    weakest = min(pick, key=lambda f: sign * (f.ci_low if f.ci_low is not None else -math.inf))
+    weakest = min(pick, key=lambda f: f.ci_low if f.ci_low is not None else -math.inf)
     return Finding(verdict, weakest.value, weakest.ci_low, weakest.ci_high, weakest.detail)
 
 
@@ -238,7 +239,7 @@ def _against_perp(
     at_least_equal: bool = False,
 ) -> Claim:
     """A claim that PeRP beats ``baseline`` on ``metric`` at ``delta`` (a lower std beats)."""
-    sign = 0 if at_least_equal else (-1 if metric == "speed_std" else +1)
+    sign = 0 if at_least_equal else (+1 if HIGHER_IS_BETTER[metric] else -1)
     field = "avg_std" if metric == "speed_std" else "avg_speed"
     paper_figure = _paper_diff("perp", baseline, delta, field)
     return Claim(key, statement, quote, paper_figure, _perp_vs(baseline, metric, sign, delta))
