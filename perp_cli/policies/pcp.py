@@ -13,14 +13,14 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from perp_cli.names import PCP_LEVELS, pcp_speed
-from perp_cli.policies import trpo, weights
+from perp_cli.policies import trpo_model, weights
 from perp_cli.policies.mlp import MLPActor
 
 if TYPE_CHECKING:
     from perp_cli.config import ScenarioConfig
     from perp_cli.store import Artifact
 
-MODEL_FILE = trpo.MODEL_FILE
+MODEL_FILE = trpo_model.MODEL_FILE
 
 
 class PCPAdvisor:

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from perp_cli.policies import trpo, weights
+from perp_cli.policies import trpo_model, weights
 from perp_cli.policies.mlp import MLPActor
 
 if TYPE_CHECKING:
@@ -22,7 +22,7 @@ OBSERVE: dict[str, tuple[str, ...]] = {
     "tarp": ("base_speed", "trait"),
     "perp": ("base_speed", "latent"),
 }
-MODEL_FILE = trpo.MODEL_FILE
+MODEL_FILE = trpo_model.MODEL_FILE
 #: Observation values each extra adds after the 3-d state (a latent adds its DTI's size).
 _EXTRA_SIZES = {"base_speed": 1, "trait": 1}
 

@@ -22,23 +22,36 @@ from dataclasses import dataclass
 
 import numpy as np
 
-#: perp's speed normalisation and advice cap (design §3: v_max = 35 m/s).
-V_MAX = 35.0
 
+class _RingAdvisor:
+    """What both dampers share: the ring's ``circumference`` (m) and ``v_max`` (m/s, the
+    scenario's ``max_speed``), which decode perp's observation and cap the advice."""
 
-def _decode(state: np.ndarray, v_max: float, circumference: float) -> tuple[float, float, float]:
-    """``(v_ego, v_leader, gap)`` in m/s, m/s, m from ``s``; extra entries are ignored."""
-    s = np.asarray(state, dtype=np.float64).reshape(-1)
-    if s.size < 3:
-        raise ValueError(f"a wave damper needs s = (v_ego, v_leader, headway), got {s.size} values")
-    return float(s[0]) * v_max, float(s[1]) * v_max, float(s[2]) * circumference
+    def __init__(self, *, circumference: float, v_max: float) -> None:
+        if not v_max > 0:
+            raise ValueError(f"v_max must be positive, got {v_max}")
+        if not circumference > 0:
+            raise ValueError(f"circumference must be positive, got {circumference}")
+        self.circumference = float(circumference)
+        self.v_max = float(v_max)
 
+    def advise(self, v_ego: float, v_leader: float, gap: float) -> float:
+        raise NotImplementedError
 
-def _check_context(v_max: float, circumference: float) -> None:
-    if not v_max > 0:
-        raise ValueError(f"v_max must be positive, got {v_max}")
-    if not circumference > 0:
-        raise ValueError(f"circumference must be positive, got {circumference}")
+    def capped(self, v_cmd: float) -> float:
+        """``v_cmd`` clipped to [0, v_max]."""
+        return min(max(v_cmd, 0.0), self.v_max)
+
+    def __call__(self, state: np.ndarray) -> float:
+        """Advice for perp's ``s = (v_ego/v_max, v_leader/v_max, headway/circumference)``;
+        extra entries are ignored."""
+        s = np.asarray(state, dtype=np.float64).reshape(-1)
+        if s.size < 3:
+            raise ValueError(
+                f"a wave damper needs s = (v_ego, v_leader, headway), got {s.size} values"
+            )
+        v_ego, v_leader = float(s[0]) * self.v_max, float(s[1]) * self.v_max
+        return self.advise(v_ego, v_leader, float(s[2]) * self.circumference)
 
 
 # --------------------------------------------------------------------------- FollowerStopper
@@ -66,7 +79,7 @@ class FollowerStopperParams:
             raise ValueError(f"decelerations must be positive and non-increasing, got {d}")
 
 
-class FollowerStopper:
+class FollowerStopper(_RingAdvisor):
     """``advise(v_ego, v_leader, gap) -> v_cmd``: drive at U unless the leader is close.
 
     With Δv = min(v_leader − v_ego, 0), Δx_k = Δx_k^0 + Δv²/(2 d_k) and
@@ -89,15 +102,13 @@ class FollowerStopper:
         desired_speed: float,
         *,
         circumference: float,
-        v_max: float = V_MAX,
+        v_max: float,
         params: FollowerStopperParams | None = None,
     ) -> None:
         if not desired_speed >= 0:
             raise ValueError(f"desired_speed must be non-negative, got {desired_speed}")
-        _check_context(v_max, circumference)
+        super().__init__(circumference=circumference, v_max=v_max)
         self.desired_speed = float(desired_speed)
-        self.circumference = float(circumference)
-        self.v_max = float(v_max)
         self.params = params or FollowerStopperParams()
 
     def boundaries(self, v_ego: float, v_leader: float) -> tuple[float, float, float]:
@@ -131,11 +142,7 @@ class FollowerStopper:
             v_cmd = r + (u - r) * (gap - dx2) / (dx3 - dx2)
         else:
             v_cmd = u
-        return min(max(v_cmd, 0.0), self.v_max)
-
-    def __call__(self, state: np.ndarray) -> float:
-        """Advice for perp's ``s = (v_ego/v_max, v_leader/v_max, headway/circumference)``."""
-        return self.advise(*_decode(state, self.v_max, self.circumference))
+        return self.capped(v_cmd)
 
     def __repr__(self) -> str:
         return f"FollowerStopper(desired_speed={self.desired_speed:.4f}, params={self.params})"
@@ -195,7 +202,7 @@ class PISaturationParams:
             )
 
 
-class PISaturation:
+class PISaturation(_RingAdvisor):
     """``advise(v_ego, v_leader, gap) -> v_cmd``: drive at your own recent mean speed.
 
     Per call, with Δv = v_leader − v_ego (Flow ``PISaturation.get_accel``, in its order)::
@@ -227,15 +234,13 @@ class PISaturation:
         *,
         dt: float,
         circumference: float,
-        v_max: float = V_MAX,
+        v_max: float,
         params: PISaturationParams | None = None,
     ) -> None:
         if not (dt > 0 and math.isfinite(dt)):
             raise ValueError(f"dt (seconds between calls) must be positive, got {dt}")
-        _check_context(v_max, circumference)
+        super().__init__(circumference=circumference, v_max=v_max)
         self.dt = float(dt)
-        self.circumference = float(circumference)
-        self.v_max = float(v_max)
         self.params = params or PISaturationParams()
         self.window_calls = max(1, round(self.params.window_s / self.dt))
         self._history: deque[float] = deque(maxlen=self.window_calls)
@@ -269,11 +274,7 @@ class PISaturation:
         self._v_cmd = (
             beta * (alpha * v_target + (1.0 - alpha) * v_leader) + (1.0 - beta) * self._v_cmd
         )
-        return min(max(self._v_cmd, 0.0), self.v_max)
-
-    def __call__(self, state: np.ndarray) -> float:
-        """Advice for perp's ``s = (v_ego/v_max, v_leader/v_max, headway/circumference)``."""
-        return self.advise(*_decode(state, self.v_max, self.circumference))
+        return self.capped(self._v_cmd)
 
     def __repr__(self) -> str:
         return (

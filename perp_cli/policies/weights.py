@@ -25,8 +25,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from perp_cli.errors import ArtifactError, ArtifactValueError
-from perp_cli.policies import trpo
+from perp_cli.policies.budget import decisions_per_episode
 from perp_cli.policies.mlp import MLPActor
+from perp_cli.policies.trpo_model import MODEL_FILE, new_model, trpo_class
 
 if TYPE_CHECKING:
     from perp_cli.config import TRPOConfig
@@ -87,12 +88,12 @@ class Architecture:
 
 def _model_path(artifact: Artifact):
     # Artifact.file refuses a name the manifest does not list, or a link out of the artifact.
-    return artifact.file(trpo.MODEL_FILE)
+    return artifact.file(MODEL_FILE)
 
 
 def _unreadable(architecture: Architecture, why: str) -> ArtifactError:
     return ArtifactError(
-        f"{architecture.label}: {trpo.MODEL_FILE} {why}: rebuild it with "
+        f"{architecture.label}: {MODEL_FILE} {why}: rebuild it with "
         f"`{architecture.rebuild} --force`."
     )
 
@@ -131,7 +132,7 @@ def check(state: Any, architecture: Architecture) -> Weights:
 
     def mismatch(what: str) -> ArtifactValueError:
         return ArtifactValueError(
-            f"{architecture.label}: the weights in its {trpo.MODEL_FILE} do not fit its config "
+            f"{architecture.label}: the weights in its {MODEL_FILE} do not fit its config "
             f"({what}; net_arch {list(architecture.hidden)}, {observed}-d observation, "
             f"{architecture.actions} action output(s)): rebuild it with "
             f"`{architecture.rebuild} --force`, or get the store again."
@@ -215,8 +216,8 @@ def sb3_model(artifact: Artifact, architecture: Architecture, settings: TRPOConf
             raise NotImplementedError("a policy loaded from an artifact predicts; it has no env")
 
     venv = DummyVecEnv([SpacesOnly])
-    n_steps = trpo.decisions_per_episode(settings.horizon, delta)
-    model = trpo.new_model(trpo.trpo_class(settings), venv, settings, n_steps)
+    n_steps = decisions_per_episode(settings.horizon, delta)
+    model = new_model(trpo_class(settings), venv, settings, n_steps)
     try:
         model.set_parameters(params, exact_match=True, device="cpu")
     except (RuntimeError, ValueError) as exc:  # an optimizer state that is not this one's

@@ -1,0 +1,92 @@
+"""The SB3 model every TRPO artifact is: which class trains it, how it is built from the
+config, and how it is saved so that the same weights always give the same ``model.zip``
+bytes (artifact ids and ``perp artifacts reproduce`` compare those bytes).
+
+Torch and SB3 are imported inside the functions, so that importing this module (as the
+policies that only read weights do) costs nothing.
+"""
+
+from __future__ import annotations
+
+import re
+import warnings
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from perp_cli.config import TRPOConfig
+
+#: Every TRPO artifact keeps its SB3 checkpoint under this name.
+MODEL_FILE = "model.zip"
+
+
+def trpo_class(settings: TRPOConfig):
+    """sb3-contrib's TRPO, or perp's computation of its update (``update = "fast"``)."""
+    if settings.update == "fast":
+        from perp_cli.fast_trpo import FastTRPO
+
+        return FastTRPO
+    from sb3_contrib import TRPO
+
+    return TRPO
+
+
+def new_model(
+    trpo, venv, settings: TRPOConfig, n_steps: int, tensorboard_dir: Path | None = None,
+    seed: int | None = None,
+):  # fmt: skip
+    """A fresh TRPO on ``venv`` with ``settings``: what a training starts from, what a
+    resumed one is rebuilt as, and what an artifact's weights are set into."""
+    import torch
+
+    activation_fn = torch.nn.Tanh if settings.activation == "tanh" else torch.nn.ReLU
+    with warnings.catch_warnings():
+        # SB3 warns when the critic's minibatch (128) does not divide the rollout; the last
+        # minibatch is then smaller, which is what the paper's setup did too.
+        warnings.filterwarnings("ignore", message="You have specified a mini-batch size")
+        return trpo(
+            "MlpPolicy",
+            venv,
+            learning_rate=settings.learning_rate,
+            n_steps=n_steps,
+            batch_size=min(128, n_steps * venv.num_envs),
+            gamma=settings.gamma,
+            target_kl=settings.target_kl,
+            policy_kwargs={"net_arch": list(settings.net_arch), "activation_fn": activation_fn},
+            tensorboard_log=str(tensorboard_dir) if tensorboard_dir is not None else None,
+            seed=seed,
+            device="cpu",
+            verbose=0,
+        )
+
+
+#: What SB3 would save that says when or where a model was trained, not what it is.
+_UNSTABLE = ("start_time", "tensorboard_log", "ep_info_buffer", "ep_success_buffer")
+#: The timestamp of every member of a saved zip (zip's epoch).
+_ZIP_TIME = (1980, 1, 1, 0, 0, 0)
+#: A memory address in a repr (`<function f at 0x7f…>`): never in a base64 pickle.
+_ADDRESS = re.compile(rb" at 0x[0-9a-f]+")
+
+
+def save_model(model, path: Path) -> None:
+    """``model.save(path)``, byte for byte the same for the same weights: SB3 stamps the
+    wall-clock start time, the staging directory's TensorBoard path, the episodes' times
+    and every zip member's mtime into its zip, so two identical trainings differed; and
+    beside each pickled class (the policy's, the rollout buffer's) it writes a readable
+    listing of the class whose functions carry their memory address (``<function
+    ActorCriticPolicy.forward at 0x7f…>``), which differs from process to process. SB3's
+    ``load`` reads the pickle alone, so the addresses are dropped from the listing (perp
+    itself reads neither: only the weights, ``perp_cli.policies.weights``)."""
+    import zipfile
+
+    model.save(path, exclude=list(_UNSTABLE))
+    with zipfile.ZipFile(path) as source:
+        members = [(info, source.read(info.filename)) for info in source.infolist()]
+    with zipfile.ZipFile(path, "w") as target:
+        for info, data in members:
+            stable = zipfile.ZipInfo(info.filename, date_time=_ZIP_TIME)
+            stable.compress_type = info.compress_type
+            stable.external_attr = info.external_attr
+            if info.filename == "data":
+                data = _ADDRESS.sub(b"", data)
+            target.writestr(stable, data)
