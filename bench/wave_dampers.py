@@ -13,9 +13,12 @@ import argparse
 
 import numpy as np
 
+from perp_cli.config import ScenarioConfig
 from perp_cli.policies.wave_dampers import FollowerStopper, PISaturation
 
-RING = 640.0
+#: The default ring: its circumference and max_speed decode and cap the advice.
+SCENARIO = ScenarioConfig()
+RING = {"circumference": SCENARIO.circumference, "v_max": SCENARIO.max_speed}
 
 
 def main() -> None:
@@ -33,7 +36,7 @@ def main() -> None:
         from perp_cli.policies.osl import equilibrium_speed
 
         args.desired_speed = equilibrium_speed()
-    fs = FollowerStopper(args.desired_speed, circumference=RING)
+    fs = FollowerStopper(args.desired_speed, **RING)
     print(
         f"v_ego {args.v_ego:g} m/s, v_leader {args.v_leader:g} m/s, "
         f"FollowerStopper U {args.desired_speed:.3f} m/s, PISaturation dt {args.dt:g} s"
@@ -42,7 +45,7 @@ def main() -> None:
     print(f"FollowerStopper boundaries Δx = {dx1:.3f}, {dx2:.3f}, {dx3:.3f} m\n")
     print(f"{'gap (m)':>8}  {'FollowerStopper':>15}  {'PI first call':>13}  {'PI settled':>10}")
     for gap in np.concatenate([np.arange(0.0, 14.0, 1.0), np.arange(15.0, 45.0, 5.0)]):
-        pi = PISaturation(dt=args.dt, circumference=RING)
+        pi = PISaturation(dt=args.dt, **RING)
         first = settled = pi.advise(args.v_ego, args.v_leader, gap)
         for _ in range(args.settle):
             settled = pi.advise(args.v_ego, args.v_leader, gap)

@@ -7,6 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from perp_cli.config import ScenarioConfig
 from perp_cli.policies.wave_dampers import (
     FollowerStopper,
     FollowerStopperParams,
@@ -15,10 +16,12 @@ from perp_cli.policies.wave_dampers import (
 )
 
 RING = 640.0
+#: The default scenario's max_speed: the dampers take it from the caller, never a constant.
+V_MAX = ScenarioConfig().max_speed
 
 
 def follower_stopper(desired_speed: float = 8.0, **kwargs) -> FollowerStopper:
-    return FollowerStopper(desired_speed, circumference=RING, **kwargs)
+    return FollowerStopper(desired_speed, circumference=RING, **{"v_max": V_MAX, **kwargs})
 
 
 # ----------------------------------------------------------------------------- FollowerStopper
@@ -123,7 +126,7 @@ def test_follower_stopper_params_are_frozen_and_checked():
     with pytest.raises(ValueError, match="desired_speed"):
         follower_stopper(desired_speed=-1.0)
     with pytest.raises(ValueError, match="circumference"):
-        FollowerStopper(8.0, circumference=0.0)
+        FollowerStopper(8.0, circumference=0.0, v_max=V_MAX)
 
 
 def test_custom_follower_stopper_params_are_used():
@@ -158,7 +161,7 @@ SEQUENCE = [
 def pi_saturation(**kwargs) -> PISaturation:
     kwargs.setdefault("dt", 0.1)
     kwargs.setdefault("params", PISaturationParams(window_s=0.3))
-    return PISaturation(circumference=RING, **kwargs)
+    return PISaturation(circumference=RING, **{"v_max": V_MAX, **kwargs})
 
 
 def test_pi_saturation_follows_the_hand_worked_sequence():
@@ -192,13 +195,13 @@ def test_reset_clears_the_history_and_the_previous_command():
 
 def test_the_window_is_counted_in_calls_from_dt():
     # 38 s of history: 380 calls at δ = 1 (dt 0.1 s), 19 at dt 2 s, round(3.8) = 4 at δ = 100
-    assert PISaturation(dt=0.1, circumference=RING).window_calls == 380
-    assert PISaturation(dt=2.0, circumference=RING).window_calls == 19
-    assert PISaturation(dt=10.0, circumference=RING).window_calls == 4
+    assert PISaturation(dt=0.1, circumference=RING, v_max=V_MAX).window_calls == 380
+    assert PISaturation(dt=2.0, circumference=RING, v_max=V_MAX).window_calls == 19
+    assert PISaturation(dt=10.0, circumference=RING, v_max=V_MAX).window_calls == 4
     # never fewer than one (the current speed)
     assert pi_saturation(dt=1.0, params=PISaturationParams(window_s=0.2)).window_calls == 1
     # dt = 10 s, window 4 calls: after 5 calls only the last 4 speeds are averaged
-    pi = PISaturation(dt=10.0, circumference=RING)
+    pi = PISaturation(dt=10.0, circumference=RING, v_max=V_MAX)
     for v in (100.0, 1.0, 2.0, 3.0, 4.0):
         pi.advise(v, v, 60.0)
     assert pi.history == (1.0, 2.0, 3.0, 4.0)
@@ -238,4 +241,15 @@ def test_pi_saturation_params_are_flows_and_checked():
     with pytest.raises(ValueError, match="window_s"):
         PISaturationParams(window_s=0.0)
     with pytest.raises(ValueError, match="dt"):
-        PISaturation(dt=0.0, circumference=RING)
+        PISaturation(dt=0.0, circumference=RING, v_max=V_MAX)
+
+
+def test_the_observation_is_decoded_with_the_scenario_v_max_passed_in():
+    # A ring with max_speed 20: s = (0.5, 0.5, …) is v_ego = v_leader = 10, not 17.5; at a
+    # gap of 5.5 m (between Δx_2 and Δx_3) the advice follows the leader's speed into U.
+    fs = FollowerStopper(20.0, circumference=RING, v_max=20.0)
+    s = np.array([0.5, 0.5, 5.5 / RING])
+    assert fs(s) == fs.advise(10.0, 10.0, 5.5) == pytest.approx(10 + 10 / 3)
+    assert follower_stopper(desired_speed=20.0)(s) == pytest.approx(17.5 + 2.5 / 3)
+    with pytest.raises(TypeError, match="v_max"):
+        PISaturation(dt=1.0, circumference=RING)  # type: ignore[call-arg]
