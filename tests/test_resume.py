@@ -17,7 +17,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from perp_cli.config import resolve_config, stage_config
-from perp_cli.policies import resume, trpo
+from perp_cli.policies import trpo
+from perp_cli.policies.resume import read as read_checkpoint
 from perp_cli.stages import train_pcp, train_perp
 
 pytestmark = [pytest.mark.sumo, pytest.mark.slow]
@@ -83,7 +84,7 @@ def test_interrupted_pcp_resumes_to_the_same_bytes(make_run, tmp_path, monkeypat
     assert not run.store.exists("pcp", aid)
     assert list((run.store.root / ".tmp").iterdir()) == []
     assert [p.name for p in resume.iterdir()] == ["trial-0.ckpt"]
-    payload, _ = resume.read(resume / "trial-0.ckpt")
+    payload, _ = read_checkpoint(resume / "trial-0.ckpt")
     assert payload["iteration"] == 4
     capsys.readouterr()
 
@@ -98,7 +99,7 @@ def test_interrupted_pcp_resumes_to_the_same_bytes(make_run, tmp_path, monkeypat
 _KILLED_IN_5 = """
 import os, signal, sys
 from perp_cli.cli import app
-from perp_cli.policies import resume, trpo
+from perp_cli.policies import trpo
 train = trpo.train_trpo
 def killed(*args, on_iteration=None, **kwargs):
     def hook(row):
@@ -169,7 +170,7 @@ def test_a_checkpoint_mid_episode_is_resumed_by_replaying_it(
         _interrupt_in(patch, 6)
         with pytest.raises(KeyboardInterrupt):
             train_pcp.run(run, 20)
-    payload, _ = resume.read(checkpoint)
+    payload, _ = read_checkpoint(checkpoint)
     assert payload["iteration"] == 5 and len(payload["env"]["actions"]) > 0
     capsys.readouterr()
     resumed = train_pcp.run(run, 20)

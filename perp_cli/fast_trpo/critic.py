@@ -50,83 +50,124 @@ def fit_value_net(obs, returns, orders, batch, weights, exp_avg, exp_avg_sq, ste
     cut into minibatches of ``batch``; hidden layers tanh (else ReLU). Each step is torch's
     single-tensor Adam (``torch.optim.adam``) on the written-out gradient. Returns the step
     count after the last step and each minibatch's loss (before its step)."""
-    n_layers = dims.shape[0] - 1
     total = obs.shape[0]
     grad = np.zeros_like(weights)
     n_batches = (total + batch - 1) // batch
     losses = np.empty(orders.shape[0] * n_batches)
     k = 0
-    one = np.float32(1.0)
     for epoch in range(orders.shape[0]):
         for start in range(0, total, batch):
             stop = min(start + batch, total)
-            rows = stop - start
-            a = np.empty((rows, dims[0]), np.float32)
-            r = np.empty(rows, np.float32)
-            for i in range(rows):
-                a[i] = obs[orders[epoch, start + i]]
-                r[i] = returns[orders[epoch, start + i]]
-            acts = [a]
-            off = 0
-            for layer in range(n_layers):
-                fi, fo = dims[layer], dims[layer + 1]
-                w = weights[off : off + fo * fi].reshape((fo, fi))
-                b = weights[off + fo * fi : off + fo * fi + fo]
-                z = np.dot(acts[layer], np.ascontiguousarray(w.T))
-                for i in range(rows):
-                    for j in range(fo):
-                        z[i, j] += b[j]
-                if layer < n_layers - 1:
-                    if tanh:
-                        _tanh(z)
-                    else:
-                        for i in range(rows):
-                            for j in range(fo):
-                                if z[i, j] < 0:
-                                    z[i, j] = 0
-                acts.append(z)
-                off += fo * fi + fo
-            out = acts[n_layers]
-            g = np.empty((rows, 1), np.float32)
-            sq = 0.0
-            scale = np.float32(2.0 / rows)
-            for i in range(rows):
-                e = out[i, 0] - r[i]
-                sq += e * e
-                g[i, 0] = e * scale
-            losses[k] = sq / rows
+            a, r = _minibatch(obs, returns, orders[epoch], start, stop)
+            acts = _forward(a, weights, dims, tanh)
+            g, loss = _squared_error(acts[-1], r)
+            losses[k] = loss
             k += 1
-            for layer in range(n_layers - 1, -1, -1):
-                fi, fo = dims[layer], dims[layer + 1]
-                off -= fo * fi + fo
-                if layer < n_layers - 1:
-                    y = acts[layer + 1]
-                    for i in range(rows):
-                        for j in range(fo):
-                            if tanh:
-                                g[i, j] *= one - y[i, j] * y[i, j]
-                            elif y[i, j] <= 0:
-                                g[i, j] = 0
-                gw = np.dot(np.ascontiguousarray(g.T), acts[layer])
-                grad[off : off + fo * fi] = gw.reshape(-1)
-                for j in range(fo):
-                    s = np.float32(0.0)
-                    for i in range(rows):
-                        s += g[i, j]
-                    grad[off + fo * fi + j] = s
-                if layer > 0:
-                    w = weights[off : off + fo * fi].reshape((fo, fi))
-                    g = np.dot(g, w)
+            _backward(acts, g, weights, grad, dims, tanh)
             step += 1.0
-            step_size = np.float32(lr / (1.0 - beta1**step))
-            bc2_sqrt = np.float32((1.0 - beta2**step) ** 0.5)
-            b1, b2 = np.float32(1.0 - beta1), np.float32(beta2)
-            c2 = np.float32(1.0 - beta2)
-            e32 = np.float32(eps)
-            for p in range(weights.shape[0]):
-                m = exp_avg[p] + (grad[p] - exp_avg[p]) * b1
-                v = exp_avg_sq[p] * b2 + grad[p] * grad[p] * c2
-                exp_avg[p] = m
-                exp_avg_sq[p] = v
-                weights[p] -= step_size * m / (np.sqrt(v) / bc2_sqrt + e32)
+            _adam_step(weights, grad, exp_avg, exp_avg_sq, step, lr, beta1, beta2, eps)
     return step, losses
+
+
+@njit(cache=True, error_model="numpy")
+def _minibatch(obs, returns, order, start, stop):
+    """The samples ``order[start:stop]``: their observations and returns, copied."""
+    rows = stop - start
+    a = np.empty((rows, obs.shape[1]), np.float32)
+    r = np.empty(rows, np.float32)
+    for i in range(rows):
+        a[i] = obs[order[start + i]]
+        r[i] = returns[order[start + i]]
+    return a, r
+
+
+@njit(cache=True, error_model="numpy")
+def _forward(a, weights, dims, tanh):
+    """Every layer's output, the minibatch ``a`` first and the value (rows × 1) last."""
+    n_layers = dims.shape[0] - 1
+    acts = [a]
+    off = 0
+    for layer in range(n_layers):
+        fi, fo = dims[layer], dims[layer + 1]
+        w = weights[off : off + fo * fi].reshape((fo, fi))
+        b = weights[off + fo * fi : off + fo * fi + fo]
+        z = np.dot(acts[layer], np.ascontiguousarray(w.T))
+        for i in range(z.shape[0]):
+            for j in range(fo):
+                z[i, j] += b[j]
+        if layer < n_layers - 1:
+            if tanh:
+                _tanh(z)
+            else:
+                for i in range(z.shape[0]):
+                    for j in range(fo):
+                        if z[i, j] < 0:
+                            z[i, j] = 0
+        acts.append(z)
+        off += fo * fi + fo
+    return acts
+
+
+@njit(cache=True, error_model="numpy")
+def _squared_error(out, r):
+    """The mean squared error of the values ``out`` against the returns ``r`` (summed in
+    float64), and its gradient with respect to ``out``."""
+    rows = out.shape[0]
+    g = np.empty((rows, 1), np.float32)
+    sq = 0.0
+    scale = np.float32(2.0 / rows)
+    for i in range(rows):
+        e = out[i, 0] - r[i]
+        sq += e * e
+        g[i, 0] = e * scale
+    return g, sq / rows
+
+
+@njit(cache=True, error_model="numpy")
+def _backward(acts, g, weights, grad, dims, tanh):
+    """Back-propagate the output gradient ``g`` through the layers: every weight's and
+    bias's gradient into ``grad``, in ``weights``' order."""
+    n_layers = dims.shape[0] - 1
+    rows = g.shape[0]
+    one = np.float32(1.0)
+    off = 0
+    for layer in range(n_layers):
+        off += dims[layer + 1] * dims[layer] + dims[layer + 1]
+    for layer in range(n_layers - 1, -1, -1):
+        fi, fo = dims[layer], dims[layer + 1]
+        off -= fo * fi + fo
+        if layer < n_layers - 1:
+            y = acts[layer + 1]
+            for i in range(rows):
+                for j in range(fo):
+                    if tanh:
+                        g[i, j] *= one - y[i, j] * y[i, j]
+                    elif y[i, j] <= 0:
+                        g[i, j] = 0
+        gw = np.dot(np.ascontiguousarray(g.T), acts[layer])
+        grad[off : off + fo * fi] = gw.reshape(-1)
+        for j in range(fo):
+            s = np.float32(0.0)
+            for i in range(rows):
+                s += g[i, j]
+            grad[off + fo * fi + j] = s
+        if layer > 0:
+            w = weights[off : off + fo * fi].reshape((fo, fi))
+            g = np.dot(g, w)
+
+
+@njit(cache=True, error_model="numpy")
+def _adam_step(weights, grad, exp_avg, exp_avg_sq, step, lr, beta1, beta2, eps):
+    """Adam's step number ``step`` on every parameter, in place (torch's single-tensor
+    Adam in float32, its bias corrections computed in float64 and rounded)."""
+    step_size = np.float32(lr / (1.0 - beta1**step))
+    bc2_sqrt = np.float32((1.0 - beta2**step) ** 0.5)
+    b1, b2 = np.float32(1.0 - beta1), np.float32(beta2)
+    c2 = np.float32(1.0 - beta2)
+    e32 = np.float32(eps)
+    for p in range(weights.shape[0]):
+        m = exp_avg[p] + (grad[p] - exp_avg[p]) * b1
+        v = exp_avg_sq[p] * b2 + grad[p] * grad[p] * c2
+        exp_avg[p] = m
+        exp_avg_sq[p] = v
+        weights[p] -= step_size * m / (np.sqrt(v) / bc2_sqrt + e32)

@@ -239,23 +239,10 @@ class FastTRPO(TRPO):
             curvature = float(th.matmul(search_direction, fisher_vector_product(search_direction)))
             max_step = float(np.sqrt(2 * self.target_kl / curvature))
 
-            original = [p.detach().clone() for p in actor.params]
-            steps = th.split(search_direction, actor.sizes)
-            coefficient, accepted = 1.0, False
-            for _ in range(self.line_search_max_iter):
-                for p, start, step in zip(actor.params, original, steps, strict=True):
-                    p.data = start + coefficient * max_step * step.view(p.shape)
-                out = actor.mlp.forward(features)
-                ratio = th.exp(actor.log_prob(out, actions) - rollout.old_log_prob)
-                new_objective = (advantages * ratio).mean()
-                kl = actor.kl(out, old_out, old_log_std)
-                if kl < self.target_kl and new_objective > policy_objective:
-                    accepted = True
-                    break
-                coefficient *= self.line_search_shrinking_factor
-            if not accepted:
-                for p, start in zip(actor.params, original, strict=True):
-                    p.data = start.clone()
+            accepted, objective, kl = self._line_search(
+                actor, features, actions, advantages, rollout.old_log_prob, old_out,
+                old_log_std, th.split(search_direction, actor.sizes), max_step, policy_objective,
+            )  # fmt: skip
 
         with th.no_grad():
             value_losses = self._fit_critic()
@@ -265,7 +252,7 @@ class FastTRPO(TRPO):
             self.rollout_buffer.values.flatten(), self.rollout_buffer.returns.flatten()
         )
         record = self.logger.record
-        record("train/policy_objective", (new_objective if accepted else policy_objective).item())
+        record("train/policy_objective", objective.item())
         record("train/value_loss", np.mean(value_losses))
         record("train/kl_divergence_loss", kl.item() if accepted else 0.0)
         record("train/explained_variance", explained_var)
@@ -273,6 +260,30 @@ class FastTRPO(TRPO):
         if hasattr(policy, "log_std"):
             record("train/std", th.exp(policy.log_std).mean().item())
         record("train/n_updates", self._n_updates, exclude="tensorboard")
+
+    def _line_search(
+        self, actor: _Actor, features, actions, advantages, old_log_prob, old_out, old_log_std,
+        steps, max_step: float, policy_objective,
+    ):  # fmt: skip
+        """sb3-contrib's backtracking line search along the natural gradient ``steps`` (per
+        parameter): the first step, shrunk by ``line_search_shrinking_factor`` each try,
+        that keeps the KL under ``target_kl`` and improves the objective; else the old
+        parameters back. (accepted, the objective after it, its KL or None)."""
+        original = [p.detach().clone() for p in actor.params]
+        coefficient = 1.0
+        for _ in range(self.line_search_max_iter):
+            for p, start, step in zip(actor.params, original, steps, strict=True):
+                p.data = start + coefficient * max_step * step.view(p.shape)
+            out = actor.mlp.forward(features)
+            ratio = th.exp(actor.log_prob(out, actions) - old_log_prob)
+            new_objective = (advantages * ratio).mean()
+            kl = actor.kl(out, old_out, old_log_std)
+            if kl < self.target_kl and new_objective > policy_objective:
+                return True, new_objective, kl
+            coefficient *= self.line_search_shrinking_factor
+        for p, start in zip(actor.params, original, strict=True):
+            p.data = start.clone()
+        return False, policy_objective, None
 
     def _fit_critic(self) -> list[float]:
         """sb3-contrib's critic loop: ``n_critic_updates`` epochs of minibatches drawn by
