@@ -51,21 +51,31 @@ class Checkpoints:
     code: dict[str, str] = field(default_factory=dict)
 
 
-def resumable(checkpoints: Checkpoints | None, settings: TRPOConfig, n_envs: int):
-    """``checkpoints``, or None (said in a log line) where a training cannot be resumed."""
-    if checkpoints is not None and settings.backend == "twin":
+def writer_for(
+    checkpoints: Checkpoints | None, settings: TRPOConfig, venv, *, n_steps: int, seed: int,
+    tensorboard_dir: Path | None,
+) -> CheckpointWriter | None:  # fmt: skip
+    """The writer of a training's ``checkpoints``, or None (said in a log line) where the
+    training cannot be resumed: on the twin, or with more than one env."""
+    if checkpoints is None:
+        return None
+    n_envs = venv.num_envs
+    if settings.backend == "twin":
         checkpoints.log(
             f"{checkpoints.label}: no resume checkpoints on the twin (a twin training takes "
             "minutes): if it is interrupted, it starts again from scratch."
         )
         return None
-    if checkpoints is not None and n_envs > 1:
+    if n_envs > 1:
         checkpoints.log(
             f"{checkpoints.label}: no resume checkpoints with n_envs = {n_envs} (only with 1): "
             "if this training is interrupted, it starts again from scratch."
         )
         return None
-    return checkpoints
+    # What a checkpoint must have been written for, besides the artifact id of its directory.
+    identity = {"code": checkpoints.code, "n_steps": n_steps, "n_envs": n_envs,
+                "iterations": settings.iterations, "seed": seed}  # fmt: skip
+    return CheckpointWriter(checkpoints, identity, tensorboard_dir, venv.unwrapped.envs[0])
 
 
 def read(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:

@@ -92,14 +92,9 @@ def train_trpo(
     n_steps = rollout_steps(settings, hold_length, n_envs)
     iterations = settings.iterations
     started = time.perf_counter()
-    checkpoints = resume.resumable(checkpoints, settings, n_envs)
-    writer = None
-    if checkpoints is not None:
-        identity = {"code": checkpoints.code, "n_steps": n_steps, "n_envs": n_envs,
-                    "iterations": iterations, "seed": seed}  # fmt: skip
-        writer = resume.CheckpointWriter(
-            checkpoints, identity, tensorboard_dir, venv.unwrapped.envs[0]
-        )
+    writer = resume.writer_for(
+        checkpoints, settings, venv, n_steps=n_steps, seed=seed, tensorboard_dir=tensorboard_dir
+    )
     # The observation is scaled by the env's own v_max (scenario.max_speed): read it there.
     v_max = None if speed_of_reward is not None else float(venv.get_attr("v_max", [0])[0])
     curve = TrainingCurve(
