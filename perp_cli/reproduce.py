@@ -313,7 +313,7 @@ def eval_differences(original: Path, rebuilt: Path, confidence: float = 0.95) ->
     """Per policy and metric: rebuilt − original, paired by rollout, with a t interval."""
     import pandas as pd
 
-    from perp_cli.report.seeds import _t_interval
+    from perp_cli.report.intervals import t_interval
 
     a, b = pd.read_parquet(original), pd.read_parquet(rebuilt)
     keys = ["policy", "delta", "rollout"]
@@ -325,7 +325,7 @@ def eval_differences(original: Path, rebuilt: Path, confidence: float = 0.95) ->
             if f"{metric}_original" not in group:
                 continue
             diff = (group[f"{metric}_rebuilt"] - group[f"{metric}_original"]).to_numpy(float)
-            low, high = _t_interval(diff, confidence)
+            low, high = t_interval(diff, confidence)
             ci = "" if math.isnan(low) else f" [{low:+.2g}, {high:+.2g}]"
             parts.append(f"{metric} {diff.mean():+.3g}{ci}")
         collided = int((group["collided_rebuilt"] != group["collided_original"]).sum())

@@ -109,7 +109,12 @@ def test_every_character_the_renderer_can_print_has_a_latex_form():
     """Each non-ASCII character in the report's sources (labels, footnotes, names) is mapped
     on purpose, not left to the "?" fallback: add a mapping when adding a symbol."""
     package = Path(render_module.__file__).parent
-    sources = [*package.glob("*.py"), package.parent / "names.py"]
+    # the metrics' labels are declared beside the metrics (sim/metrics.py)
+    sources = [
+        *package.glob("*.py"),
+        package.parent / "names.py",
+        package.parent / "sim" / "metrics.py",
+    ]
     characters = {char for path in sources for char in path.read_text() if not char.isascii()}
     assert {"δ", "Δ", "Σ", "±", "−", "×", "⁸", "–", "↑", "↓", "—"} <= characters
     for char in sorted(characters):

@@ -13,20 +13,18 @@ import pandas as pd
 import pytest
 
 from perp_cli.errors import ArtifactError
+from perp_cli.names import DISPLAY_NAMES, LEARNED_POLICIES, RESIDUAL_POLICIES
 from perp_cli.report import paper
+from perp_cli.report.intervals import bootstrap_mean_ci
 from perp_cli.report.tables import (
     COMPARISONS,
-    DISPLAY_NAMES,
-    LEARNED_POLICIES,
     METRICS,
     MIN_PAIRS_FOR_VERDICT,
     POLICY_ORDER,
-    RESIDUAL_POLICIES,
     VERDICT_BETTER,
     VERDICT_NONE,
     VERDICT_WORSE,
     best_per_column,
-    bootstrap_mean_ci,
     by_trait,
     paired_comparisons,
     paired_differences,

@@ -25,11 +25,12 @@ import numpy as np
 import pandas as pd
 
 from perp_cli.config import TRAITS
-from perp_cli.names import DISPLAY_NAMES
+from perp_cli.names import LEARNED_POLICIES
 from perp_cli.report import paper
+from perp_cli.report.intervals import t_interval
 from perp_cli.report.model import Cell, Row, Table
-from perp_cli.report.seeds import _t_interval, paired_over_seeds
-from perp_cli.report.tables import HIGHER_IS_BETTER
+from perp_cli.report.seeds import paired_over_seeds
+from perp_cli.report.tables import HIGHER_IS_BETTER, display_name
 
 MIN_SEEDS = 3
 MIN_PAIRS = 10
@@ -41,7 +42,6 @@ HOLDS, FAILS, NOT_SIGNIFICANT, TOO_FEW, NOT_RUN = (
     "too few",
     "not run",
 )
-LEARNED = ("pcp", "vrp", "tarp", "perp")
 
 
 @dataclass(frozen=True)
@@ -86,15 +86,11 @@ class Claim:
 # --------------------------------------------------------------------------- the tests
 
 
-def _name(policy: str) -> str:
-    return DISPLAY_NAMES.get(policy, policy)
-
-
 def _difference(
     ev: Evidence, policy: str, baseline: str, delta: int, metric: str, sign: int
 ) -> Finding:
     """``sign`` · (policy − baseline) > 0 is the claim; ``sign`` 0 claims "at least equal"."""
-    label = f"{_name(policy)} − {_name(baseline)}, δ={delta}"
+    label = f"{display_name(policy)} − {display_name(baseline)}, δ={delta}"
     frame = ev.rollouts
     if frame.empty or not {policy, baseline} <= set(frame.loc[frame.delta == delta, "policy"]):
         return Finding(NOT_RUN, detail=label)
@@ -132,7 +128,9 @@ def _all_of(findings: list[Finding]) -> Finding:
 
 
 def _beats_osl(ev: Evidence, deltas: Sequence[int]) -> Finding:
-    return _all_of([_difference(ev, p, "osl", d, "avg_speed", +1) for p in LEARNED for d in deltas])
+    return _all_of(
+        [_difference(ev, p, "osl", d, "avg_speed", +1) for p in LEARNED_POLICIES for d in deltas]
+    )
 
 
 def _perp_vs(baseline: str, metric: str, sign: int, delta: int):
@@ -148,7 +146,7 @@ def _dti_separates(ev: Evidence, deltas: Sequence[int]) -> Finding:
     values = np.array([ev.knn_accuracy[s] for s in sorted(ev.knn_accuracy)], dtype=float)
     if values.size == 0:
         return Finding(NOT_RUN)
-    low, high = _t_interval(values, 0.95)
+    low, high = t_interval(values, 0.95)
     detail = f"k-NN accuracy, {values.size} seeds, chance {CHANCE:.2f}"
     mean = float(values.mean())
     if values.size < MIN_SEEDS:
@@ -167,7 +165,7 @@ def _no_collisions(ev: Evidence, deltas: Sequence[int]) -> Finding:
         return Finding(NOT_RUN)
     seeds = mine.training_seed.nunique()
     per = mine.groupby(["policy", "delta"]).collided.agg(["sum", "size"])
-    parts = [f"{_name(p)} δ={d}: {int(s)}/{n}" for (p, d), (s, n) in per.iterrows()]
+    parts = [f"{display_name(p)} δ={d}: {int(s)}/{n}" for (p, d), (s, n) in per.iterrows()]
     detail = f"{', '.join(parts)}; {seeds} seeds"
     total = int(mine.collided.sum())
     if seeds < MIN_SEEDS or per["size"].min() < MIN_PAIRS:
@@ -204,15 +202,8 @@ def _beats_no_advice(ev: Evidence, deltas: Sequence[int]) -> Finding:
 # --------------------------------------------------------------------------- the claims
 
 
-def _paper_diff(policy: str, baseline: str, delta: int, field: str = "avg_speed") -> str:
-    a, b = paper.speed(policy, delta), paper.speed(baseline, delta)
-    if a is None or b is None:
-        return "–"
-    return f"{getattr(a, field) - getattr(b, field):+.3f}"
-
-
 def _paper_beats_osl() -> str:
-    lows = [paper.speed(p, d).avg_speed for p in LEARNED for d in (20, 50)]
+    lows = [paper.speed(p, d).avg_speed for p in LEARNED_POLICIES for d in (20, 50)]
     return f"learned {min(lows):.3f}–{max(lows):.3f} vs OSL {paper.OSL_RESULT.avg_speed:.3f}"
 
 
@@ -224,7 +215,9 @@ def _paper_best_delta() -> str:
 
 def _paper_collisions() -> str:
     parts = [
-        f"{_name(p)} δ={d}: {paper.collisions(p, d)}" for p in ("pcp", "perp") for d in (20, 50)
+        f"{display_name(p)} δ={d}: {paper.collisions(p, d)}"
+        for p in ("pcp", "perp")
+        for d in (20, 50)
     ]
     return "text: 0; appendix table: " + ", ".join(parts) + f" (of {paper.ROLLOUTS})"
 
@@ -240,8 +233,8 @@ def _against_perp(
 ) -> Claim:
     """A claim that PeRP beats ``baseline`` on ``metric`` at ``delta`` (a lower std beats)."""
     sign = 0 if at_least_equal else (+1 if HIGHER_IS_BETTER[metric] else -1)
-    field = "avg_std" if metric == "speed_std" else "avg_speed"
-    paper_figure = _paper_diff("perp", baseline, delta, field)
+    gap = paper.speed_difference("perp", baseline, delta, metric)
+    paper_figure = "–" if gap is None else f"{gap:+.3f}"
     return Claim(key, statement, quote, paper_figure, _perp_vs(baseline, metric, sign, delta))
 
 

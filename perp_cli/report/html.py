@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from perp_cli.report.model import MISSING, Cell, Row, Table, _clean
+from perp_cli.report.model import MISSING, Cell, Row, Table, first_banner, json_number
 
 #: The figures of a report artifact, in the page's order, with what each shows.
 FIGURE_CAPTIONS: dict[str, str] = {
@@ -75,7 +75,7 @@ def _number_attributes(cell: Cell) -> str:
     """The numbers behind a cell, for a reader's tools (the text is what people read)."""
     parts = []
     for name in ("value", "ci_low", "ci_high", "std"):
-        number = _clean(getattr(cell, name))
+        number = json_number(getattr(cell, name))
         if number is not None:
             parts.append(f' data-{name.replace("_", "-")}="{number!r}"')
     return "".join(parts)
@@ -95,7 +95,7 @@ def _cell(cell: Cell) -> str:
 def _row(row: Row) -> str:
     klass = ' class="paper"' if row.source == "paper" else ""
     cells = "".join(_cell(cell) for cell in row.cells)
-    return f"<tr{klass}><th scope=\"row\">{_e(row.label)}</th>{cells}</tr>"
+    return f'<tr{klass}><th scope="row">{_e(row.label)}</th>{cells}</tr>'
 
 
 def _head(table: Table) -> str:
@@ -192,7 +192,7 @@ def html_document(
 ) -> str:
     """The whole page: the banner, every table, every figure (embedded), the provenance."""
     tables = list(tables)
-    banner = next((table.banner for table in tables if table.banner), "")
+    banner = first_banner(tables)
     parts = [
         "<!DOCTYPE html>",
         '<html lang="en"><head><meta charset="utf-8">',

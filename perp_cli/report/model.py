@@ -8,6 +8,7 @@ fills the model. Nothing here knows the paper's tables, simulates or reads the a
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -54,39 +55,50 @@ class Table:
     banner: str = ""
 
 
+def first_banner(tables: Iterable[Table]) -> str:
+    """The banner a rendering of ``tables`` opens with: the first table's that has one."""
+    return next((table.banner for table in tables if table.banner), "")
+
+
 # --------------------------------------------------------------------------- formatting
+# How a cell's text prints a number: the builders and ``claims`` write cells with these, and
+# the formats write a cell's numbers with ``json_number``.
 
 
-def _finite(value: object) -> bool:
+def is_finite(value: object) -> bool:
+    """Whether ``value`` is a number and neither NaN nor infinite."""
     try:
         return value is not None and math.isfinite(float(value))  # type: ignore[arg-type]
     except (TypeError, ValueError):
         return False
 
 
-def _number(value: float | None, decimals: int, signed: bool = False) -> str:
-    if not _finite(value):
+def number_text(value: float | None, decimals: int, signed: bool = False) -> str:
+    """``value`` with ``decimals`` decimals (a sign with ``signed``); ``MISSING`` if none."""
+    if not is_finite(value):
         return MISSING
     return f"{value:+.{decimals}f}" if signed else f"{value:.{decimals}f}"
 
 
-def _with_ci(
+def ci_text(
     mean: float | None, low: float | None, high: float | None, decimals: int, signed: bool = False
 ) -> str:
-    text = _number(mean, decimals, signed)
-    if text != MISSING and _finite(low) and _finite(high):
-        text += f" [{_number(low, decimals, signed)}, {_number(high, decimals, signed)}]"
+    """ "7.123 [7.001, 7.245]": the mean and, where it has one, its CI in brackets."""
+    text = number_text(mean, decimals, signed)
+    if text != MISSING and is_finite(low) and is_finite(high):
+        text += f" [{number_text(low, decimals, signed)}, {number_text(high, decimals, signed)}]"
     return text
 
 
-def _with_std(mean: float | None, std: float | None, decimals: int) -> str:
-    text = _number(mean, decimals)
-    if text != MISSING and _finite(std):
+def std_text(mean: float | None, std: float | None, decimals: int) -> str:
+    """ "21000.5 ± 200.1": the mean and, where it has one, its std."""
+    text = number_text(mean, decimals)
+    if text != MISSING and is_finite(std):
         text += f" ± {std:.{decimals}f}"
     return text
 
 
-def _clean(value: Any) -> float | int | None:
+def json_number(value: Any) -> float | int | None:
     """A JSON-safe number: numpy scalars made plain, NaN and inf made None."""
     if value is None:
         return None

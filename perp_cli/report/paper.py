@@ -91,9 +91,6 @@ EMISSIONS_E8: dict[tuple[str, int], MeanStd] = {
 }
 """Total CO2 per rollout in the paper's unit (×10^8), mean ± std per (policy, δ)."""
 
-EMISSIONS_SCALE: float = 1e8
-"""Divide ``co2_paper`` by this to get the paper's ×10^8 numbers."""
-
 COLLISIONS: dict[tuple[str, int], int] = {
     # tab:quantitative_collisions: collisions out of 100 rollouts
     ("pcp", 1): 2,
@@ -131,6 +128,21 @@ def speed(policy: str, delta: int) -> SpeedStd | None:
     if policy == "osl":
         return OSL_RESULT if delta in PAPER_DELTAS else None
     return SPEED.get((policy, delta))
+
+
+TABLE_I_FIELDS: dict[str, str] = {"avg_speed": "avg_speed", "speed_std": "avg_std"}
+"""Our metrics that Table I prints, each with its field in ``SpeedStd`` (the paper's "Avg.
+Std" is our ``speed_std``, the ego's)."""
+
+
+def speed_difference(policy: str, baseline: str, delta: int, metric: str) -> float | None:
+    """The difference of the paper's two Table I means, ``policy`` − ``baseline`` at δ, for a
+    metric of ``TABLE_I_FIELDS``; None where the paper prints either not."""
+    ours, theirs = speed(policy, delta), speed(baseline, delta)
+    if ours is None or theirs is None:
+        return None
+    field = TABLE_I_FIELDS[metric]
+    return getattr(ours, field) - getattr(theirs, field)
 
 
 def emissions(policy: str, delta: int) -> MeanStd | None:

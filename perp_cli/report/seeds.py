@@ -21,21 +21,10 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import pandas as pd
-from scipy import stats
 
+from perp_cli.report.intervals import t_interval
 from perp_cli.report.tables import HIGHER_IS_BETTER, policy_rank
-
-
-def _t_interval(values: np.ndarray, confidence: float) -> tuple[float, float]:
-    if values.size < 2:
-        return math.nan, math.nan
-    sem = stats.sem(values)
-    if sem == 0:
-        return float(values.mean()), float(values.mean())
-    low, high = stats.t.interval(confidence, values.size - 1, loc=values.mean(), scale=sem)
-    return float(low), float(high)
 
 
 def _order(frame: pd.DataFrame) -> pd.DataFrame:
@@ -73,7 +62,7 @@ def over_seeds(
     records = []
     for (policy, delta), group in per_seed.groupby(["policy", "delta"], sort=False):
         means = group["mean"].dropna().to_numpy(dtype=float)
-        low, high = _t_interval(means, confidence)
+        low, high = t_interval(means, confidence)
         records.append(
             {
                 "policy": policy,
@@ -111,7 +100,7 @@ def paired_over_seeds(
             continue
         pairs = pairs.assign(diff=pairs[metric] - pairs[f"{metric}_base"])
         per_seed = pairs.groupby("training_seed")["diff"].mean().to_numpy(dtype=float)
-        low, high = _t_interval(per_seed, confidence)
+        low, high = t_interval(per_seed, confidence)
         better = HIGHER_IS_BETTER[metric]
         if math.isnan(low):
             verdict = f"one seed ({len(pairs)} pairs): no CI over seeds"

@@ -9,53 +9,35 @@ advice, PeRP − its ablations); ``paired_comparisons`` computes them all.
 As in the paper, a rollout that collides is counted and left out of every metric. The std
 over rollouts uses ddof=1 (the sample std, what pandas and spreadsheets report; the paper does
 not say which it used, and with 100 rollouts the two differ by 0.5 %). Confidence intervals are
-bootstrap intervals of the mean (``scipy.stats.bootstrap``), seeded per cell from one root
-seed so that a cell's interval does not depend on which other cells are in the table.
+bootstrap intervals of the mean (``intervals.bootstrap_mean_ci``), seeded per cell from one
+root seed so that a cell's interval does not depend on which other cells are in the table.
+Which metrics there are, and which way each is better, is ``sim.metrics.ROLLOUT_METRICS``.
 
 This module only aggregates numbers; it never simulates and never formats text.
-Over 400 lines on purpose: the summaries and the paired differences share the pairing, the
-collision rule and the seeded bootstrap, which must be one code path for both.
 """
 
 from __future__ import annotations
 
-import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 import pandas as pd
-from scipy import stats
 
 from perp_cli.errors import ArtifactError
-from perp_cli.names import (
-    DISPLAY_NAMES,
-    LEARNED_POLICIES,
-    POLICIES,
-    RESIDUAL_POLICIES,
-)
+from perp_cli.names import DISPLAY_NAMES, LEARNED_POLICIES, POLICIES, RESIDUAL_POLICIES
+from perp_cli.report.intervals import CIMethod, bootstrap_mean_ci, cell_rng
+from perp_cli.sim.metrics import ROLLOUT_METRICS
 
 POLICY_ORDER: tuple[str, ...] = POLICIES
 """Row order of every table, as in the paper."""
 
-METRICS: tuple[str, ...] = (
-    "avg_speed",
-    "speed_std",
-    "fleet_speed_std",
-    "co2_g",
-    "co2_paper",
-    "fuel",
-)
+METRICS: tuple[str, ...] = tuple(ROLLOUT_METRICS)
+"""The metrics every summary and paired difference covers, in the tables' order."""
 
 HIGHER_IS_BETTER: dict[str, bool] = {
-    "avg_speed": True,
-    "speed_std": False,
-    "fleet_speed_std": False,
-    "co2_g": False,
-    "co2_paper": False,
-    "fuel": False,
-    "collisions": False,
+    **{key: metric.higher_is_better for key, metric in ROLLOUT_METRICS.items()},
+    "collisions": False,  # a count per (policy, δ), not a metric of one rollout
 }
 
 ROLLOUT_COLUMNS: tuple[str, ...] = (
@@ -80,8 +62,6 @@ resamples) and the paper scale (2000) could give opposite verdicts on the same d
 bootstrap intervals also cover less than their nominal confidence. Ten is where BCa's
 coverage of a mean is near nominal for the roughly symmetric speed differences we see."""
 
-CIMethod = Literal["BCa", "percentile", "basic"]
-
 
 def display_name(policy: str) -> str:
     """The paper's name for a policy (the short name itself for one perp does not know)."""
@@ -102,46 +82,6 @@ def _check_columns(rollouts: pd.DataFrame, needed: tuple[str, ...]) -> None:
             f"the rollouts table lacks the column(s) {', '.join(missing)}: it was not written "
             "by this version of `perp eval`; rerun `perp eval`."
         )
-
-
-def _cell_rng(seed: int, *key: object) -> np.random.Generator:
-    # crc32 of the cell's key rather than a running generator: the interval of one cell must
-    # not change when another policy or δ is added to the table.
-    digest = zlib.crc32("/".join(str(part) for part in key).encode())
-    return np.random.default_rng([seed, digest])
-
-
-def bootstrap_mean_ci(
-    values: np.ndarray | pd.Series,
-    confidence: float = 0.95,
-    resamples: int = 2000,
-    rng: np.random.Generator | None = None,
-    method: CIMethod = "BCa",
-) -> tuple[float, float]:
-    """Bootstrap confidence interval of the mean; (nan, nan) with fewer than two values.
-
-    Constant values give the degenerate interval (v, v) rather than scipy's NaN and warning.
-    Should BCa fail (it needs a non-constant jackknife), the percentile interval is used.
-    """
-    data = np.asarray(values, dtype=float)
-    if data.size < 2 or not np.all(np.isfinite(data)):
-        return (float("nan"), float("nan"))
-    if np.ptp(data) == 0.0:
-        return (float(data[0]), float(data[0]))
-    rng = rng if rng is not None else np.random.default_rng(0)
-    result = stats.bootstrap(
-        (data,),
-        np.mean,
-        n_resamples=resamples,
-        confidence_level=confidence,
-        method=method,
-        vectorized=True,
-        rng=rng,
-    )
-    low, high = result.confidence_interval
-    if not (np.isfinite(low) and np.isfinite(high)) and method != "percentile":
-        return bootstrap_mean_ci(data, confidence, resamples, rng, method="percentile")
-    return (float(low), float(high))
 
 
 def _order_rows(frame: pd.DataFrame) -> pd.DataFrame:
@@ -202,7 +142,7 @@ def summarize(
         for metric in METRICS:
             values = kept[metric].to_numpy(dtype=float)
             low, high = bootstrap_mean_ci(
-                values, confidence, resamples, _cell_rng(seed, policy, delta, metric), method
+                values, confidence, resamples, cell_rng(seed, policy, delta, metric), method
             )
             record[f"{metric}_mean"] = float(values.mean()) if values.size else float("nan")
             record[f"{metric}_std"] = (
@@ -319,7 +259,7 @@ def paired_differences(
             diff,
             confidence,
             resamples,
-            _cell_rng(seed, "paired", baseline, policy, delta, metric),
+            cell_rng(seed, "paired", baseline, policy, delta, metric),
             method,
         )
         empty = diff.size == 0
