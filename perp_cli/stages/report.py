@@ -12,6 +12,7 @@ import dataclasses
 import shutil
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from perp_cli.errors import ArtifactValueError, UserError
 from perp_cli.names import FORMATS
@@ -21,6 +22,15 @@ from perp_cli.stages.common import build
 from perp_cli.stages.evaluate import ROLLOUTS_FILE, TRAJECTORIES_FILE
 from perp_cli.stages.latest import first_difference, no_latest_reason
 from perp_cli.store import Artifact, artifact_id
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from perp_cli.config import ScenarioConfig
+    from perp_cli.report.model import Table
+
+#: What train-pcp and train-perp write: the training curve a report draws.
+CURVE_FILE = "training_curve.parquet"
 
 #: The file each format is stored in inside a report artifact.
 FORMAT_FILES: dict[str, str] = {
@@ -193,90 +203,31 @@ def _render(
     report_id: str = "",
     settings: dict | None = None,
 ) -> dict:
-    import pandas as pd
-
+    """Write the report's files into ``directory``: the tables in every format, the summary,
+    the figures, then the HTML page of both; the report's metrics."""
     from perp_cli.config import ScenarioConfig
     from perp_cli.policies.osl import equilibrium_speed
     from perp_cli.report import figures
     from perp_cli.report.html import Provenance, html_document
-    from perp_cli.report.render import (
-        QUICK_SCALE_BANNER,
-        build_tables,
-        latex_document,
-        quick_scale,
-        render,
-    )
-    from perp_cli.report.tables import by_trait, paired_comparisons, summarize
+    from perp_cli.report.render import quick_scale
 
-    curve_file = "training_curve.parquet"  # what train-pcp and train-perp write
-    e = run.cfg.eval
     per_eval = {a.id: _load_table(a, ROLLOUTS_FILE) for a in evals}
-    rollouts = pd.concat(list(per_eval.values()), ignore_index=True)
     scenario = ScenarioConfig.model_validate(evals[0].config["scenario"])
     optimal = equilibrium_speed(scenario)
-    stats = {"confidence": e.confidence, "resamples": e.bootstrap_resamples, "seed": run.cfg.seed}
-    summary = summarize(rollouts, **stats)
     # Judged from the evals' own configs, not this run's: `perp report` of a quick eval under
     # the paper config is still a smoke test.
     quick = quick_scale([a.config for a in evals])
     if quick is not None:
         run.log(f"these evals are at a quick scale ({quick}): the report's tables say so")
-    tables = build_tables(
-        summary,
-        paired_comparisons(rollouts, **stats),
-        optimal,
-        compare_paper,
-        step_length=scenario.step_length,
-        traits=by_trait(rollouts),
-        sources=[a.id for a in evals],
-        banner=QUICK_SCALE_BANNER if quick is not None else None,
-    )
-    for fmt, name in FORMAT_FILES.items():
-        if fmt != "html":  # written last, with the figures
-            (directory / name).write_text(render(tables, fmt))
-    (directory / "tables_document.tex").write_text(latex_document(tables))
-    summary.to_csv(directory / "summary.csv", index=False)
+    tables, summary = _tables(run, evals, per_eval, compare_paper, optimal, scenario, quick)
+    _write_tables(directory, tables, summary)
     figures.speed_vs_delta(
         summary, directory / "speed_vs_delta.png", optimal, step_length=scenario.step_length
     )
     curve_figures = []
     for artifact in evals:
-        delta = int(artifact.config["delta"])
-        if any(r.path == TRAJECTORIES_FILE for r in artifact.manifest.files):
-            rollout = int((artifact.config.get("eval") or {}).get("trajectory_rollout", 0))
-            figures.time_space(
-                _load_table(artifact, TRAJECTORIES_FILE),
-                directory / f"time_space_d{delta}.png",
-                scenario.circumference,
-                figures.time_space_title(delta, rollout, per_eval[artifact.id]),
-                step_length=scenario.step_length,
-                delta=delta,
-            )
-        curves, kept_trials = {}, {}
-        for record in artifact.manifest.inputs:
-            if record.kind not in ("pcp", "residual"):
-                continue
-            if not run.store.exists(record.kind, record.id):
-                run.debug(f"no training curve of {record.id}: it is not in the store")
-                continue
-            try:
-                upstream = run.store.open(record.kind, record.id)
-                if not any(r.path == curve_file for r in upstream.manifest.files):
-                    continue
-                curve = _load_curve(upstream, curve_file)
-            except ArtifactValueError:
-                raise  # not damage: a table perp never writes is refused, as a bad manifest is
-            except Exception as exc:  # a damaged input must not cost the report its tables
-                run.log(f"left out the training curve of {record.id}: {exc}")
-                continue
-            policy = str(upstream.config.get("variant", record.kind))
-            curves[policy] = curve
-            if isinstance(upstream.manifest.metrics.get("best_trial"), int):
-                kept_trials[policy] = upstream.manifest.metrics["best_trial"]
-        if curves:
-            name = f"training_curves_d{delta}.png"
-            figures.training_curves(curves, directory / name, delta, kept_trials)
-            curve_figures.append(name)
+        _time_space(artifact, per_eval[artifact.id], directory, scenario)
+        curve_figures += _training_curves(run, artifact, directory)
     latent = _latent_figure(run, evals)
     if latent is not None:
         shutil.copy2(latent, directory / "dti_latent.png")
@@ -290,11 +241,110 @@ def _render(
     (directory / FORMAT_FILES["html"]).write_text(page, encoding="utf-8")
     return {
         "evals": [a.id for a in evals],
-        "deltas": sorted({int(a.config["delta"]) for a in evals}),
+        "deltas": deltas,
         "optimal_speed": optimal,
         "quick_scale": quick,
         "training_curves": curve_figures,
     }
+
+
+def _tables(
+    run: Run,
+    evals: list[Artifact],
+    per_eval: dict[str, pd.DataFrame],
+    compare_paper: bool,
+    optimal_speed: float,
+    scenario: ScenarioConfig,
+    quick: str | None,
+) -> tuple[list[Table], pd.DataFrame]:
+    """The report's tables over the evals' rollouts (``per_eval``, by eval id), each opening
+    with the quick-scale banner where the evals are ``quick``; and the summary behind them."""
+    import pandas as pd
+
+    from perp_cli.report.render import QUICK_SCALE_BANNER, build_tables
+    from perp_cli.report.tables import by_trait, paired_comparisons, summarize
+
+    e = run.cfg.eval
+    rollouts = pd.concat(list(per_eval.values()), ignore_index=True)
+    stats = {"confidence": e.confidence, "resamples": e.bootstrap_resamples, "seed": run.cfg.seed}
+    summary = summarize(rollouts, **stats)
+    tables = build_tables(
+        summary,
+        paired_comparisons(rollouts, **stats),
+        optimal_speed,
+        compare_paper,
+        step_length=scenario.step_length,
+        traits=by_trait(rollouts),
+        sources=[a.id for a in evals],
+        banner=QUICK_SCALE_BANNER if quick is not None else None,
+    )
+    return tables, summary
+
+
+def _write_tables(directory: Path, tables: list[Table], summary: pd.DataFrame) -> None:
+    """The tables in every format but HTML (written last, with the figures), the LaTeX
+    document and the summary they were built from."""
+    from perp_cli.report.render import latex_document, render
+
+    for fmt, name in FORMAT_FILES.items():
+        if fmt != "html":
+            (directory / name).write_text(render(tables, fmt))
+    (directory / "tables_document.tex").write_text(latex_document(tables))
+    summary.to_csv(directory / "summary.csv", index=False)
+
+
+def _time_space(
+    artifact: Artifact, rollouts: pd.DataFrame, directory: Path, scenario: ScenarioConfig
+) -> None:
+    """The eval's time–space diagram, if it recorded trajectories."""
+    from perp_cli.report import figures
+
+    if not any(r.path == TRAJECTORIES_FILE for r in artifact.manifest.files):
+        return
+    delta = int(artifact.config["delta"])
+    rollout = int((artifact.config.get("eval") or {}).get("trajectory_rollout", 0))
+    figures.time_space(
+        _load_table(artifact, TRAJECTORIES_FILE),
+        directory / f"time_space_d{delta}.png",
+        scenario.circumference,
+        figures.time_space_title(delta, rollout, rollouts),
+        step_length=scenario.step_length,
+        delta=delta,
+    )
+
+
+def _training_curves(run: Run, artifact: Artifact, directory: Path) -> list[str]:
+    """The training curves of the policies the eval evaluated, as one figure: its name, or
+    none where no input of the store has a curve."""
+    from perp_cli.report import figures
+
+    curves, kept_trials = {}, {}
+    for record in artifact.manifest.inputs:
+        if record.kind not in ("pcp", "residual"):
+            continue
+        if not run.store.exists(record.kind, record.id):
+            run.debug(f"no training curve of {record.id}: it is not in the store")
+            continue
+        try:
+            upstream = run.store.open(record.kind, record.id)
+            if not any(r.path == CURVE_FILE for r in upstream.manifest.files):
+                continue
+            curve = _load_curve(upstream, CURVE_FILE)
+        except ArtifactValueError:
+            raise  # not damage: a table perp never writes is refused, as a bad manifest is
+        except Exception as exc:  # a damaged input must not cost the report its tables
+            run.log(f"left out the training curve of {record.id}: {exc}")
+            continue
+        policy = str(upstream.config.get("variant", record.kind))
+        curves[policy] = curve
+        if isinstance(upstream.manifest.metrics.get("best_trial"), int):
+            kept_trials[policy] = upstream.manifest.metrics["best_trial"]
+    if not curves:
+        return []
+    delta = int(artifact.config["delta"])
+    name = f"training_curves_d{delta}.png"
+    figures.training_curves(curves, directory / name, delta, kept_trials)
+    return [name]
 
 
 def _figure_order(directory: Path) -> list[Path]:
