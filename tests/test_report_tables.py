@@ -349,3 +349,19 @@ def test_by_trait_counts_collisions_and_averages_only_the_kept_rollouts():
     assert pcp["collisions"].tolist() == [0, 1] and pcp["n_rollouts"].tolist() == [2, 2]
     osl = rows.loc[rows.policy == "osl"]
     assert osl["collisions"].tolist() == [2, 2] and osl["avg_speed_mean"].isna().all()
+
+
+def test_every_declared_metric_is_computed_stored_and_summarised():
+    """A metric is declared once (``ROLLOUT_METRICS``): a rollout computes it, the rollouts
+    table stores it, and the summary and its direction follow from the declaration."""
+    from perp_cli.report.tables import HIGHER_IS_BETTER, summary_columns
+    from perp_cli.sim.metrics import ROLLOUT_METRICS, rollout_metrics
+    from perp_cli.table_schemas import ROLLOUTS
+
+    computed = rollout_metrics(np.ones((3, 2)), np.ones(3), step_length=0.1, fuel_per_co2=0.3)
+    stored = {column.name for column in ROLLOUTS.columns}
+    for key, metric in ROLLOUT_METRICS.items():
+        assert key in computed and key in stored and key in METRICS
+        assert f"{key}_ci_high" in summary_columns()
+        assert HIGHER_IS_BETTER[key] is metric.higher_is_better
+        assert metric.label and metric.unit and metric.decimals >= 0 and metric.scale > 0
