@@ -12,6 +12,7 @@ from typer.testing import CliRunner
 from perp_cli.cli import app
 from perp_cli.errors import ArtifactError, UserError
 from perp_cli.store import ArtifactStore, Manifest, artifact_id
+from perp_cli.store.staleness import Upstream, stale_reasons
 
 
 def _write(files: dict[str, str]):
@@ -222,3 +223,120 @@ def test_staging_left_by_a_killed_build_is_cleaned_by_the_next(tmp_path):
     (stale / "model.zip").write_text("half")
     _build(store, config=_pcp_config(3))
     assert not stale.exists()
+
+
+# --------------------------------------------------------------------------- staleness
+
+
+def _dataset_config() -> dict:
+    return {"delta": 20, "seed": 0, "scenario": {}, "collect": {}}
+
+
+def _stale_chain(store):
+    """A PCP, a dataset made from it, then the PCP forced with other weights: (the PCP as it
+    was, the PCP as it is, the dataset)."""
+    pcp, _ = _build(store)
+    config = _dataset_config()
+    aid = artifact_id("dataset", config, [pcp], "dataset-d20")
+    dataset, _ = store.build(
+        "dataset", aid, config=config, seed=0, inputs=[pcp], make=_write({"w.parquet": "rows"})
+    )
+    rebuilt, _ = _build(store, files={"model.zip": "other weights"}, force=True)
+    return pcp, rebuilt, dataset
+
+
+def test_staleness_is_a_function_of_manifests_alone(tmp_path):
+    store = ArtifactStore(tmp_path)
+    before, after, dataset = _stale_chain(store)
+    record = dataset.manifest.inputs[0]
+
+    def upstream(manifest, digest):
+        return lambda rec: Upstream(manifest, digest) if rec.id == record.id else None
+
+    (reason,) = stale_reasons(dataset.manifest, upstream(after.manifest, "another digest"))
+    assert after.id in reason and "rebuilt after it was used, with different files" in reason
+    # Not rebuilt (the recorded manifest), or rebuilt with the same files: not stale.
+    assert stale_reasons(dataset.manifest, upstream(after.manifest, record.manifest_sha256)) == []
+    assert stale_reasons(dataset.manifest, upstream(before.manifest, "another digest")) == []
+    # A record made before content hashes were kept: any rebuild counts.
+    old = dataset.manifest.model_copy(
+        update={"inputs": [record.model_copy(update={"content_sha256": None})]}
+    )
+    assert stale_reasons(old, upstream(before.manifest, "another digest"))
+    # Absent (the shipped store leaves out the DTI's datasets): cannot be checked, not counted.
+    assert stale_reasons(dataset.manifest, lambda rec: None) == []
+
+    def broken(rec):
+        raise ArtifactError("pcp artifact x has an invalid manifest.json")
+
+    assert stale_reasons(dataset.manifest, broken) == [
+        "pcp artifact x has an invalid manifest.json"
+    ]
+    # And the store's own reading agrees.
+    assert store.stale_inputs(dataset) == [reason]
+
+
+def test_a_stale_input_built_under_build_missing_is_walked_once(tmp_path, monkeypatch):
+    """require finds it stale, the stage's build rebuilds it: one walk over its inputs,
+    where there were three (require, common.build, store.build)."""
+    from perp_cli.config import resolve_config
+    from perp_cli.runtime import Run
+    from perp_cli.stages import common
+    from perp_cli.store import reader
+
+    store = ArtifactStore(tmp_path)
+    _, pcp, dataset = _stale_chain(store)
+    walks = []
+
+    def counted(manifest, lookup):
+        walks.append(manifest.id)
+        return stale_reasons(manifest, lookup)
+
+    monkeypatch.setattr(reader, "stale_reasons", counted)
+    run = Run(cfg=resolve_config(), store=store, build_missing=True, command=["pytest"])
+    said = []
+    monkeypatch.setattr(run, "log", said.append)
+
+    def rebuild():
+        artifact, cached = common.build(
+            run, "dataset", dataset.id, _dataset_config(), [pcp], _write({"w.parquet": "new"})
+        )
+        assert not cached
+        return artifact
+
+    again = common.require(run, "dataset", dataset.id, "dataset", "perp collect", rebuild)
+    assert walks == [dataset.id]
+    assert again.file("w.parquet").read_text() == "new"
+    assert any("rebuilding the stale dataset" in line for line in said)
+    assert any(line.startswith(f"rebuilding {dataset.id}: ") for line in said)
+    # Now fresh: served, one walk more, no build.
+    assert common.existing(run, "dataset", dataset.id).id == dataset.id
+    assert walks == [dataset.id, dataset.id]
+
+
+def test_a_build_forced_by_another_process_meanwhile_is_served_not_redone(tmp_path):
+    """The stale verdict handed to a build holds only for the manifest it was made on."""
+    store = ArtifactStore(tmp_path)
+    _, pcp, dataset = _stale_chain(store)
+    assert store.lookup("dataset", dataset.id).stale
+    # Another process rebuilds the dataset on the new PCP before this one gets to it.
+    other = ArtifactStore(tmp_path)
+    _, cached = other.build(
+        "dataset",
+        dataset.id,
+        config=_dataset_config(),
+        seed=0,
+        inputs=[pcp],
+        make=_write({"w.parquet": "theirs"}),
+        force=True,
+    )
+    assert not cached
+    served, cached = store.build(
+        "dataset",
+        dataset.id,
+        config=_dataset_config(),
+        seed=0,
+        inputs=[pcp],
+        make=_write({"w.parquet": "ours"}),
+    )
+    assert cached and served.file("w.parquet").read_text() == "theirs"

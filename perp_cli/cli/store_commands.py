@@ -99,7 +99,7 @@ def artifacts_list(
         store = _open_store(ctx, artifacts, no_shipped)
         rows = []
         for manifest in store.manifests(kind):
-            path = store._dir(manifest.kind, manifest.id)
+            path = store.path_of(manifest.kind, manifest.id)
             rows.append(
                 {
                     "id": manifest.id,

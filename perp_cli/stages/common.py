@@ -29,15 +29,15 @@ def require(
     build: Callable[[], Artifact],
 ) -> Artifact:
     """The artifact ``artifact_id``; else ``build()`` under ``--build-missing``, else one
-    sentence naming the command that makes it. A stale one is treated as missing."""
-    if run.store.exists(kind, artifact_id):
-        artifact = run.store.open(kind, artifact_id)
-        stale = run.store.stale_inputs(artifact)
-        if not stale:
-            return artifact
+    sentence naming the command that makes it. A stale one is treated as missing (the
+    store hands this verdict to the build that follows, which does not walk it again)."""
+    found = run.store.lookup(kind, artifact_id)
+    if found is not None and not found.stale:
+        return found.artifact
+    if found is not None:
         if not (run.build_missing or run.force):
             raise UserError(
-                f"the {what} ({artifact_id}) is stale: {stale[0]} Rebuild it with "
+                f"the {what} ({artifact_id}) is stale: {found.stale[0]} Rebuild it with "
                 f"`{command} --force`, or pass --build-missing."
             )
         run.log(f"rebuilding the stale {what} ({artifact_id}): {command}")
@@ -59,12 +59,8 @@ def build(
     inputs: Sequence[Artifact],
     make: Callable[[Path], dict[str, Any]],
 ) -> tuple[Artifact, bool]:
-    """``run.store.build`` with the run's root seed, ``--force`` and command line."""
-    if not run.force and run.store.exists(kind, artifact_id):
-        # The manifest alone says whether it is stale; store.build verifies the files once.
-        stale = run.store.stale_inputs(run.store.open(kind, artifact_id, verify=False))
-        if stale:
-            run.log(f"rebuilding {artifact_id}: {stale[0]}")
+    """``run.store.build`` with the run's root seed, ``--force`` and command line; why a
+    stale artifact is rebuilt goes to the run's log."""
     return run.store.build(
         kind,
         artifact_id,
@@ -74,15 +70,13 @@ def build(
         make=make,
         force=run.force,
         command=run.command,
+        log=run.log,
     )
 
 
 def existing(run: Run, kind: str, artifact_id: str) -> Artifact | None:
     """The verified artifact if the store has it and it is not stale, else None."""
-    if not run.store.exists(kind, artifact_id):
-        return None
-    artifact = run.store.open(kind, artifact_id)
-    return None if run.store.stale_inputs(artifact) else artifact
+    return run.store.servable(kind, artifact_id)
 
 
 def checkpoints(
