@@ -1,30 +1,61 @@
 """The one experiment config: pydantic models whose defaults are the paper's values.
 
 Resolution order is defaults ← TOML file ← ``--set key=value``. Every model forbids
-unknown keys so that a typo is an error, never a silently ignored setting. This module
-must stay import-light (no torch, no libsumo): the CLI loads it for ``--help``.
-
-Over 400 lines on purpose: it is the whole schema in one place, every key ``--set`` takes
-with its description and default, and the rules of which keys an artifact id hashes; split
-by section, a reader would chase one config across files.
+unknown keys so that a typo is an error, never a silently ignored setting. Each key
+declares how it enters an artifact id with its type (``Hashed[...]``, ``NotHashed[...]``,
+no marker: only away from its default; ``perp_cli.hashing``). This module must stay
+import-light (no torch, no libsumo).
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-import tomllib
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from perp_cli.config_text import describe_error, merge, parse_value, read_toml, set_dotted
 from perp_cli.errors import UserError
+from perp_cli.hashing import Hashed, HashedUnlessDefault, HashedWith, Hashing, NotHashed
+from perp_cli.hashing import canonical_json as canonical_json  # re-exported: where callers
+from perp_cli.hashing import sha256_of as sha256_of  # have always found them
+from perp_cli.hashing import stage_config as stage_config
 
 #: The five driver traits of the paper (§III-A): the mean offset from the advised speed.
 TRAITS: tuple[float, ...] = (-5.0, -2.5, 0.0, 2.5, 5.0)
 #: The paper's hold lengths δ (sim steps of 0.1 s an advice is held).
 PAPER_DELTAS: tuple[int, ...] = (1, 10, 20, 50, 100)
+
+#: An episode's two lengths (sim steps), declared once for every stage and for ``RingEnv``;
+#: each stage's default is the paper's for it: PCP training 1000 / 2000 (§4.2), the DTI
+#: dataset 600 / 1000 (§5.1), residual training, evaluation and the env 600 / 4000 below.
+WarmupSteps = Annotated[
+    int,
+    Field(ge=0, description="IDM warm-up W: sim steps of pure IDM before step 0"),
+    Hashing.ALWAYS,
+]
+Horizon = Annotated[
+    int,
+    Field(ge=1, description="H: sim steps after warm-up (advised, recorded, measured)"),
+    Hashing.ALWAYS,
+]
+EPISODE_WARMUP_STEPS = 600
+EPISODE_HORIZON = 4000
+#: Declared once for the PCP's and the residuals' training, each with the paper's default.
+Iterations = Annotated[
+    int, Field(ge=1, description="TRPO iterations; one = one episode per env"), Hashing.ALWAYS
+]
+#: How a frozen PCP advises while it is not trained (collecting, under a residual).
+PCPAction = Annotated[
+    Literal["argmax", "sample"],
+    Field(
+        description=(
+            "how the frozen PCP advises: its most likely speed or one drawn from its softmax "
+            "(an imported authors' PCP always samples)"
+        )
+    ),
+    Hashing.ALWAYS,
+]
 
 
 class _Model(BaseModel):
@@ -34,28 +65,32 @@ class _Model(BaseModel):
 class ScenarioConfig(_Model):
     """The ring road and its vehicles (design §1): the reference code's network and vTypes."""
 
-    circumference: float = Field(640.0, gt=50, description="ring length in metres")
-    num_vehicles: int = Field(40, ge=2, description="vehicles on the ring, the ego included")
-    vehicle_length: float = Field(5.0, gt=0, description="length of every vehicle (m)")
-    lane_speed_limit: float = Field(17.88, gt=0, description="lane limit; IDM's desired speed")
-    step_length: float = Field(0.1, gt=0, description="SUMO step (s)")
+    circumference: Hashed[float] = Field(640.0, gt=50, description="ring length in metres")
+    num_vehicles: Hashed[int] = Field(
+        40, ge=2, description="vehicles on the ring, the ego included"
+    )
+    vehicle_length: Hashed[float] = Field(5.0, gt=0, description="length of every vehicle (m)")
+    lane_speed_limit: Hashed[float] = Field(
+        17.88, gt=0, description="lane limit; IDM's desired speed"
+    )
+    step_length: Hashed[float] = Field(0.1, gt=0, description="SUMO step (s)")
     # The human vType (reference code). sigma has no effect on SUMO's IDM.
-    accel: float = Field(1.0, gt=0, description="IDM maximum acceleration (m/s²)")
-    decel: float = Field(1.5, gt=0, description="IDM comfortable deceleration (m/s²)")
-    tau: float = Field(1.0, gt=0, description="IDM desired time headway T (s)")
-    min_gap: float = Field(2.0, ge=0, description="IDM jam distance s0 (m)")
-    idm_delta: float = Field(4.0, gt=0, description="IDM acceleration exponent δ")
-    max_speed: float = Field(35.0, gt=0, description="vehicle maximum speed (m/s)")
-    speed_dev: float = Field(0.1, ge=0, description="vType speedDev")
-    sigma: float = Field(0.2, ge=0, le=1, description="vType sigma (ignored by IDM)")
-    ego_min_gap: float = Field(
+    accel: Hashed[float] = Field(1.0, gt=0, description="IDM maximum acceleration (m/s²)")
+    decel: Hashed[float] = Field(1.5, gt=0, description="IDM comfortable deceleration (m/s²)")
+    tau: Hashed[float] = Field(1.0, gt=0, description="IDM desired time headway T (s)")
+    min_gap: Hashed[float] = Field(2.0, ge=0, description="IDM jam distance s0 (m)")
+    idm_delta: Hashed[float] = Field(4.0, gt=0, description="IDM acceleration exponent δ")
+    max_speed: Hashed[float] = Field(35.0, gt=0, description="vehicle maximum speed (m/s)")
+    speed_dev: Hashed[float] = Field(0.1, ge=0, description="vType speedDev")
+    sigma: Hashed[float] = Field(0.2, ge=0, le=1, description="vType sigma (ignored by IDM)")
+    ego_min_gap: Hashed[float] = Field(
         0.1, ge=0, description="ego minGap after warm-up (0 makes SUMO report stops as crashes)"
     )
     # "reference" by default: under "sumo" no advice can cause a crash, so the paper-scale
     # PCPs learned to advise 18–23 m/s everywhere and let SUMO drive, the residuals had
     # nothing to correct and the driver's offset never showed (experiments/results/paper/
     # NOTES.md). Mode 31 is what the reference code ran and design §1.2's default.
-    ego_safety: Literal["sumo", "reference", "off"] = Field(
+    ego_safety: Hashed[Literal["sumo", "reference", "off"]] = Field(
         "reference",
         description=(
             "'sumo': speed mode 27, SUMO caps unsafe speeds and brakes as hard as it must; "
@@ -63,14 +98,14 @@ class ScenarioConfig(_Model):
             "decel, so it can rear-end its leader); 'off': mode 32, the exact speed"
         ),
     )
-    collision_penalty: float = Field(0.0, description="reward of a decision that collides")
+    collision_penalty: Hashed[float] = Field(0.0, description="reward of a decision that collides")
     # The authors' start by default (design §1.5): two standing packed platoons, as SUMO
     # 1.14.1 inserted the reference route file. Measured in perp's env, the authors' released
     # PCPs reproduce the paper's speeds on it with no collision, while seeded random gaps plus
     # a 5 s stop at step 100 (perp's earlier start, still available) gave 5.3–6.3 m/s and up
     # to 16 collisions in 20 rollouts. The waves then come from the warm-up of IDM out of the
     # platoons and SUMO's per-vehicle speed factors (speedDev).
-    initial_state: Literal["platoons", "random", "uniform"] = Field(
+    initial_state: Hashed[Literal["platoons", "random", "uniform"]] = Field(
         "platoons",
         description=(
             "'platoons': the authors' start, two standing packed platoons on opposite arcs, "
@@ -78,7 +113,7 @@ class ScenarioConfig(_Model):
             "gaps of at least minGap, the ring rotated at random; 'uniform': equal gaps"
         ),
     )
-    perturbation_step: int | None = Field(
+    perturbation_step: Hashed[int | None] = Field(
         None,
         ge=0,
         description=(
@@ -88,7 +123,7 @@ class ScenarioConfig(_Model):
     )
     # 5 s, not 3: with random gaps, a 3 s stop left 6 of 150 seeds with a fleet speed spread
     # below 1 m/s at step 600; braking to a stop over 5 s (≈1.6 m/s²) gives ≥ 2.2 m/s on all.
-    perturbation_duration: float = Field(
+    perturbation_duration: Hashed[float] = Field(
         5.0, gt=0, description="with perturbation_step, that car slows to a stop over this (s)"
     )
 
@@ -97,25 +132,27 @@ class TRPOConfig(_Model):
     """What one TRPO training run takes: shared by the PCP and the residuals, which differ
     in their defaults (the paper's per policy), not in their settings."""
 
-    iterations: int = Field(1000, ge=1, description="TRPO iterations; one = one episode per env")
-    warmup_steps: int = Field(1000, ge=0, description="IDM warm-up W (sim steps)")
-    horizon: int = Field(2000, ge=1, description="sim steps after warm-up H")
-    gamma: float = Field(0.99, gt=0, le=1, description="TRPO discount factor per decision")
-    learning_rate: float = Field(1e-4, gt=0, description="critic learning rate")
-    net_arch: tuple[int, ...] = Field((64, 64), description="hidden layers of actor and critic")
-    activation: Literal["tanh", "relu"] = Field(
+    iterations: Iterations = 1000
+    warmup_steps: WarmupSteps = 1000
+    horizon: Horizon = 2000
+    gamma: Hashed[float] = Field(0.99, gt=0, le=1, description="TRPO discount factor per decision")
+    learning_rate: Hashed[float] = Field(1e-4, gt=0, description="critic learning rate")
+    net_arch: Hashed[tuple[int, ...]] = Field(
+        (64, 64), description="hidden layers of actor and critic"
+    )
+    activation: Hashed[Literal["tanh", "relu"]] = Field(
         "tanh", description="activation of the hidden layers of actor and critic"
     )
-    n_envs: int = Field(1, ge=1, description="parallel SUMO processes")
+    n_envs: Hashed[int] = Field(1, ge=1, description="parallel SUMO processes")
     # The twin (design §1.6) trains on B numpy rings at once; SUMO stays the judge (eval).
-    backend: Literal["sumo", "twin"] = Field(
+    backend: HashedUnlessDefault[Literal["sumo", "twin"]] = Field(
         "sumo",
         description=(
             "'sumo': train on SUMO through libsumo; 'twin': on perp's numpy copy of this "
             "scenario's SUMO physics (perp_cli/twin), many rings per process"
         ),
     )
-    twin_rings: int = Field(
+    twin_rings: Annotated[int, HashedWith("backend", "twin")] = Field(
         16,
         ge=1,
         description=(
@@ -123,8 +160,8 @@ class TRPOConfig(_Model):
             "n_envs episodes' worth of decisions, spread over the rings"
         ),
     )
-    target_kl: float = Field(0.01, gt=0, description="TRPO trust-region size")
-    update: Literal["sb3-contrib", "fast"] = Field(
+    target_kl: Hashed[float] = Field(0.01, gt=0, description="TRPO trust-region size")
+    update: HashedUnlessDefault[Literal["sb3-contrib", "fast"]] = Field(
         "sb3-contrib",
         description=(
             "'sb3-contrib': its TRPO update; 'fast': perp's computation of the same update "
@@ -133,8 +170,8 @@ class TRPOConfig(_Model):
             "up to float32 rounding on one batch but not bit for bit"
         ),
     )
-    # How a training runs, not what it makes: left out of the artifact id (NOT_HASHED).
-    checkpoint_every: int = Field(
+    # How a training runs, not what it makes.
+    checkpoint_every: NotHashed[int] = Field(
         50,
         ge=1,
         description=(
@@ -147,12 +184,16 @@ class TRPOConfig(_Model):
 class PCPConfig(TRPOConfig):
     """Piecewise-constant policy training (design §4.2): 1000 iterations, W = 1000, H = 2000."""
 
-    driver: Literal["perfect", "trait"] = Field(
+    driver: Hashed[Literal["perfect", "trait"]] = Field(
         "perfect", description="'perfect' is the PC assumption; 'trait' trains with the 5 traits"
     )
-    trials: int = Field(1, ge=1, description="seeds trained; the best by mean ego speed is kept")
-    trial_rollouts: int = Field(5, ge=1, description="rollouts (five traits) to score a trial")
-    source: Literal["trained", "authors"] = Field(
+    trials: Hashed[int] = Field(
+        1, ge=1, description="seeds trained; the best by mean ego speed is kept"
+    )
+    trial_rollouts: Hashed[int] = Field(
+        5, ge=1, description="rollouts (five traits) to score a trial"
+    )
+    source: Hashed[Literal["trained", "authors"]] = Field(
         "trained",
         description=(
             "'trained': perp's own TRPO PCP; 'authors': the authors' released PCP, brought in "
@@ -164,21 +205,17 @@ class PCPConfig(TRPOConfig):
 class CollectConfig(_Model):
     """The DTI dataset (design §5.1): windows of ego states under PCP advice."""
 
-    rollouts: int = Field(50, ge=1, description="rollouts per PCP, traits balanced")
-    warmup_steps: int = Field(600, ge=0, description="IDM warm-up W before recording (sim steps)")
-    horizon: int = Field(1000, ge=1, description="sim steps recorded per rollout after warm-up")
-    window: int = Field(20, ge=2, description="window length T (sim steps)")
+    rollouts: Hashed[int] = Field(50, ge=1, description="rollouts per PCP, traits balanced")
+    warmup_steps: WarmupSteps = EPISODE_WARMUP_STEPS
+    horizon: Horizon = 1000
+    window: Hashed[int] = Field(20, ge=2, description="window length T (sim steps)")
     # The paper reports 36,750 windows for its five PCPs: 147 per rollout of 1000 steps, so
     # its windows overlapped little. A stride of 7 gives 141 per rollout (35,250 in all).
-    window_stride: int = Field(7, ge=1, description="sim steps between window starts")
-    val_fraction: float = Field(0.2, gt=0, lt=1, description="rollouts held out for validation")
-    pcp_action: Literal["argmax", "sample"] = Field(
-        "argmax",
-        description=(
-            "how the PCP advises while collecting: its most likely speed or one drawn from its "
-            "softmax (an imported authors' PCP always samples)"
-        ),
+    window_stride: Hashed[int] = Field(7, ge=1, description="sim steps between window starts")
+    val_fraction: Hashed[float] = Field(
+        0.2, gt=0, lt=1, description="rollouts held out for validation"
     )
+    pcp_action: PCPAction = "argmax"
 
 
 class DTIConfig(_Model):
@@ -187,65 +224,72 @@ class DTIConfig(_Model):
     # One DTI for all hold lengths, as in the paper: trained on the datasets of these δ (each
     # collected under this config's PCP, collect settings and seed), never on whatever
     # datasets happen to be in the store.
-    deltas: tuple[int, ...] = Field(
+    deltas: Hashed[tuple[int, ...]] = Field(
         PAPER_DELTAS,
         min_length=1,
         description="hold lengths whose datasets the DTI is trained on (one dataset each)",
     )
-    latent_dim: int = Field(2, ge=1, description="size l of the trait latent z that PeRP observes")
-    hidden_size: int = Field(32, ge=1, description="hidden and cell size of both LSTMs")
-    beta_recon: float = Field(1.0, ge=0, description="weight of the reconstruction MSE in the loss")
-    beta_kl: float = Field(1e-4, ge=0, description="weight of the KL term in the loss")
-    learning_rate: float = Field(1e-4, gt=0, description="Adam learning rate")
-    batch_size: int = Field(16, ge=1, description="windows per training batch")
-    epochs: int = Field(100, ge=1, description="most training epochs (fewer if patience stops it)")
-    patience: int = Field(10, ge=1, description="epochs without val improvement before stopping")
-    knn_k: int = Field(15, ge=1, description="k of the k-NN separability score")
+    latent_dim: Hashed[int] = Field(
+        2, ge=1, description="size l of the trait latent z that PeRP observes"
+    )
+    hidden_size: Hashed[int] = Field(32, ge=1, description="hidden and cell size of both LSTMs")
+    beta_recon: Hashed[float] = Field(
+        1.0, ge=0, description="weight of the reconstruction MSE in the loss"
+    )
+    beta_kl: Hashed[float] = Field(1e-4, ge=0, description="weight of the KL term in the loss")
+    learning_rate: Hashed[float] = Field(1e-4, gt=0, description="Adam learning rate")
+    batch_size: Hashed[int] = Field(16, ge=1, description="windows per training batch")
+    epochs: Hashed[int] = Field(
+        100, ge=1, description="most training epochs (fewer if patience stops it)"
+    )
+    patience: Hashed[int] = Field(
+        10, ge=1, description="epochs without val improvement before stopping"
+    )
+    knn_k: Hashed[int] = Field(15, ge=1, description="k of the k-NN separability score")
 
 
 class ResidualConfig(TRPOConfig):
     """Residual policies PeRP, V-RP, TA-RP (design §4.3): 200 iterations, W = 600, H = 4000."""
 
-    trials: int = Field(
+    trials: HashedUnlessDefault[int] = Field(
         1, ge=1, description="seeds trained; the best by SUMO fleet speed on the traits is kept"
     )
-    trial_rollouts: int = Field(5, ge=1, description="SUMO rollouts (five traits) to score a trial")
+    trial_rollouts: HashedUnlessDefault[int] = Field(
+        5, ge=1, description="SUMO rollouts (five traits) to score a trial"
+    )
 
-    iterations: int = Field(200, ge=1, description="TRPO iterations; one = one episode per env")
-    warmup_steps: int = Field(600, ge=0, description="IDM warm-up W (sim steps)")
-    horizon: int = Field(4000, ge=1, description="sim steps after warm-up H")
-    residual_bound: float = Field(6.0, gt=0, description="residual action in [-b, b] m/s")
-    reward: Literal["paper", "speed"] = Field(
+    iterations: Iterations = 200
+    warmup_steps: WarmupSteps = EPISODE_WARMUP_STEPS
+    horizon: Horizon = EPISODE_HORIZON
+    residual_bound: Hashed[float] = Field(6.0, gt=0, description="residual action in [-b, b] m/s")
+    reward: Hashed[Literal["paper", "speed"]] = Field(
         "paper", description="'paper': a_driver-|a_driver-a_PCP|; 'speed': the reference code's"
     )
-    pcp_action: Literal["argmax", "sample"] = Field(
-        "argmax",
-        description=(
-            "how the frozen PCP picks a_PCP in training and eval: its most likely speed or one "
-            "drawn from its softmax (an imported authors' PCP always samples)"
-        ),
-    )
+    pcp_action: PCPAction = "argmax"
 
 
 class EvalConfig(_Model):
-    """Paired evaluation protocol (design §6)."""
+    """Paired evaluation protocol (design §6). The keys that only say how it runs or how the
+    report bootstraps are ``NotHashed``: they change no rollout."""
 
-    rollouts: int = Field(100, ge=1, description="rollouts per (policy, δ); traits cycled evenly")
-    deltas: tuple[int, ...] | None = Field(
+    rollouts: Hashed[int] = Field(
+        100, ge=1, description="rollouts per (policy, δ); traits cycled evenly"
+    )
+    deltas: NotHashed[tuple[int, ...] | None] = Field(
         None, description="hold lengths evaluated (None: every δ with a PCP in the store)"
     )
-    warmup_steps: int = Field(600, ge=0, description="IDM warm-up W of every rollout (sim steps)")
-    horizon: int = Field(4000, ge=1, description="sim steps measured per rollout after warm-up H")
-    jobs: int = Field(1, ge=1, description="processes running rollouts")
-    bootstrap_resamples: int = Field(
+    warmup_steps: WarmupSteps = EPISODE_WARMUP_STEPS
+    horizon: Horizon = EPISODE_HORIZON
+    jobs: NotHashed[int] = Field(1, ge=1, description="processes running rollouts")
+    bootstrap_resamples: NotHashed[int] = Field(
         2000, ge=100, description="resamples of each bootstrap confidence interval in the report"
     )
-    confidence: float = Field(
+    confidence: NotHashed[float] = Field(
         0.95, gt=0, lt=1, description="confidence level of the report's bootstrap intervals"
     )
     # A study pairs every training seed's policies with one eval of the baselines, which
     # depend on no training seed: the episodes must then come from a seed of their own.
-    seed: int | None = Field(
+    seed: HashedUnlessDefault[int | None] = Field(
         None,
         ge=0,
         lt=2**31,
@@ -254,8 +298,10 @@ class EvalConfig(_Model):
             "seed run the same episodes, so they pair with one eval of the baselines"
         ),
     )
-    trajectory_rollout: int = Field(0, ge=0, description="rollout whose trajectories are kept")
-    trajectory_stride: int = Field(
+    trajectory_rollout: Hashed[int] = Field(
+        0, ge=0, description="rollout whose trajectories are kept"
+    )
+    trajectory_stride: Hashed[int] = Field(
         10, ge=1, description="sim steps between kept trajectory samples (10 = every 1 s)"
     )
 
@@ -263,13 +309,13 @@ class EvalConfig(_Model):
 class FollowerStopperConfig(_Model):
     """The FollowerStopper baseline (``fs``): Stern et al. 2018's wave damper as advice."""
 
-    desired_speed: float | None = Field(
+    desired_speed: Hashed[float | None] = Field(
         None, gt=0, description="U (m/s), the speed it drives at when free (None: the OSL speed)"
     )
-    base_gaps: tuple[float, float, float] = Field(
+    base_gaps: Hashed[tuple[float, float, float]] = Field(
         (4.5, 5.25, 6.0), description="Δx_k^0 (m): the three gap bands' edges when not closing in"
     )
-    decelerations: tuple[float, float, float] = Field(
+    decelerations: Hashed[tuple[float, float, float]] = Field(
         (1.5, 1.0, 0.5), description="d_k (m/s²): how far each band moves out while closing in"
     )
 
@@ -277,20 +323,29 @@ class FollowerStopperConfig(_Model):
 class PISaturationConfig(_Model):
     """The PI-with-saturation baseline (``pi``): Stern et al. 2018's second wave damper."""
 
-    window_s: float = Field(38.0, gt=0, description="seconds of own speeds averaged into U")
-    blend_width: float = Field(2.0, gt=0, description="γ (m): gap over which α ramps 0 → 1")
-    gap_lower: float = Field(7.0, ge=0, description="g_l (m): no catch-up speed below this gap")
-    gap_upper: float = Field(30.0, gt=0, description="g_u (m): full catch-up speed from here")
-    catch_up_speed: float = Field(1.0, ge=0, description="v_catch (m/s) added at large gaps")
-    safe_gap_min: float = Field(4.0, ge=0, description="floor of the safe gap Δx_s (m)")
-    safe_gap_time: float = Field(2.0, ge=0, description="Δx_s = max(this · Δv, floor) (s)")
-    initial_command: float = Field(0.0, ge=0, description="the filter's command before call 1")
+    window_s: Hashed[float] = Field(38.0, gt=0, description="seconds of own speeds averaged into U")
+    blend_width: Hashed[float] = Field(2.0, gt=0, description="γ (m): gap over which α ramps 0 → 1")
+    gap_lower: Hashed[float] = Field(
+        7.0, ge=0, description="g_l (m): no catch-up speed below this gap"
+    )
+    gap_upper: Hashed[float] = Field(
+        30.0, gt=0, description="g_u (m): full catch-up speed from here"
+    )
+    catch_up_speed: Hashed[float] = Field(
+        1.0, ge=0, description="v_catch (m/s) added at large gaps"
+    )
+    safe_gap_min: Hashed[float] = Field(4.0, ge=0, description="floor of the safe gap Δx_s (m)")
+    safe_gap_time: Hashed[float] = Field(2.0, ge=0, description="Δx_s = max(this · Δv, floor) (s)")
+    initial_command: Hashed[float] = Field(
+        0.0, ge=0, description="the filter's command before call 1"
+    )
 
 
 class RuntimeConfig(_Model):
-    """How a stage's process computes (design §8.1); in an artifact's id only when set."""
+    """How a stage's process computes (design §8.1); in an artifact's id only when set
+    (``portable.tag`` adds it)."""
 
-    portable: bool = Field(
+    portable: HashedUnlessDefault[bool] = Field(
         False,
         description=(
             "pin every float kernel (torch, MKL, numpy, OpenBLAS, numba, libm) to x86-64-v2 "
@@ -328,74 +383,6 @@ class PerpConfig(_Model):
 # --------------------------------------------------------------------------- resolution
 
 
-def canonical_json(data: Any) -> str:
-    """Sorted keys, no whitespace: the form every hash in perp is taken over."""
-    return json.dumps(data, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
-
-
-def sha256_of(data: Any) -> str:
-    return hashlib.sha256(canonical_json(data).encode()).hexdigest()
-
-
-def _parse_value(raw: str) -> Any:
-    """A ``--set`` value as TOML would read it (``5``, ``1e-4``, ``"x"``, ``true``, ``[1,2]``).
-
-    Anything TOML cannot read as a value is taken as a bare string, so
-    ``--set pcp.driver=trait`` works without quotes. ``none`` or ``null`` is None, which
-    TOML cannot spell: it unsets an optional value (``scenario.perturbation_step=none``).
-    """
-    if raw.strip().lower() in ("none", "null"):
-        return None
-    try:
-        return tomllib.loads(f"v = {raw}")["v"]
-    except tomllib.TOMLDecodeError:
-        return raw
-
-
-def _set_dotted(tree: dict[str, Any], dotted: str, value: Any, source: str) -> None:
-    parts = dotted.split(".")
-    if not all(parts):
-        raise UserError(f"{source}: '{dotted}' is not a dotted key such as pcp.iterations.")
-    node = tree
-    for part in parts[:-1]:
-        child = node.setdefault(part, {})
-        if not isinstance(child, dict):
-            raise UserError(f"{source}: '{dotted}' goes below '{part}', which is a value.")
-        node = child
-    node[parts[-1]] = value
-
-
-def _describe_error(exc: ValidationError, source: str) -> str:
-    first = exc.errors()[0]
-    key = ".".join(str(p) for p in first["loc"]) or "(top level)"
-    if first["type"] == "extra_forbidden":
-        known = _known_keys(first["loc"][:-1])
-        return f"{source}: unknown config key '{key}' (known here: {', '.join(known)})."
-    return f"{source}: config key '{key}': {first['msg']} (got {first.get('input')!r})."
-
-
-def _known_keys(loc: tuple) -> list[str]:
-    model: type[BaseModel] = PerpConfig
-    for part in loc:
-        field = model.model_fields.get(str(part))
-        if field is None or not isinstance(field.annotation, type):
-            break
-        if issubclass(field.annotation, BaseModel):
-            model = field.annotation
-    return sorted(model.model_fields)
-
-
-def read_toml(path: Path) -> dict[str, Any]:
-    if not path.is_file():
-        raise UserError(f"config file {path} does not exist: check the path given to --config.")
-    try:
-        return tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise UserError(f"config file {path} is not valid TOML: {exc}.") from None
-    except UnicodeDecodeError:
-        raise UserError(f"config file {path} is not UTF-8 text.") from None
-
-
 def resolve_config(
     files: list[Path] | tuple[Path, ...] = (),
     overrides: list[str] | tuple[str, ...] = (),
@@ -405,90 +392,21 @@ def resolve_config(
     tree: dict[str, Any] = {}
     for path in files:
         layer = read_toml(path)
-        _merge(tree, layer)
+        merge(tree, layer)
         _validate(tree, str(path))
     for item in overrides:
         key, sep, raw = item.partition("=")
         if not sep:
             raise UserError(f"--set {item!r}: expected key=value, e.g. --set pcp.iterations=5.")
-        _set_dotted(tree, key.strip(), _parse_value(raw.strip()), f"--set {key.strip()}")
+        set_dotted(tree, key.strip(), parse_value(raw.strip()), f"--set {key.strip()}")
         _validate(tree, f"--set {key.strip()}")
     if seed is not None:
         tree["seed"] = seed
     return _validate(tree, "--seed")
 
 
-def _merge(base: dict[str, Any], layer: dict[str, Any]) -> None:
-    for key, value in layer.items():
-        if isinstance(value, dict) and isinstance(base.get(key), dict):
-            _merge(base[key], value)
-        else:
-            base[key] = value
-
-
 def _validate(tree: dict[str, Any], source: str) -> PerpConfig:
     try:
         return PerpConfig.model_validate(tree)
     except ValidationError as exc:
-        raise UserError(_describe_error(exc, source)) from None
-
-
-#: Settings of a section that change how a stage runs but never what it makes: left out of
-#: every ``stage_config``, so that (say) checkpointing more often keeps the PCP's id.
-NOT_HASHED: dict[str, tuple[str, ...]] = {
-    "pcp": ("checkpoint_every",),
-    "residual": ("checkpoint_every",),
-}
-#: Settings added after artifacts were shipped: in the id only away from their default, so
-#: that every id made before they existed (which is what the default does) still holds.
-HASHED_UNLESS_DEFAULT: dict[str, dict[str, Any]] = {
-    "pcp": {"backend": "sumo", "update": "sb3-contrib"},
-    "residual": {"backend": "sumo", "update": "sb3-contrib", "trials": 1, "trial_rollouts": 5},
-    "eval": {"seed": None},
-}
-#: Settings that change nothing unless another has a value: in the id only then.
-HASHED_ONLY_WITH: dict[str, tuple[str, Any]] = {"twin_rings": ("backend", "twin")}
-
-
-def stage_config(cfg: PerpConfig, *sections: str) -> dict[str, Any]:
-    """The parts of the config a stage depends on, as plain JSON data for its artifact id.
-
-    A stage hashes only what changes its output, so that (say) a new eval rollout count
-    does not retrain the PCP; the ``NOT_HASHED`` settings are left out.
-    """
-    dumped = cfg.model_dump(mode="json")
-
-    def hashed(name: str, key: str, value: Any) -> bool:
-        if key in NOT_HASHED.get(name, ()):
-            return False
-        if key in HASHED_ONLY_WITH:
-            other, needed = HASHED_ONLY_WITH[key]
-            if dumped[name].get(other) != needed:
-                return False
-        defaults = HASHED_UNLESS_DEFAULT.get(name, {})
-        return key not in defaults or value != defaults[key]
-
-    return {
-        name: {key: value for key, value in dumped[name].items() if hashed(name, key, value)}
-        if isinstance(dumped[name], dict)
-        else dumped[name]
-        for name in sections
-    }
-
-
-def describe(cfg: PerpConfig) -> list[tuple[str, Any, str]]:
-    """``(dotted key, value, description)`` for every setting, in the models' order: what
-    ``perp config show`` prints and ``--set`` takes."""
-    rows: list[tuple[str, Any, str]] = []
-
-    def walk(model: BaseModel, prefix: str) -> None:
-        for name, info in type(model).model_fields.items():
-            value = getattr(model, name)
-            if isinstance(value, BaseModel):
-                walk(value, f"{prefix}{name}.")
-            else:
-                shown = json.dumps(value if not isinstance(value, tuple) else list(value))
-                rows.append((f"{prefix}{name}", shown, info.description or ""))
-
-    walk(cfg, "")
-    return rows
+        raise UserError(describe_error(exc, source, PerpConfig)) from None

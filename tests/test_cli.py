@@ -79,3 +79,43 @@ def test_unknown_policy_lists_the_valid_ones(store_root):
     result = runner.invoke(app, ["eval", "--policy", "nope"])
     assert result.exit_code == 2
     assert "nope" in result.output and ", ".join(POLICIES) in result.output
+
+
+@pytest.mark.parametrize(
+    ("command", "key"),
+    [
+        ("train-pcp", "pcp.iterations"),
+        ("train-pcp", "pcp.trials"),
+        ("collect", "collect.rollouts"),
+        ("train-dti", "dti.deltas"),
+        ("train-perp", "residual.iterations"),
+        ("train-perp", "residual.reward"),
+        ("eval", "eval.rollouts"),
+        ("eval", "eval.jobs"),
+    ],
+)
+def test_help_shows_the_configs_default_of_each_key(command, key):
+    """The defaults in a command's help are read from the config, never typed twice."""
+    from perp_cli.cli import config_default
+    from perp_cli.config import PerpConfig
+
+    section, name = key.split(".")
+    value = getattr(getattr(PerpConfig(), section), name)
+    shown = ",".join(map(str, value)) if isinstance(value, tuple) else str(value)
+    assert config_default(key) == shown
+    result = runner.invoke(app, [command, "--help"], terminal_width=200)
+    assert result.exit_code == 0
+    assert f"[{key}: {shown}]" in result.output
+    assert f"[{key}]" not in result.output
+
+
+def test_the_top_level_help_reads_no_config():
+    """Reading the defaults costs pydantic's import: only a command's own help pays it."""
+    code = (
+        "import sys\n"
+        "from perp_cli.cli import app\n"
+        "try:\n    app(['--help'])\nexcept SystemExit:\n    pass\n"
+        "print('perp_cli.config' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip().splitlines()[-1] == "False"

@@ -18,6 +18,7 @@ import contextlib
 import functools
 import inspect
 import os
+import re
 import signal
 import typing
 from collections.abc import Callable, Iterator
@@ -26,6 +27,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from typer.core import TyperCommand
 
 from perp_cli import __version__
 from perp_cli.errors import UserError
@@ -122,6 +124,35 @@ class Common:
     extra_sets: list[str] = field(default_factory=list)
 
 
+#: ``[pcp.iterations]`` in an option's help: that config key, its default filled in.
+_CONFIG_KEY = re.compile(r"\[([a-z]+\.[a-z_]+)\]")
+
+
+def config_default(dotted: str) -> str:
+    """The default of a config key as a help text shows it (``dti.deltas``: 1,10,20,50,100)."""
+    from perp_cli.config import PerpConfig
+
+    value: object = PerpConfig()
+    for part in dotted.split("."):
+        value = getattr(value, part)
+    return ",".join(map(str, value)) if isinstance(value, tuple) else str(value)
+
+
+class _StageCommand(TyperCommand):
+    """A stage command whose options' help names config keys as ``[pcp.iterations]``: their
+    defaults are read from the config when the help is shown, never typed twice, and a
+    command that runs without ``--help`` does not import the config for them."""
+
+    def format_help(self, ctx, formatter) -> None:
+        for param in self.params:
+            help_text = getattr(param, "help", None)
+            if help_text:
+                param.help = _CONFIG_KEY.sub(
+                    lambda m: f"[{m[1]}: {config_default(m[1])}]", help_text
+                )
+        super().format_help(ctx, formatter)
+
+
 def stage_command(name: str) -> Callable:
     """``app.command(name)`` for a function taking ``common: Common``: adds the shared options
     to its signature once, instead of eight copies per command."""
@@ -147,7 +178,7 @@ def stage_command(name: str) -> Callable:
         wrapper.__signature__ = signature.replace(parameters=[*own, *shared])
         wrapper.__annotations__ = {p.name: p.annotation for p in [*own, *shared]}
         del wrapper.__wrapped__  # Typer must read the new signature, not the function's
-        return app.command(name)(wrapper)
+        return app.command(name, cls=_StageCommand)(wrapper)
 
     return decorate
 

@@ -36,13 +36,13 @@ def train_pcp(
     common: Common,
     delta: DeltaOpt = 20,
     iterations: Annotated[
-        int | None, typer.Option(min=1, help="TRPO iterations [pcp.iterations: 1000].")
+        int | None, typer.Option(min=1, help="TRPO iterations [pcp.iterations].")
     ] = None,
     n_envs: Annotated[
-        int | None, typer.Option("--n-envs", min=1, help="SUMO processes [pcp.n_envs: 1].")
+        int | None, typer.Option("--n-envs", min=1, help="SUMO processes [pcp.n_envs].")
     ] = None,
     trials: Annotated[
-        int | None, typer.Option(min=1, help="Seeds to train; keep the best [pcp.trials: 1].")
+        int | None, typer.Option(min=1, help="Seeds to train; keep the best [pcp.trials].")
     ] = None,
     force: ForceOpt = False,
 ) -> None:
@@ -87,7 +87,7 @@ def collect(
     delta: DeltaOpt = 20,
     rollouts: Annotated[
         int | None,
-        typer.Option(min=1, help="Rollouts, traits balanced [collect.rollouts: 50]."),
+        typer.Option(min=1, help="Rollouts, traits balanced [collect.rollouts]."),
     ] = None,
     force: ForceOpt = False,
     build_missing: BuildMissingOpt = False,
@@ -114,13 +114,10 @@ def train_dti(
         str | None,
         typer.Option(
             "--deltas",
-            help="Hold lengths whose datasets it trains on, comma-separated "
-            "[dti.deltas: 1,10,20,50,100].",
+            help="Hold lengths whose datasets it trains on, comma-separated [dti.deltas].",
         ),
     ] = None,
-    epochs: Annotated[
-        int | None, typer.Option(min=1, help="Maximum epochs [dti.epochs: 100].")
-    ] = None,
+    epochs: Annotated[int | None, typer.Option(min=1, help="Maximum epochs [dti.epochs].")] = None,
     force: ForceOpt = False,
     build_missing: BuildMissingOpt = False,
 ) -> None:
@@ -146,13 +143,11 @@ def train_perp(
     delta: DeltaOpt = 20,
     variant: Annotated[str, typer.Option(help=" | ".join(VARIANTS))] = "perp",
     iterations: Annotated[
-        int | None, typer.Option(min=1, help="TRPO iterations [residual.iterations: 200].")
+        int | None, typer.Option(min=1, help="TRPO iterations [residual.iterations].")
     ] = None,
-    reward: Annotated[
-        str | None, typer.Option(help="paper | speed [residual.reward: paper].")
-    ] = None,
+    reward: Annotated[str | None, typer.Option(help="paper | speed [residual.reward].")] = None,
     n_envs: Annotated[
-        int | None, typer.Option("--n-envs", min=1, help="SUMO processes [residual.n_envs: 1].")
+        int | None, typer.Option("--n-envs", min=1, help="SUMO processes [residual.n_envs].")
     ] = None,
     force: ForceOpt = False,
     build_missing: BuildMissingOpt = False,
@@ -192,10 +187,10 @@ def evaluate(
         "osl,pcp,vrp,tarp"
     ),
     rollouts: Annotated[
-        int | None, typer.Option(min=1, help="Rollouts per policy and δ [eval.rollouts: 100].")
+        int | None, typer.Option(min=1, help="Rollouts per policy and δ [eval.rollouts].")
     ] = None,
     jobs: Annotated[
-        int | None, typer.Option(min=1, help="Processes running rollouts [eval.jobs: 1].")
+        int | None, typer.Option(min=1, help="Processes running rollouts [eval.jobs].")
     ] = None,
     force: ForceOpt = False,
     build_missing: BuildMissingOpt = False,

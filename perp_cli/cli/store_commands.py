@@ -39,7 +39,8 @@ def config_show(
     quick: Annotated[bool, typer.Option("--quick", help="Apply experiments/quick.toml.")] = False,
 ) -> None:
     """Every config key with its value and what it means (the keys `--set` takes)."""
-    from perp_cli.config import describe, resolve_config
+    from perp_cli.config import resolve_config
+    from perp_cli.config_text import describe
     from perp_cli.runtime import EXPERIMENTS_DIR
 
     with _user_errors():

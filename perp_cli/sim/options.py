@@ -15,7 +15,14 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from perp_cli.config import TRAITS, ScenarioConfig
+from perp_cli.config import (
+    EPISODE_HORIZON,
+    EPISODE_WARMUP_STEPS,
+    TRAITS,
+    Horizon,
+    ScenarioConfig,
+    WarmupSteps,
+)
 from perp_cli.errors import UserError
 from perp_cli.sim import network
 
@@ -40,8 +47,8 @@ class EnvOptions(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, arbitrary_types_allowed=True)
 
     hold_length: int = Field(1, ge=1, description="sim steps an advice is held (δ)")
-    warmup_steps: int = Field(600, ge=0, description="sim steps of pure IDM before step 0")
-    horizon: int = Field(4000, ge=1, description="sim steps after warm-up in an episode")
+    warmup_steps: WarmupSteps = EPISODE_WARMUP_STEPS
+    horizon: Horizon = EPISODE_HORIZON
     driver: Literal["trait", "perfect"] = Field(
         "trait", description="'trait': advice + N(trait_mu, 1); 'perfect': the advice exactly"
     )

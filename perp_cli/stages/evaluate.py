@@ -32,10 +32,8 @@ def ordered_policies(policies: list[str] | tuple[str, ...]) -> list[str]:
 
 
 def eval_config(run: Run, delta: int, policies: list[str] | tuple[str, ...]) -> dict:
+    # The eval keys that change no rollout (jobs, the report's bootstrap) are NotHashed.
     section = stage_config(run.cfg, "scenario", "eval")
-    # How many processes ran it and how the report bootstraps do not change a rollout.
-    for key in ("jobs", "bootstrap_resamples", "confidence", "deltas"):
-        section["eval"].pop(key)
     config = {
         "delta": delta,
         "seed": run.cfg.seed,
