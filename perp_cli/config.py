@@ -1,10 +1,11 @@
 """The one experiment config: pydantic models whose defaults are the paper's values.
 
 Resolution order is defaults ← TOML file ← ``--set key=value``. Every model forbids
-unknown keys so that a typo is an error, never a silently ignored setting. Each key
-declares how it enters an artifact id with its type (``Hashed[...]``, ``NotHashed[...]``,
-no marker: only away from its default; ``perp_cli.hashing``). This module must stay
-import-light (no torch, no libsumo).
+unknown keys so that a typo is an error, never a silently ignored setting. Each key says
+how it enters an artifact id in its own type (``perp_cli.hashing``): ``Hashed[T]`` at every
+value, ``NotHashed[T]`` never, unmarked only away from its default. A new key is added to
+its section here with a description, and unmarked it changes no id already made. This
+module must stay import-light (no torch, no libsumo).
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from perp_cli.config_text import describe_error, merge, parse_value, read_toml, set_dotted
 from perp_cli.errors import UserError
-from perp_cli.hashing import Hashed, HashedUnlessDefault, HashedWith, Hashing, NotHashed
+from perp_cli.hashing import Hashed, HashedUnlessDefault, HashedWith, NotHashed
 from perp_cli.hashing import canonical_json as canonical_json  # re-exported: where callers
 from perp_cli.hashing import sha256_of as sha256_of  # have always found them
 from perp_cli.hashing import stage_config as stage_config
@@ -29,32 +30,27 @@ PAPER_DELTAS: tuple[int, ...] = (1, 10, 20, 50, 100)
 #: An episode's two lengths (sim steps), declared once for every stage and for ``RingEnv``;
 #: each stage's default is the paper's for it: PCP training 1000 / 2000 (§4.2), the DTI
 #: dataset 600 / 1000 (§5.1), residual training, evaluation and the env 600 / 4000 below.
-WarmupSteps = Annotated[
-    int,
-    Field(ge=0, description="IDM warm-up W: sim steps of pure IDM before step 0"),
-    Hashing.ALWAYS,
+WarmupSteps = Hashed[
+    Annotated[int, Field(ge=0, description="IDM warm-up W: sim steps of pure IDM before step 0")]
 ]
-Horizon = Annotated[
-    int,
-    Field(ge=1, description="H: sim steps after warm-up (advised, recorded, measured)"),
-    Hashing.ALWAYS,
+Horizon = Hashed[
+    Annotated[int, Field(ge=1, description="H: sim steps of an episode after warm-up")]
 ]
 EPISODE_WARMUP_STEPS = 600
 EPISODE_HORIZON = 4000
 #: Declared once for the PCP's and the residuals' training, each with the paper's default.
-Iterations = Annotated[
-    int, Field(ge=1, description="TRPO iterations; one = one episode per env"), Hashing.ALWAYS
+Iterations = Hashed[
+    Annotated[int, Field(ge=1, description="TRPO iterations; one = one episode per env")]
 ]
 #: How a frozen PCP advises while it is not trained (collecting, under a residual).
-PCPAction = Annotated[
-    Literal["argmax", "sample"],
-    Field(
-        description=(
-            "how the frozen PCP advises: its most likely speed or one drawn from its softmax "
-            "(an imported authors' PCP always samples)"
-        )
-    ),
-    Hashing.ALWAYS,
+PCPAction = Hashed[
+    Annotated[
+        Literal["argmax", "sample"],
+        Field(
+            description="how the frozen PCP advises: its most likely speed or one drawn from "
+            "its softmax (an imported authors' PCP always samples)"
+        ),
+    ]
 ]
 
 

@@ -232,15 +232,19 @@ def _dataset_config() -> dict:
     return {"delta": 20, "seed": 0, "scenario": {}, "collect": {}}
 
 
+def _build_dataset(store, pcp, rows: str, aid: str | None = None, **kwargs):
+    """A dataset artifact on ``pcp``; ``aid``: under the id of a dataset made earlier."""
+    config = _dataset_config()
+    aid = aid or artifact_id("dataset", config, [pcp], "dataset-d20")
+    make = _write({"w.parquet": rows})
+    return store.build("dataset", aid, config=config, seed=0, inputs=[pcp], make=make, **kwargs)
+
+
 def _stale_chain(store):
     """A PCP, a dataset made from it, then the PCP forced with other weights: (the PCP as it
     was, the PCP as it is, the dataset)."""
     pcp, _ = _build(store)
-    config = _dataset_config()
-    aid = artifact_id("dataset", config, [pcp], "dataset-d20")
-    dataset, _ = store.build(
-        "dataset", aid, config=config, seed=0, inputs=[pcp], make=_write({"w.parquet": "rows"})
-    )
+    dataset, _ = _build_dataset(store, pcp, "rows")
     rebuilt, _ = _build(store, files={"model.zip": "other weights"}, force=True)
     return pcp, rebuilt, dataset
 
@@ -320,23 +324,7 @@ def test_a_build_forced_by_another_process_meanwhile_is_served_not_redone(tmp_pa
     _, pcp, dataset = _stale_chain(store)
     assert store.lookup("dataset", dataset.id).stale
     # Another process rebuilds the dataset on the new PCP before this one gets to it.
-    other = ArtifactStore(tmp_path)
-    _, cached = other.build(
-        "dataset",
-        dataset.id,
-        config=_dataset_config(),
-        seed=0,
-        inputs=[pcp],
-        make=_write({"w.parquet": "theirs"}),
-        force=True,
-    )
+    _, cached = _build_dataset(ArtifactStore(tmp_path), pcp, "theirs", dataset.id, force=True)
     assert not cached
-    served, cached = store.build(
-        "dataset",
-        dataset.id,
-        config=_dataset_config(),
-        seed=0,
-        inputs=[pcp],
-        make=_write({"w.parquet": "ours"}),
-    )
+    served, cached = _build_dataset(store, pcp, "ours", dataset.id)
     assert cached and served.file("w.parquet").read_text() == "theirs"

@@ -86,13 +86,9 @@ class Found:
 class ArtifactStore(StoreReader):
     """A directory of artifacts with read-only layers under it; see the package docstring."""
 
-    def __init__(
-        self,
-        root: Path | str,
-        read_only: Sequence[Path | str] = (),
-        on_read_only: Callable[[Path], None] | None = None,
-    ) -> None:
-        super().__init__(root, read_only, on_read_only)
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        """The reader's arguments: the root, its read-only layers, ``on_read_only``."""
+        super().__init__(*args, **kwargs)
         self.publisher = Publisher(self.root)
         # The last stale verdict of each id, handed by ``lookup`` to the ``build`` that
         # follows it (``common.require`` finds an input stale, then builds it) so that the
