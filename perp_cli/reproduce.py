@@ -90,7 +90,7 @@ def _sections(store: ArtifactStore, artifact: Artifact, seen: set[str]) -> dict[
 
 
 def _render(value: Any) -> str:
-    """A ``--set`` value (``perp_cli.config_layers.parse_value`` reads it back)."""
+    """A ``--set`` value (``perp_cli.config_text.parse_value`` reads it back)."""
     if value is None:
         return "none"
     return json.dumps(value)
