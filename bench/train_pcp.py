@@ -80,7 +80,7 @@ def _quality(args, root: str) -> None:
     cfg = resolve_config([], [f"pcp.iterations={args.iterations}", f"pcp.n_envs={args.n_envs}"])
     run = Run(cfg=cfg, store=ArtifactStore(root), command=["bench/train_pcp.py"])
     started = time.perf_counter()
-    artifact = train_pcp.run(run, 20)
+    artifact = train_pcp.train_pcp(run, 20)
     wall = time.perf_counter() - started
     m = artifact.manifest.metrics
     print(
@@ -133,7 +133,7 @@ def _projection(args, root: str) -> None:
             timing_run = Run(
                 cfg=timing, store=ArtifactStore(f"{root}/t{delta}-{name}"), command=["b"]
             )
-            timed = train_pcp.run(timing_run, delta)
+            timed = train_pcp.train_pcp(timing_run, delta)
             wall = pq.read_table(timed.file(train_pcp.CURVE_FILE)).column("wall_seconds")
             wall = wall.to_pylist()
             # The first two iterations pay for start-up (SUMO's start, the first warm-ups,
@@ -156,7 +156,7 @@ def _full(args, root: str) -> None:
     cfg = resolve_config([], _setup("twin-fast", args))
     run = Run(cfg=cfg, store=ArtifactStore(f"{root}/full"), command=["b"])
     started = time.perf_counter()
-    artifact = train_pcp.run(run, args.full)
+    artifact = train_pcp.train_pcp(run, args.full)
     wall = time.perf_counter() - started
     curve = pq.read_table(artifact.file(train_pcp.CURVE_FILE)).column("wall_seconds")
     m = artifact.manifest.metrics

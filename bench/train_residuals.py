@@ -16,11 +16,12 @@ import time
 
 import numpy as np
 
+from perp_cli import pipeline
 from perp_cli.config import TRAITS, resolve_config
 from perp_cli.evaluation import RolloutTask, run_rollouts
 from perp_cli.runtime import Run
 from perp_cli.seeding import episode_seeds
-from perp_cli.stages import evaluate, train_perp
+from perp_cli.stages import evaluate, plan
 from perp_cli.store import ArtifactStore
 
 
@@ -46,7 +47,7 @@ def main() -> None:
     run = Run(cfg=cfg, store=ArtifactStore(root), build_missing=True, command=["bench"])
     for variant in ("vrp", "tarp", "perp"):
         started = time.perf_counter()
-        artifact = train_perp.run(run, 20, variant)
+        artifact = plan.build(run, pipeline.residual(20, variant))
         m = artifact.manifest.metrics
         print(
             f"train {variant:4s} δ=20, {args.iterations} iterations: "

@@ -135,19 +135,11 @@ def stage_argv(artifact: Artifact) -> list[str]:
 
 
 def _expected_id(cfg: PerpConfig, store: ArtifactStore, artifact: Artifact) -> str:
+    from perp_cli import pipeline
     from perp_cli.runtime import Run
-    from perp_cli.stages import collect, evaluate, train_dti, train_pcp, train_perp
 
-    run = Run(cfg=cfg, store=store)
-    config = artifact.config
-    ids: dict[str, Callable[[], str]] = {
-        "pcp": lambda: train_pcp.pcp_id(run, config["delta"]),
-        "dataset": lambda: collect.dataset_id(run, config["delta"]),
-        "dti": lambda: train_dti.dti_id(run),
-        "residual": lambda: train_perp.residual_id(run, config["delta"], config["variant"]),
-        "eval": lambda: evaluate.eval_id(run, config["delta"], config["policies"]),
-    }
-    return ids[artifact.kind]()
+    node = pipeline.node_of(artifact.kind, artifact.config)
+    return pipeline.artifact_id(Run(cfg=cfg, store=store), node)
 
 
 # --------------------------------------------------------------------------- the rebuild

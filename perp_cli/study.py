@@ -161,8 +161,7 @@ def config_args(study: Study, ego: Ego) -> tuple[str, ...]:
 
 def plan(run: Run, study: Study) -> list[Job]:
     """Every job of the study, each after the jobs it needs (keys prefixed by the ego)."""
-    from perp_cli import sweep
-    from perp_cli.stages import evaluate
+    from perp_cli import pipeline, sweep
 
     jobs: list[Job] = []
     trained = [v for v in study.variants if v in RESIDUAL_POLICIES]
@@ -182,9 +181,9 @@ def plan(run: Run, study: Study) -> list[Job]:
         if not baselines:
             continue
         for d in study.deltas:
-            argv = ("eval", "--delta", str(d), "--policy", baselines[0])
-            argv += ("--baselines", ",".join(baselines[1:]), *extra)
-            aid = evaluate.eval_id(r, d, baselines)
+            node = pipeline.evaluation(d, baselines)  # stands on nothing: needs no job
+            argv = (*pipeline.argv(r, node), *extra)
+            aid = pipeline.artifact_id(r, node)
             jobs.append(Job(f"{ego.name}/baselines-d{d}", "eval", aid, argv, (), -1, d))
     # Seed by seed over every ego (the baselines first): a study stopped part-way has whole
     # seeds of every ego rather than every seed of one. A job's needs share its seed, so the

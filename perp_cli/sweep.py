@@ -58,49 +58,48 @@ def plan(
     variants: Sequence[str],
     baselines: Sequence[str],
 ) -> list[Job]:
-    """Every job of the grid, each after the jobs it needs."""
-    from perp_cli.stages import collect, evaluate, train_dti, train_pcp, train_perp
+    """Every job of the grid, each after the jobs it needs: per training seed, the residuals
+    of ``variants`` and the eval at every δ, and all they stand on (``perp_cli.pipeline``)."""
+    from perp_cli import pipeline
+    from perp_cli.names import RESIDUAL_POLICIES
 
     if run.cfg.pcp.source != "trained":
         raise UserError(
             "perp sweep trains a PCP per training seed: drop --set pcp.source=authors, or "
             "run the authors' PCPs with perp train-perp and perp eval."
         )
-    from perp_cli.names import RESIDUAL_POLICIES
-
     # A residual among the baselines is trained like a variant: the eval needs it.
     variants = [*variants, *(b for b in baselines if b in RESIDUAL_POLICIES and b not in variants)]
-    jobs: list[Job] = []
     policies = ["pcp", *variants, *(b for b in baselines if b not in ("pcp", *variants))]
-    dti_deltas = tuple(run.cfg.dti.deltas) if "perp" in variants else ()
+    targets = [
+        node
+        for d in deltas
+        for node in (*(pipeline.residual(d, v) for v in variants), pipeline.evaluation(d, policies))
+    ]
+    jobs: list[Job] = []
     for seed in seeds:
         r = seed_run(run, seed)
-        s = ("--seed", str(seed))
-        for d in sorted(set(deltas) | set(dti_deltas)):
-            argv = ("train-pcp", "--delta", str(d), *s)
-            jobs.append(Job(f"pcp-d{d}-s{seed}", "pcp", train_pcp.pcp_id(r, d), argv, (), seed, d))
-        if dti_deltas:
-            for d in dti_deltas:
-                argv = ("collect", "--delta", str(d), *s)
-                needs = (f"pcp-d{d}-s{seed}",)
-                key = f"dataset-d{d}-s{seed}"
-                jobs.append(Job(key, "dataset", collect.dataset_id(r, d), argv, needs, seed, d))
-            needs = tuple(f"dataset-d{d}-s{seed}" for d in dti_deltas)
+        for node in sorted(pipeline.closure(r, targets), key=_training_first):
             jobs.append(
-                Job(f"dti-s{seed}", "dti", train_dti.dti_id(r), ("train-dti", *s), needs, seed)
+                Job(
+                    f"{node.label}-s{seed}",
+                    node.kind,
+                    pipeline.artifact_id(r, node),
+                    (*pipeline.argv(r, node), "--seed", str(seed)),
+                    tuple(f"{i.label}-s{seed}" for i in pipeline.inputs(r, node)),
+                    seed,
+                    node.delta,
+                )
             )
-        for d in deltas:
-            for v in variants:
-                needs = (f"pcp-d{d}-s{seed}", *((f"dti-s{seed}",) if v == "perp" else ()))
-                argv = ("train-perp", "--delta", str(d), "--variant", v, *s)
-                residual = train_perp.residual_id(r, d, v)
-                jobs.append(Job(f"{v}-d{d}-s{seed}", "residual", residual, argv, needs, seed, d))
-            needs = (f"pcp-d{d}-s{seed}", *(f"{v}-d{d}-s{seed}" for v in variants))
-            argv = ("eval", "--delta", str(d), "--policy", policies[0])
-            argv += ("--baselines", ",".join(policies[1:]), *s)
-            eval_id = evaluate.eval_id(r, d, policies)
-            jobs.append(Job(f"eval-d{d}-s{seed}", "eval", eval_id, argv, needs, seed, d))
     return jobs
+
+
+def _training_first(node) -> tuple[int, int]:
+    """A seed's PCPs (by δ), then the DTI's datasets and the DTI, then each δ's residuals and
+    eval in the grid's order (a stable sort keeps the rest as the graph lists them)."""
+    if node.kind == "pcp":
+        return (0, node.delta)
+    return (1, 0) if node.kind in ("dataset", "dti") else (2, 0)
 
 
 @dataclass

@@ -40,10 +40,11 @@ COMPONENTS: dict[str, tuple[str, ...]] = {
     # Frozen advisors and TRPO training: how a policy artifact turns states into advice.
     "policies": ("policies/*.py",),
     "dti": ("dti/*.py",),
-    "pcp": ("stages/train_pcp.py", "stages/import_pcp.py"),
+    # The trainers' one trial loop (``stages/trials.py``) is in both PCP's and the residuals'.
+    "pcp": ("stages/train_pcp.py", "stages/import_pcp.py", "stages/trials.py"),
     "dataset": ("stages/collect.py",),
     "train_dti": ("stages/train_dti.py",),
-    "residual": ("stages/train_perp.py",),
+    "residual": ("stages/train_perp.py", "stages/trials.py"),
     "eval": ("stages/evaluate.py", "evaluation.py"),
     "report": ("stages/report.py", "stages/latest.py", "report/*.py"),
     # The numpy twin of the ring: in the id of what it trained only (``component_version``),
@@ -98,20 +99,18 @@ def _strip_docstrings(tree: ast.AST) -> ast.AST:
 
 
 def component_files(component: str) -> list[Path]:
-    """The component's modules. A module one component names outright (no wildcard) is
-    that component's alone and leaves every other's globs (``sim/emissions.py`` is not
-    ``env``'s)."""
-    claimed = {
-        PACKAGE_DIR / pattern
-        for name, patterns in COMPONENTS.items()
-        if name != component
-        for pattern in patterns
-        if not any(c in pattern for c in "*?[")
-    }
+    """The component's modules. A module a component names outright (no wildcard) leaves
+    the globs of every component that does not (``sim/emissions.py`` is not ``env``'s); one
+    that several name outright is each of theirs (``stages/trials.py``)."""
+
+    def named(patterns) -> set[Path]:
+        return {PACKAGE_DIR / p for p in patterns if not any(c in p for c in "*?[")}
+
+    claimed = set().union(*(named(p) for n, p in COMPONENTS.items() if n != component))
     files: set[Path] = set()
     for pattern in COMPONENTS[component]:
         files.update(PACKAGE_DIR.glob(pattern))
-    return sorted(files - claimed)
+    return sorted(files - (claimed - named(COMPONENTS[component])))
 
 
 def fingerprint(component: str) -> str:

@@ -10,11 +10,12 @@ import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
 
+from perp_cli import pipeline
 from perp_cli.cli import app
 from perp_cli.config import TRAITS
 from perp_cli.errors import ArtifactError, UserError
 from perp_cli.policies import pcp as pcp_policy
-from perp_cli.stages import collect, train_dti, train_pcp
+from perp_cli.stages import collect, plan, train_pcp
 
 pytestmark = [pytest.mark.sumo, pytest.mark.slow]
 
@@ -30,12 +31,12 @@ def dataset_run(tmp_path_factory):
     root = tmp_path_factory.mktemp("store")
     cfg = resolve_config([], TINY)
     run = Run(cfg=cfg, store=ArtifactStore(root), build_missing=True, command=["pytest"])
-    return run, collect.run(run, 20)
+    return run, plan.build(run, pipeline.dataset(20))
 
 
 def test_missing_pcp_names_the_command(make_run):
     with pytest.raises(UserError, match=r"perp train-pcp --delta 20"):
-        collect.run(make_run(), 20)
+        plan.build(make_run(), pipeline.dataset(20))
 
 
 def test_dataset_opens_with_plain_pyarrow_and_pandas(dataset_run):
@@ -84,14 +85,14 @@ def test_a_window_is_20_consecutive_ego_states_of_its_rollout(dataset_run):
 def test_same_seed_same_parquet_bytes(dataset_run, make_run, tmp_path):
     _, artifact = dataset_run
     again = make_run(build_missing=True, root=tmp_path / "again")
-    other = collect.run(again, 20)
+    other = plan.build(again, pipeline.dataset(20))
     digest = lambda a: hashlib.sha256(a.file(collect.DATASET_FILE).read_bytes()).hexdigest()  # noqa: E731
     assert other.id == artifact.id and digest(other) == digest(artifact)
 
 
 def test_train_dti_quick_writes_figure_and_metrics(dataset_run):
     run, artifact = dataset_run
-    dti = train_dti.run(run)
+    dti = plan.build(run, pipeline.dti())
     metrics = dti.manifest.metrics
     for key in ("val_recon_mse", "val_kl", "knn_accuracy", "silhouette"):
         assert key in metrics
@@ -133,7 +134,7 @@ def test_damaged_dataset_fails_naming_it(dataset_run, make_run, tmp_path, damage
     )
     damaged_run = make_run(root=store.root)
     with pytest.raises(ArtifactError) as info:
-        train_dti.run(damaged_run)
+        plan.build(damaged_run, pipeline.dti())
     assert bad.id in str(info.value)
     from conftest import TINY
 
@@ -174,9 +175,9 @@ def test_latent_separates_traits_on_a_small_real_dataset(tmp_path):
         ],
     )
     run = Run(cfg=cfg, store=ArtifactStore(tmp_path), build_missing=True, command=["pytest"])
-    dataset = collect.run(run, 20)
+    dataset = plan.build(run, pipeline.dataset(20))
     assert dataset.manifest.metrics["windows_per_trait"] == {
         f"{t:+.1f}": dataset.manifest.metrics["windows"] // 5 for t in TRAITS
     }
-    metrics = train_dti.run(run).manifest.metrics
+    metrics = plan.build(run, pipeline.dti()).manifest.metrics
     assert metrics["knn_accuracy"] > 0.4

@@ -16,7 +16,7 @@ from perp_cli.errors import UserError
 from perp_cli.evaluation import PolicySpec, RolloutTask, run_rollouts
 from perp_cli.policies.osl import equilibrium_speed
 from perp_cli.report.tables import summarize
-from perp_cli.stages import evaluate
+from perp_cli.stages import evaluate, plan
 
 pytestmark = [pytest.mark.sumo, pytest.mark.slow]
 runner = CliRunner()
@@ -89,8 +89,9 @@ def test_report_writes_figures(evaluated, tmp_path):
 
 
 def test_missing_input_without_build_missing_names_the_command(make_run):
+    run = make_run()
     with pytest.raises(UserError, match=r"perp train-pcp --delta 20"):
-        evaluate.run(make_run(), [20], ["pcp"])
+        evaluate.evaluate_deltas(run, [20], ["pcp"], plan.need(run))
 
 
 def test_no_pcp_in_store_says_what_to_do(store_root, monkeypatch):

@@ -126,11 +126,11 @@ def test_train_pcp_with_the_fast_update_is_its_own_artifact(make_run, tmp_path):
     assert "update" not in train_pcp.pcp_config(default, 20)["pcp"]
     assert train_pcp.pcp_id(fast, 20) != train_pcp.pcp_id(default, 20)
 
-    artifact = train_pcp.run(fast, 20)
+    artifact = train_pcp.train_pcp(fast, 20)
     assert artifact.manifest.metrics["update"] == "fast"
     first = artifact.file("model.zip").read_bytes()
     # Trained again from scratch in another store: the same bytes.
-    again = train_pcp.run(make_run(*quick, "pcp.update=fast", root=tmp_path / "again"), 20)
+    again = train_pcp.train_pcp(make_run(*quick, "pcp.update=fast", root=tmp_path / "again"), 20)
     assert again.file("model.zip").read_bytes() == first
     advisor = pcp_policy.load(again)  # loads as an sb3-contrib TRPO: the same zip format
     assert 0 <= advisor.action(np.array([0.2, 0.2, 0.1], dtype=np.float32)) < 18

@@ -16,9 +16,10 @@ import sys
 import pyarrow.parquet as pq
 import pytest
 
+from perp_cli import pipeline
 from perp_cli.config import resolve_config, stage_config
 from perp_cli.policies import trpo
-from perp_cli.stages import train_pcp, train_perp
+from perp_cli.stages import plan, train_pcp, train_perp
 
 pytestmark = [pytest.mark.sumo, pytest.mark.slow]
 
@@ -70,7 +71,7 @@ def _interrupted_then_resumed(monkeypatch, capsys, make, iteration: int):
 
 
 def test_interrupted_pcp_resumes_to_the_same_bytes(make_run, tmp_path, monkeypatch, capsys):
-    reference = train_pcp.run(make_run(*PCP, root=tmp_path / "a"), 20)
+    reference = train_pcp.train_pcp(make_run(*PCP, root=tmp_path / "a"), 20)
     run = make_run(*PCP, root=tmp_path / "b")
     aid = train_pcp.pcp_id(run, 20)
     resume = run.store.resume_dir(aid)
@@ -78,7 +79,7 @@ def test_interrupted_pcp_resumes_to_the_same_bytes(make_run, tmp_path, monkeypat
     with monkeypatch.context() as patch:
         _interrupt_in(patch, 5)
         with pytest.raises(KeyboardInterrupt):
-            train_pcp.run(run, 20)
+            train_pcp.train_pcp(run, 20)
     # Ctrl-C left no artifact and no staging directory, but the checkpoint of iteration 4.
     assert not run.store.exists("pcp", aid)
     assert list((run.store.root / ".tmp").iterdir()) == []
@@ -87,7 +88,7 @@ def test_interrupted_pcp_resumes_to_the_same_bytes(make_run, tmp_path, monkeypat
     assert payload["iteration"] == 4
     capsys.readouterr()
 
-    resumed = train_pcp.run(run, 20)
+    resumed = train_pcp.train_pcp(run, 20)
     err = capsys.readouterr().err
     assert f"resuming pcp {aid} from iteration 4 of 6 (checkpoint in {resume})" in err
     _assert_same(resumed, reference)
@@ -140,15 +141,15 @@ def test_a_killed_cli_resumes_in_a_new_process_to_the_same_bytes(tmp_path):
 
 
 def test_interrupted_residual_resumes_to_the_same_bytes(make_run, tmp_path, monkeypatch, capsys):
-    reference = train_perp.run(
-        make_run(*RESIDUAL, root=tmp_path / "a", build_missing=True), 20, "vrp"
+    reference = plan.build(
+        make_run(*RESIDUAL, root=tmp_path / "a", build_missing=True), pipeline.residual(20, "vrp")
     )
     run = make_run(*RESIDUAL, root=tmp_path / "b", build_missing=True)
-    train_pcp.run(run, 20)  # the PCP first: the interruption is the residual's
+    train_pcp.train_pcp(run, 20)  # the PCP first: the interruption is the residual's
     aid = train_perp.residual_id(run, 20, "vrp")
     # Interrupted in iteration 4: the rerun goes on from the checkpoint of iteration 2.
     resumed, err = _interrupted_then_resumed(
-        monkeypatch, capsys, lambda: train_perp.run(run, 20, "vrp"), 4
+        monkeypatch, capsys, lambda: plan.build(run, pipeline.residual(20, "vrp")), 4
     )
     assert f"resuming residual {aid} from iteration 2 of 6" in err
     _assert_same(resumed, reference)
@@ -162,17 +163,17 @@ def test_a_checkpoint_mid_episode_is_resumed_by_replaying_it(
     so the boundary after iteration 5 falls mid-episode: the rerun replays its actions."""
     overrides = ("pcp.iterations=6", "pcp.checkpoint_every=5", "scenario.ego_safety=off")
     overrides = (*overrides, "scenario.initial_state=random")
-    reference = train_pcp.run(make_run(*overrides, root=tmp_path / "a"), 20)
+    reference = train_pcp.train_pcp(make_run(*overrides, root=tmp_path / "a"), 20)
     run = make_run(*overrides, root=tmp_path / "b")
     checkpoint = run.store.resume_dir(train_pcp.pcp_id(run, 20)) / "trial-0.ckpt"
     with monkeypatch.context() as patch:
         _interrupt_in(patch, 6)
         with pytest.raises(KeyboardInterrupt):
-            train_pcp.run(run, 20)
+            train_pcp.train_pcp(run, 20)
     payload, _ = trpo._read_checkpoint(checkpoint)
     assert payload["iteration"] == 5 and len(payload["env"]["actions"]) > 0
     capsys.readouterr()
-    resumed = train_pcp.run(run, 20)
+    resumed = train_pcp.train_pcp(run, 20)
     assert "from iteration 5 of 6" in capsys.readouterr().err
     _assert_same(resumed, reference)
 
@@ -182,7 +183,7 @@ def test_trials_resume_the_interrupted_one_and_reload_the_finished(
 ):
     overrides = ("pcp.iterations=3", "pcp.checkpoint_every=2", "pcp.trials=2")
     overrides = (*overrides, "pcp.trial_rollouts=1")
-    reference = train_pcp.run(make_run(*overrides, root=tmp_path / "a"), 20)
+    reference = train_pcp.train_pcp(make_run(*overrides, root=tmp_path / "a"), 20)
     run = make_run(*overrides, root=tmp_path / "b")
     aid = train_pcp.pcp_id(run, 20)
     calls = []
@@ -200,9 +201,9 @@ def test_trials_resume_the_interrupted_one_and_reload_the_finished(
     with monkeypatch.context() as patch:
         patch.setattr(trpo, "train_trpo", second_interrupted)
         with pytest.raises(KeyboardInterrupt):
-            train_pcp.run(run, 20)
+            train_pcp.train_pcp(run, 20)
     capsys.readouterr()
-    resumed = train_pcp.run(run, 20)
+    resumed = train_pcp.train_pcp(run, 20)
     err = capsys.readouterr().err
     assert f"resuming pcp {aid} trial 1/2 from iteration 3 of 3" in err
     assert f"resuming pcp {aid} trial 2/2 from iteration 2 of 3" in err
@@ -213,18 +214,18 @@ def test_trials_resume_the_interrupted_one_and_reload_the_finished(
 def test_a_corrupted_checkpoint_is_one_line_and_a_fresh_start(
     make_run, tmp_path, monkeypatch, capsys
 ):
-    reference = train_pcp.run(make_run(*PCP, root=tmp_path / "a"), 20)
+    reference = train_pcp.train_pcp(make_run(*PCP, root=tmp_path / "a"), 20)
     run = make_run(*PCP, root=tmp_path / "b")
     checkpoint = run.store.resume_dir(train_pcp.pcp_id(run, 20)) / "trial-0.ckpt"
     with monkeypatch.context() as patch:
         _interrupt_in(patch, 5)
         with pytest.raises(KeyboardInterrupt):
-            train_pcp.run(run, 20)
+            train_pcp.train_pcp(run, 20)
     data = bytearray(checkpoint.read_bytes())
     data[len(data) // 2] ^= 0xFF
     checkpoint.write_bytes(bytes(data))
     capsys.readouterr()
-    resumed = train_pcp.run(run, 20)
+    resumed = train_pcp.train_pcp(run, 20)
     err = capsys.readouterr().err
     lines = [line for line in err.splitlines() if str(checkpoint) in line]
     assert len(lines) == 1 and "corrupted" in lines[0] and "training from scratch" in lines[0]
@@ -234,14 +235,14 @@ def test_a_corrupted_checkpoint_is_one_line_and_a_fresh_start(
 
 def test_more_than_one_env_trains_from_scratch_and_says_so(make_run, capsys):
     run = make_run("pcp.iterations=2", "pcp.n_envs=2", "pcp.checkpoint_every=1")
-    artifact = train_pcp.run(run, 20)
+    artifact = train_pcp.train_pcp(run, 20)
     assert "no resume checkpoints with n_envs = 2" in capsys.readouterr().err
     assert not run.store.resume_dir(artifact.id).exists()
 
 
 def test_a_residual_on_a_sampling_pcp_trains_from_scratch_and_says_so(make_run, capsys):
     run = make_run("residual.pcp_action=sample", "residual.checkpoint_every=1", build_missing=True)
-    artifact = train_perp.run(run, 20, "vrp")
+    artifact = plan.build(run, pipeline.residual(20, "vrp"))
     assert "no resume checkpoints while the frozen PCP samples" in capsys.readouterr().err
     assert not run.store.resume_dir(artifact.id).exists()
 

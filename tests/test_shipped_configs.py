@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+from perp_cli import pipeline
 from perp_cli.cli import app
 from perp_cli.config import resolve_config
 from perp_cli.names import VARIANTS
@@ -46,7 +47,10 @@ def test_the_paper_config_recomputes_every_id_in_the_paper_store():
         expected.update(train_perp.residual_id(run, delta, v) for v in VARIANTS)
         # the eval stands on exactly the PCP and residuals this config names
         policies = artifact.config["policies"]
-        assert [r.id for r in artifact.manifest.inputs] == evaluate.input_ids(run, delta, policies)
+        declared = pipeline.inputs(run, pipeline.evaluation(delta, policies))
+        assert sorted(r.id for r in artifact.manifest.inputs) == sorted(
+            pipeline.artifact_id(run, node) for node in declared
+        )
     shipped = {m.id for m in run.store.manifests()}
     assert shipped == expected
 

@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from perp_cli import pipeline
 from perp_cli.cli import app
 from perp_cli.errors import UserError
-from perp_cli.stages import collect, evaluate, train_dti, train_pcp, train_perp
+from perp_cli.stages import collect, evaluate, plan, train_dti, train_pcp, train_perp
 from perp_cli.store import ArtifactStore
 
 pytestmark = [pytest.mark.sumo, pytest.mark.slow]
@@ -61,7 +62,7 @@ def test_a_dti_setting_changes_the_perp_it_finds(built):
     # V-RP stands on no DTI: the same artifact serves both configs.
     assert train_perp.find(changed, 20, "vrp").id == train_perp.find(run, 20, "vrp").id
     with pytest.raises(UserError, match="perp train-perp --delta 20 --variant perp"):
-        evaluate.run(changed, [20], ["perp"])
+        evaluate.evaluate_deltas(changed, [20], ["perp"], plan.need(changed))
 
 
 def test_every_lookup_is_the_id_the_stage_would_build(built):
@@ -88,7 +89,8 @@ def test_residual_bound_reaches_the_training_env(built):
     from perp_cli.sim import RingEnv
 
     run = _run(built, "residual.residual_bound=3")
-    inputs = train_perp.inputs_for(_run(built), 20, "vrp")
+    vrp = pipeline.residual(20, "vrp")
+    inputs = [plan.require(_run(built), node) for node in pipeline.inputs(run, vrp)]
     env = RingEnv(**train_perp.env_kwargs(run, 20, "vrp", inputs), horizon=20)
     try:
         assert float(env.action_space.high[0]) == 3.0 and float(env.action_space.low[0]) == -3.0
@@ -121,9 +123,11 @@ def test_train_dti_takes_only_the_datasets_its_config_names(built, tmp_path):
     root = tmp_path / "mixed"
     shutil.copytree(built, root)
     other = _run(root, "collect.rollouts=6", build_missing=True)
-    stray = collect.run(other, 20)  # another scale: a dataset this config never names
+    stray = plan.build(
+        other, pipeline.dataset(20)
+    )  # another scale: a dataset this config never names
     run = _run(root, force=True)
-    dti = train_dti.run(run)
+    dti = plan.build(run, pipeline.dti())
     assert [i.id for i in dti.manifest.inputs] == [collect.dataset_id(run, 20)]
     assert stray.id not in {i.id for i in dti.manifest.inputs}
 

@@ -38,7 +38,7 @@ def test_quick_cli_makes_one_artifact_and_reuses_it(store_root):
 
 def test_loaded_policy_advises_one_of_the_18_speeds_and_matches_sb3(make_run):
     run = make_run()
-    artifact = train_pcp.run(run, 20)
+    artifact = train_pcp.train_pcp(run, 20)
     advisor = pcp_policy.load(artifact)
     model = pcp_policy.load_model(artifact)
     rng = np.random.default_rng(0)
@@ -52,15 +52,15 @@ def test_loaded_policy_advises_one_of_the_18_speeds_and_matches_sb3(make_run):
 def test_same_seed_same_policy_parameters(make_run, tmp_path):
     """SB3 seeds python, numpy and torch and the env from one seed; on the CPU with one env
     that makes TRPO's updates bitwise repeatable, which this checks on the saved weights."""
-    first = train_pcp.run(make_run(root=tmp_path / "a"), 20)
-    second = train_pcp.run(make_run(root=tmp_path / "b"), 20)
+    first = train_pcp.train_pcp(make_run(root=tmp_path / "a"), 20)
+    second = train_pcp.train_pcp(make_run(root=tmp_path / "b"), 20)
     assert first.id == second.id
     a = pcp_policy.load_model(first).policy.state_dict()
     b = pcp_policy.load_model(second).policy.state_dict()
     assert all(np.array_equal(a[k].numpy(), b[k].numpy()) for k in a)
     # And the same bytes: no wall-clock time, staging path or zip mtime in the checkpoint.
     assert first.file("model.zip").read_bytes() == second.file("model.zip").read_bytes()
-    other = train_pcp.run(make_run("seed=1", root=tmp_path / "c"), 20)
+    other = train_pcp.train_pcp(make_run("seed=1", root=tmp_path / "c"), 20)
     c = pcp_policy.load_model(other).policy.state_dict()
     assert other.id != first.id
     assert not all(np.array_equal(a[k].numpy(), c[k].numpy()) for k in a)
@@ -68,7 +68,7 @@ def test_same_seed_same_policy_parameters(make_run, tmp_path):
 
 def test_two_processes(make_run):
     run = make_run("pcp.iterations=3", "pcp.n_envs=2")
-    artifact = train_pcp.run(run, 20)
+    artifact = train_pcp.train_pcp(run, 20)
     metrics = artifact.manifest.metrics
     assert metrics["decisions_per_iteration"] == 2 * 10
     assert metrics["iterations"] == 3
@@ -76,7 +76,7 @@ def test_two_processes(make_run):
 
 def test_trials_keep_the_best_and_record_all(make_run):
     run = make_run("pcp.iterations=1", "pcp.trials=2", "pcp.trial_rollouts=2")
-    metrics = train_pcp.run(run, 20).manifest.metrics
+    metrics = train_pcp.train_pcp(run, 20).manifest.metrics
     trials = metrics["trials"]
     assert [t["trial"] for t in trials] == [0, 1]
     assert len({t["seed"] for t in trials}) == 2
@@ -86,7 +86,7 @@ def test_trials_keep_the_best_and_record_all(make_run):
 
 def test_corrupted_zip_fails_naming_the_file(make_run, store_root):
     run = make_run(root=store_root)
-    artifact = train_pcp.run(run, 20)
+    artifact = train_pcp.train_pcp(run, 20)
     zip_path = artifact.path / "model.zip"
     data = bytearray(zip_path.read_bytes())
     data[len(data) // 2] ^= 0xFF

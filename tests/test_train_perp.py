@@ -8,11 +8,12 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from perp_cli import pipeline
 from perp_cli.cli import app
 from perp_cli.errors import UserError
 from perp_cli.names import VARIANTS
 from perp_cli.policies import residual as residual_policy
-from perp_cli.stages import train_perp
+from perp_cli.stages import plan, train_perp
 
 pytestmark = [pytest.mark.sumo, pytest.mark.slow]
 
@@ -33,7 +34,7 @@ def trained(tmp_path_factory):
         build_missing=True,
         command=["pytest"],
     )
-    return run, {v: train_perp.run(run, 20, v) for v in VARIANTS}
+    return run, {v: plan.build(run, pipeline.residual(20, v)) for v in VARIANTS}
 
 
 def test_each_variant_lists_its_inputs(trained):
@@ -64,7 +65,7 @@ def test_trials_on_the_twin_keep_the_best_by_sumo_fleet_speed(trained, make_run)
         "residual.trials=2", "residual.trial_rollouts=2", "residual.backend=twin",
         "residual.twin_rings=4", root=run.store.root,
     )  # fmt: skip
-    artifact = train_perp.run(trials, 20, "vrp")
+    artifact = plan.build(trials, pipeline.residual(20, "vrp"))
     assert artifact.id != artifacts["vrp"].id
     m = artifact.manifest.metrics
     assert [t["trial"] for t in m["trials"]] == [0, 1] and m["backend"] == "twin"
@@ -81,7 +82,7 @@ def test_a_residual_trains_with_the_fast_update_on_the_twin(trained, make_run):
         "residual.backend=twin", "residual.twin_rings=4", "residual.update=fast",
         root=run.store.root,
     )  # fmt: skip
-    artifact = train_perp.run(fast, 20, "tarp")
+    artifact = plan.build(fast, pipeline.residual(20, "tarp"))
     assert artifact.id != artifacts["tarp"].id
     assert artifact.manifest.metrics["update"] == "fast"
     assert artifact.manifest.config["residual"]["update"] == "fast"
@@ -153,16 +154,16 @@ def test_unknown_variant_exits_2_listing_them(store_root):
 def test_missing_inputs_name_the_command(make_run):
     run = make_run()
     with pytest.raises(UserError, match=r"perp train-pcp --delta 20"):
-        train_perp.run(run, 20, "vrp")
+        plan.build(run, pipeline.residual(20, "vrp"))
 
 
 def test_perp_without_a_dataset_names_collect(make_run):
     from perp_cli.stages import train_pcp
 
     run = make_run()
-    train_pcp.run(run, 20)
+    train_pcp.train_pcp(run, 20)
     with pytest.raises(UserError, match=r"perp collect --delta 20"):
-        train_perp.run(run, 20, "perp")
+        plan.build(run, pipeline.residual(20, "perp"))
 
 
 @pytest.mark.parametrize("reward", ["paper", "speed"])

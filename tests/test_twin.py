@@ -160,13 +160,15 @@ def test_train_pcp_on_the_twin_is_its_own_artifact(make_run):
     config = train_pcp.pcp_config(twin_run, 20)
     assert config["pcp"]["backend"] == "twin" and config["twin_code"] >= 1
     assert train_pcp.pcp_id(twin_run, 20) != train_pcp.pcp_id(sumo_run, 20)
-    artifact = train_pcp.run(twin_run, 20)
+    artifact = train_pcp.train_pcp(twin_run, 20)
     metrics = artifact.manifest.metrics
     assert metrics["backend"] == "twin" and metrics["iterations"] == 3
     # An iteration is one episode's decisions (200 steps / δ 20 = 10) over 4 rings: 3 each.
     assert metrics["decisions_per_iteration"] == 12
     assert 1.0 < metrics["final_mean_ego_speed"] < 20.0
-    again = train_pcp.run(make_run("pcp.backend=twin", "pcp.twin_rings=4", "pcp.iterations=3"), 20)
+    again = train_pcp.train_pcp(
+        make_run("pcp.backend=twin", "pcp.twin_rings=4", "pcp.iterations=3"), 20
+    )
     assert again.id == artifact.id
     assert again.file("model.zip").read_bytes() == artifact.file("model.zip").read_bytes()
 

@@ -54,7 +54,7 @@ def train_pcp(
     )
     with _user_errors():
         run = _make_run(ctx, common, extra, force=force)
-        typer.echo(stage.run(run, delta).id)
+        typer.echo(stage.train_pcp(run, delta).id)
 
 
 @stage_command("import-pcp")
@@ -76,7 +76,7 @@ def import_pcp(
     with _user_errors():
         deltas = _parse_int_list(delta, "--delta") if delta else None
         run = _make_run(ctx, common, ["pcp.source=authors"], force=force)
-        for artifact in stage.run(run, directory, deltas):
+        for artifact in stage.import_pcps(run, directory, deltas):
             typer.echo(artifact.id)
 
 
@@ -93,7 +93,8 @@ def collect(
     build_missing: BuildMissingOpt = False,
 ) -> None:
     """Collect the DTI dataset: windows of ego states under the PCP's advice, five traits."""
-    from perp_cli.stages import collect as stage
+    from perp_cli import pipeline
+    from perp_cli.stages import plan
 
     with _user_errors():
         run = _make_run(
@@ -103,7 +104,7 @@ def collect(
             force=force,
             build_missing=build_missing,
         )
-        typer.echo(stage.run(run, delta).id)
+        typer.echo(plan.build(run, pipeline.dataset(delta)).id)
 
 
 @stage_command("train-dti")
@@ -125,7 +126,8 @@ def train_dti(
     build_missing: BuildMissingOpt = False,
 ) -> None:
     """Train the driver-trait-inference LSTM-VAE on the datasets of the config's hold lengths."""
-    from perp_cli.stages import train_dti as stage
+    from perp_cli import pipeline
+    from perp_cli.stages import plan
 
     with _user_errors():
         extra = _flag_sets(("dti.epochs", epochs))
@@ -133,10 +135,8 @@ def train_dti(
             extra.append(f"dti.deltas={_parse_int_list(deltas, '--deltas')}")
         run = _make_run(ctx, common, extra, force=force, build_missing=build_missing)
         if build_missing:
-            from perp_cli.stages import plan
-
-            plan.announce(run, plan.dti(run)[:-1])
-        typer.echo(stage.run(run).id)
+            plan.announce(run, plan.steps(run, pipeline.dti())[:-1])
+        typer.echo(plan.build(run, pipeline.dti()).id)
 
 
 @stage_command("train-perp")
@@ -158,7 +158,8 @@ def train_perp(
     build_missing: BuildMissingOpt = False,
 ) -> None:
     """Train a residual policy (PeRP, V-RP or TA-RP) on the frozen PCP of a hold length."""
-    from perp_cli.stages import train_perp as stage
+    from perp_cli import pipeline
+    from perp_cli.stages import plan
 
     extra = _flag_sets(
         ("residual.iterations", iterations),
@@ -168,11 +169,10 @@ def train_perp(
     with _user_errors():
         variant = _one_of(variant, "--variant", VARIANTS)
         run = _make_run(ctx, common, extra, force=force, build_missing=build_missing)
+        node = pipeline.residual(delta, variant)
         if build_missing:
-            from perp_cli.stages import plan
-
-            plan.announce(run, plan.residual(run, delta, variant)[:-1])
-        typer.echo(stage.run(run, delta, variant).id)
+            plan.announce(run, plan.steps(run, node)[:-1])
+        typer.echo(plan.build(run, node).id)
 
 
 @stage_command("eval")
@@ -201,8 +201,9 @@ def evaluate(
     build_missing: BuildMissingOpt = False,
 ) -> None:
     """Evaluate policies with paired rollouts and print the paper's tables."""
+    from perp_cli import pipeline
     from perp_cli.stages import evaluate as stage
-    from perp_cli.stages import report
+    from perp_cli.stages import plan, report
 
     with _user_errors():
         deltas = _parse_int_list(delta, "--delta") if delta else None
@@ -216,11 +217,9 @@ def evaluate(
             build_missing=build_missing or common.quick,
         )
         if run.build_missing:
-            from perp_cli.stages import plan
-
             for d in deltas or list(run.cfg.eval.deltas or []):
-                plan.announce(run, plan.evaluation(run, d, names))
-        evals = stage.run(run, deltas, names)
+                plan.announce(run, plan.steps(run, pipeline.evaluation(d, names)))
+        evals = stage.evaluate_deltas(run, deltas, names, plan.need(run))
         # The report of what was just evaluated: its own artifact, never forced.
         report.run(dataclasses.replace(run, force=False), evals, fmt="rich", compare_paper=True)
 

@@ -12,47 +12,26 @@ from pathlib import Path
 
 import numpy as np
 
-from perp_cli import portable
-from perp_cli.config import TRAITS, stage_config
+from perp_cli import pipeline
+from perp_cli.config import TRAITS
+from perp_cli.pipeline import Need, dataset_config
 from perp_cli.progress import progress_bar
 from perp_cli.runtime import Run
 from perp_cli.seeding import derive_seed, episode_seeds
-from perp_cli.stages import train_pcp
-from perp_cli.stages.common import build, existing, require
-from perp_cli.store import Artifact, artifact_id
+from perp_cli.stages.common import build
+from perp_cli.store import Artifact
 
 DATASET_FILE = "windows.parquet"
 
 
-def dataset_config(run: Run, delta: int) -> dict:
-    config = {"delta": delta, "seed": run.cfg.seed, **stage_config(run.cfg, "scenario", "collect")}
-    return config | portable.tag(run.cfg)
-
-
 def dataset_id(run: Run, delta: int) -> str:
     """The id of this config's dataset for ``delta``: a hash over its config and the PCP's id."""
-    return artifact_id(
-        "dataset", dataset_config(run, delta), [train_pcp.pcp_id(run, delta)], f"dataset-d{delta}"
-    )
+    return pipeline.artifact_id(run, pipeline.dataset(delta))
 
 
-def find(run: Run, delta: int) -> Artifact | None:
-    return existing(run, "dataset", dataset_id(run, delta))
-
-
-def require_dataset(run: Run, delta: int) -> Artifact:
-    return require(
-        run,
-        "dataset",
-        dataset_id(run, delta),
-        f"DTI dataset for hold length {delta}",
-        f"perp collect --delta {delta}",
-        lambda: run_stage(run, delta),
-    )
-
-
-def run(run: Run, delta: int) -> Artifact:
-    pcp = train_pcp.require_pcp(run, delta)
+def collect_dataset(run: Run, delta: int, need: Need) -> Artifact:
+    """Collect (or reuse) this config's dataset for ``delta``; its PCP from ``need``."""
+    pcp = need(pipeline.pcp(delta))
     aid = dataset_id(run, delta)
     artifact, cached = build(
         run,
@@ -65,9 +44,6 @@ def run(run: Run, delta: int) -> Artifact:
     m = artifact.manifest.metrics
     run.log(f"{'cached' if cached else 'collected'}: dataset {aid} ({m['windows']:,} windows)")
     return artifact
-
-
-run_stage = run
 
 
 def rollout_states(

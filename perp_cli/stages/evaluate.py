@@ -9,49 +9,23 @@ on the evals (this module never imports it).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
-from perp_cli import portable
-from perp_cli.config import TRAITS, stage_config
+from perp_cli import pipeline
+from perp_cli.config import TRAITS
 from perp_cli.errors import UserError
 from perp_cli.evaluation import PolicySpec, RolloutTask, run_rollouts
-from perp_cli.names import POLICIES, VARIANTS
+from perp_cli.pipeline import Need, eval_config, ordered_policies
 from perp_cli.progress import progress_bar
 from perp_cli.runtime import Run
 from perp_cli.seeding import episode_seeds
-from perp_cli.stages import train_pcp, train_perp
+from perp_cli.stages import train_perp
 from perp_cli.stages.common import build, existing
-from perp_cli.store import Artifact, artifact_id
+from perp_cli.store import Artifact
 
 ROLLOUTS_FILE = "rollouts.parquet"
 TRAJECTORIES_FILE = "trajectories.parquet"
-
-
-def ordered_policies(policies: list[str] | tuple[str, ...]) -> list[str]:
-    return [p for p in POLICIES if p in policies]
-
-
-def eval_config(run: Run, delta: int, policies: list[str] | tuple[str, ...]) -> dict:
-    section = stage_config(run.cfg, "scenario", "eval")
-    # How many processes ran it and how the report bootstraps do not change a rollout.
-    for key in ("jobs", "bootstrap_resamples", "confidence", "deltas"):
-        section["eval"].pop(key)
-    config = {
-        "delta": delta,
-        "seed": run.cfg.seed,
-        "policies": ordered_policies(policies),
-        **section,
-    }
-    if run.cfg.eval.seed is not None:
-        # The episodes then follow eval.seed alone, and a trained policy's root seed is in
-        # its input's id: an eval of the baselines is one artifact for every training seed.
-        del config["seed"]
-    config |= portable.tag(run.cfg)
-    # A wave damper's settings change its rollouts: hashed only when it is evaluated.
-    for name in ("fs", "pi"):
-        if name in policies:
-            config[name] = stage_config(run.cfg, name)[name]
-    return config
 
 
 def episode_root(run: Run) -> int:
@@ -59,24 +33,13 @@ def episode_root(run: Run) -> int:
     return run.cfg.seed if run.cfg.eval.seed is None else run.cfg.eval.seed
 
 
-def input_ids(run: Run, delta: int, policies: list[str] | tuple[str, ...]) -> list[str]:
-    """The ids of the policy artifacts an eval of ``policies`` at ``delta`` stands on."""
-    ids = []
-    for name in ordered_policies(policies):
-        if name == "pcp":
-            ids.append(train_pcp.pcp_id(run, delta))
-        elif name in VARIANTS:
-            ids.append(train_perp.residual_id(run, delta, name))
-    return ids
+def eval_id(run: Run, delta: int, policies: Sequence[str]) -> str:
+    return pipeline.artifact_id(run, pipeline.evaluation(delta, policies))
 
 
-def eval_id(run: Run, delta: int, policies: list[str] | tuple[str, ...]) -> str:
-    return artifact_id(
-        "eval", eval_config(run, delta, policies), input_ids(run, delta, policies), f"eval-d{delta}"
-    )
-
-
-def run(run: Run, deltas: list[int] | None, policies: list[str]) -> list[Artifact]:
+def evaluate_deltas(
+    run: Run, deltas: list[int] | None, policies: list[str], need: Need
+) -> list[Artifact]:
     """One eval artifact per δ (the config's ``eval.deltas``, else every δ with a PCP)."""
     deltas = deltas or list(run.cfg.eval.deltas or []) or _deltas_in_store(run)
     if not deltas:
@@ -84,7 +47,7 @@ def run(run: Run, deltas: list[int] | None, policies: list[str]) -> list[Artifac
             f"no PCP in {run.store.root} to evaluate: train one with `perp train-pcp --delta 20`, "
             f"pass --delta with --build-missing, or try `perp eval --quick`."
         )
-    return [evaluate_delta(run, delta, policies) for delta in deltas]
+    return [evaluate_delta(run, delta, policies, need) for delta in deltas]
 
 
 def latest(run: Run) -> list[Artifact]:
@@ -103,13 +66,16 @@ def _deltas_in_store(run: Run) -> list[int]:
     found = set()
     for manifest in run.store.manifests("pcp"):
         delta = manifest.config.get("delta")
-        if isinstance(delta, int) and manifest.id == train_pcp.pcp_id(run, delta):
+        if isinstance(delta, int) and manifest.id == pipeline.artifact_id(run, pipeline.pcp(delta)):
             found.add(delta)
     return sorted(found)
 
 
-def policy_specs(run: Run, delta: int, policies: list[str]) -> tuple[list[PolicySpec], list]:
-    """The specs of the policies at ``delta`` and the artifacts they come from."""
+def policy_specs(
+    run: Run, delta: int, policies: Sequence[str], need: Need
+) -> tuple[list[PolicySpec], list]:
+    """The specs of the policies at ``delta`` and the artifacts they come from, in the tables'
+    row order (the trained ones from ``need``)."""
     from perp_cli.policies import pcp as pcp_policy
     from perp_cli.policies import residual as residual_policy
     from perp_cli.policies.osl import equilibrium_speed
@@ -128,13 +94,14 @@ def policy_specs(run: Run, delta: int, policies: list[str]) -> tuple[list[Policy
                 PolicySpec(name, "controller", scenario, advisor=wave_damper(run, delta, name))
             )
         elif name == "pcp":
-            pcp = train_pcp.require_pcp(run, delta)
+            pcp = need(pipeline.pcp(delta))
             inputs.append(pcp)
             advisor = pcp_policy.load(pcp, scenario=run.cfg.scenario)
             specs.append(PolicySpec("pcp", "pcp", scenario, advisor=advisor))
         else:
-            residual = train_perp.require_residual(run, delta, name)
-            upstream = train_perp.inputs_for(run, delta, name)
+            node = pipeline.residual(delta, name)
+            residual = need(node)
+            upstream = [need(i) for i in pipeline.inputs(run, node)]
             kwargs = train_perp.env_kwargs(run, delta, name, upstream)
             inputs.append(residual)
             # Its DTI's latent size, so that a PeRP's first layer is checked before any rollout.
@@ -162,13 +129,14 @@ def wave_damper(run: Run, delta: int, name: str):
     return wave_dampers.PISaturation(dt=delta * scenario.step_length, params=params, **ring)
 
 
-def evaluate_delta(run: Run, delta: int, policies: list[str]) -> Artifact:
+def evaluate_delta(run: Run, delta: int, policies: Sequence[str], need: Need) -> Artifact:
+    """Evaluate (or reuse) ``policies`` at ``delta``; the trained ones from ``need``."""
     aid = eval_id(run, delta, policies)
     cached = existing(run, "eval", aid) if not run.force else None
     if cached is not None:
         run.log(f"cached: eval {aid}")
         return cached
-    specs, inputs = policy_specs(run, delta, policies)
+    specs, inputs = policy_specs(run, delta, policies, need)
     artifact, cached = build(
         run,
         "eval",

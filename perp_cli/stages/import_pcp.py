@@ -30,7 +30,8 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def run(run: Run, directory: Path, deltas: list[int] | None = None) -> list[Artifact]:
+def import_pcps(run: Run, directory: Path, deltas: list[int] | None = None) -> list[Artifact]:
+    """Import the release's PCP of each of ``deltas`` (every δ it holds, by default)."""
     from perp_cli.policies import authors
 
     if run.cfg.pcp.source != "authors":

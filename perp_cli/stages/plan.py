@@ -1,60 +1,92 @@
-"""What a ``--build-missing`` command will build, said before it starts.
+"""What a command needs, said before it starts and built in order (``--build-missing``).
 
-Every id is computed from the config alone (the store's one lookup rule), so the whole chain
-below a command is known up front: the PCPs, the datasets of the DTI's hold lengths, the
-DTI, the residuals and the eval, each with the command that makes it. The CLI prints the
-missing (or stale) ones as a plan line, so that a chain of hours never starts unannounced.
+Every id is computed from the config alone (``perp_cli.pipeline``, the store's one lookup
+rule), so the whole chain below a command is known up front: the PCPs, the datasets of the
+DTI's hold lengths, the DTI, the residuals and the eval, each with the command that makes
+it. The CLI prints the missing (or stale) ones as a plan line, so that a chain of hours never
+starts unannounced; ``build`` then runs a node's stage, handing it a ``need`` that finds each
+input or builds it first.
+
+This module sits above the stages: the one place that maps a kind to the stage function
+that builds it (the stages themselves only read ``perp_cli.pipeline``).
 """
 
 from __future__ import annotations
 
-from perp_cli.names import VARIANTS
+from collections.abc import Callable
+
+from perp_cli import pipeline
+from perp_cli.pipeline import Need, Node
 from perp_cli.runtime import Run
-from perp_cli.stages import collect, evaluate, train_dti, train_pcp, train_perp
+from perp_cli.stages import collect, common, evaluate, train_dti, train_pcp, train_perp
+from perp_cli.store import Artifact
 
 Step = tuple[str, str, str]  # (kind, id, the command that makes it)
 
-
-def pcp(run: Run, delta: int) -> list[Step]:
-    return [("pcp", train_pcp.pcp_id(run, delta), train_pcp.make_command(run, delta))]
-
-
-def dataset(run: Run, delta: int) -> list[Step]:
-    step = ("dataset", collect.dataset_id(run, delta), f"perp collect --delta {delta}")
-    return [*pcp(run, delta), step]
-
-
-def dti(run: Run) -> list[Step]:
-    steps = [s for d in run.cfg.dti.deltas for s in dataset(run, d)]
-    return [*steps, ("dti", train_dti.dti_id(run), "perp train-dti")]
+#: Each kind's stage: builds (or reuses) the node's artifact, its inputs got through ``need``.
+BUILDERS: dict[str, Callable[[Run, Node, Need], Artifact]] = {
+    "pcp": lambda run, node, need: train_pcp.train_pcp(run, node.delta),
+    "dataset": lambda run, node, need: collect.collect_dataset(run, node.delta, need),
+    "dti": lambda run, node, need: train_dti.train_dti(run, need),
+    "residual": lambda run, node, need: train_perp.train_residual(
+        run, node.delta, node.variant, need
+    ),
+    "eval": lambda run, node, need: evaluate.evaluate_delta(run, node.delta, node.policies, need),
+}
 
 
-def residual(run: Run, delta: int, variant: str) -> list[Step]:
-    steps = [*pcp(run, delta), *(dti(run) if variant == "perp" else [])]
-    command = f"perp train-perp --delta {delta} --variant {variant}"
-    return [*steps, ("residual", train_perp.residual_id(run, delta, variant), command)]
+def need(run: Run) -> Need:
+    """A node's artifact from the store; else built under ``--build-missing``, else refused."""
+    return lambda node: require(run, node)
 
 
-def evaluation(run: Run, delta: int, policies: list[str]) -> list[Step]:
-    steps: list[Step] = []
-    if "pcp" in policies:
-        steps += pcp(run, delta)
-    for variant in (v for v in VARIANTS if v in policies):
-        steps += residual(run, delta, variant)
-    command = f"perp eval --delta {delta}"
-    return [*steps, ("eval", evaluate.eval_id(run, delta, policies), command)]
+def build(run: Run, node: Node) -> Artifact:
+    """The stage command of ``node``: build it (or reuse it), its inputs found or built."""
+    artifact = BUILDERS[node.kind](run, node, need(run))
+    # The id hashes the declared inputs' ids: a stage that stood on others would lie.
+    declared = {pipeline.artifact_id(run, i) for i in pipeline.inputs(run, node)}
+    assert {i.id for i in artifact.manifest.inputs} == declared, (node, declared)
+    return artifact
+
+
+def require(run: Run, node: Node) -> Artifact:
+    """``node``'s artifact; built under ``--build-missing``, else one sentence naming the
+    command that makes it. A stale one is treated as missing."""
+    stage = pipeline.STAGES[node.kind]
+    command = pipeline.command(run, node)
+    if stage.names_missing_inputs:
+        absent = [i for i in pipeline.inputs(run, node) if _missing(run, i)]
+        command = " && ".join([*(pipeline.command(run, i) for i in absent), command])
+    return common.require(
+        run,
+        node.kind,
+        pipeline.artifact_id(run, node),
+        stage.what(run, node),
+        command,
+        lambda: build(run, node),
+    )
+
+
+def steps(run: Run, node: Node) -> list[Step]:
+    """Every artifact ``node`` stands on and ``node`` itself, each after its inputs."""
+    return [
+        (n.kind, pipeline.artifact_id(run, n), pipeline.command(run, n))
+        for n in pipeline.closure(run, [node])
+    ]
+
+
+def _missing(run: Run, node: Node) -> bool:
+    return common.existing(run, node.kind, pipeline.artifact_id(run, node)) is None
 
 
 def missing(run: Run, steps: list[Step]) -> list[Step]:
     """The steps whose artifact is absent or stale, once each, in build order."""
-    from perp_cli.stages.common import existing
-
     seen: set[str] = set()
     todo = []
     for kind, aid, command in steps:
         if aid not in seen:
             seen.add(aid)
-            if existing(run, kind, aid) is None:
+            if common.existing(run, kind, aid) is None:
                 todo.append((kind, aid, command))
     return todo
 

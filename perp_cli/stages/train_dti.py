@@ -14,53 +14,30 @@ from pathlib import Path
 
 import numpy as np
 
-from perp_cli import portable
-from perp_cli.config import TRAITS, stage_config
+from perp_cli import pipeline
+from perp_cli.config import TRAITS
+from perp_cli.pipeline import Need, dti_config
 from perp_cli.progress import progress_bar
 from perp_cli.runtime import Run
 from perp_cli.seeding import derive_seed
-from perp_cli.stages import collect
 from perp_cli.stages.collect import DATASET_FILE
-from perp_cli.stages.common import build, existing, require
-from perp_cli.store import Artifact, artifact_id
+from perp_cli.stages.common import build
+from perp_cli.store import Artifact
 
 CURVES_FILE = "loss_curves.parquet"
 LATENT_FILE = "latent.png"
 
 
-def dti_config(run: Run) -> dict:
-    return {"seed": run.cfg.seed, **stage_config(run.cfg, "dti")} | portable.tag(run.cfg)
-
-
 def dti_id(run: Run) -> str:
     """The id of this config's DTI: a hash over its config and the ids of the datasets of
     ``dti.deltas`` (each computed from this config, so none needs to be on disk)."""
-    inputs = [collect.dataset_id(run, delta) for delta in run.cfg.dti.deltas]
-    return artifact_id("dti", dti_config(run), inputs, "dti")
+    return pipeline.artifact_id(run, pipeline.dti())
 
 
-def find(run: Run) -> Artifact | None:
-    return existing(run, "dti", dti_id(run))
-
-
-def require_dti(run: Run) -> Artifact:
-    deltas = ",".join(map(str, run.cfg.dti.deltas))
-    # Name every command still to run, datasets first: the DTI needs them all.
-    missing = [d for d in run.cfg.dti.deltas if collect.find(run, d) is None]
-    steps = [f"perp collect --delta {d}" for d in missing] + ["perp train-dti"]
-    return require(
-        run,
-        "dti",
-        dti_id(run),
-        f"DTI trained on the datasets of δ = {deltas}",
-        " && ".join(steps),
-        lambda: run_stage(run),
-    )
-
-
-def run(run: Run) -> Artifact:
-    """Train the DTI on the datasets of ``dti.deltas`` (collected first under --build-missing)."""
-    datasets = [collect.require_dataset(run, delta) for delta in run.cfg.dti.deltas]
+def train_dti(run: Run, need: Need) -> Artifact:
+    """Train the DTI on the datasets of ``dti.deltas`` (from ``need``: collected first under
+    --build-missing)."""
+    datasets = [need(node) for node in pipeline.inputs(run, pipeline.dti())]
     aid = dti_id(run)
     artifact, cached = build(
         run,
@@ -77,9 +54,6 @@ def run(run: Run) -> Artifact:
         f"k-NN accuracy {m['knn_accuracy']:.3f}, silhouette {silhouette})"
     )
     return artifact
-
-
-run_stage = run
 
 
 def _train(run: Run, datasets: list[Artifact], directory: Path) -> dict:

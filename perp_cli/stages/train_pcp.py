@@ -11,42 +11,19 @@ from pathlib import Path
 
 import numpy as np
 
-from perp_cli import portable
-from perp_cli.config import TRAITS, stage_config
+from perp_cli import pipeline
 from perp_cli.errors import UserError
-from perp_cli.policies.trpo import decisions_per_iteration, training_code
-from perp_cli.progress import progress_bar
+from perp_cli.pipeline import pcp_config
+from perp_cli.policies.trpo import decisions_per_iteration
 from perp_cli.runtime import Run
-from perp_cli.seeding import derive_seed, episode_seeds
-from perp_cli.stages.common import build, checkpoints, existing, require
-from perp_cli.store import Artifact, artifact_id
-
-CURVE_FILE = "training_curve.parquet"
-
-
-def pcp_config(run: Run, delta: int) -> dict:
-    """What the PCP artifact depends on: its id is a hash of this (and the code versions).
-
-    An imported PCP (``pcp.source = "authors"``) depends on nothing but its hold length:
-    its weights come from outside, and ``perp import-pcp`` refuses to put other weights
-    under an id that already holds some (unless --force, which makes what stands on it stale).
-    """
-    if run.cfg.pcp.source == "authors":
-        return {"delta": delta, "source": "authors"}
-    config = {"delta": delta, "seed": run.cfg.seed, **stage_config(run.cfg, "scenario", "pcp")}
-    return config | training_code(run.cfg.pcp) | portable.tag(run.cfg)
+from perp_cli.stages import trials
+from perp_cli.stages.common import build, checkpoints, existing
+from perp_cli.stages.trials import CURVE_FILE as CURVE_FILE
+from perp_cli.store import Artifact
 
 
 def pcp_id(run: Run, delta: int) -> str:
-    prefix = f"pcp-d{delta}-authors" if run.cfg.pcp.source == "authors" else f"pcp-d{delta}"
-    return artifact_id("pcp", pcp_config(run, delta), [], prefix)
-
-
-def make_command(run: Run, delta: int) -> str:
-    """The command that makes this config's PCP for ``delta``."""
-    if run.cfg.pcp.source == "authors":
-        return f"perp import-pcp DIR --delta {delta}"
-    return f"perp train-pcp --delta {delta}"
+    return pipeline.artifact_id(run, pipeline.pcp(delta))
 
 
 def find(run: Run, delta: int) -> Artifact | None:
@@ -54,28 +31,21 @@ def find(run: Run, delta: int) -> Artifact | None:
     return existing(run, "pcp", pcp_id(run, delta))
 
 
-def require_pcp(run: Run, delta: int) -> Artifact:
-    """The PCP for ``delta``; trained under --build-missing (an imported one cannot be)."""
-    return require(
-        run,
-        "pcp",
-        pcp_id(run, delta),
-        f"PCP for hold length {delta}",
-        make_command(run, delta),
-        lambda: run_stage(run, delta),
-    )
-
-
-def run(run: Run, delta: int) -> Artifact:
+def train_pcp(run: Run, delta: int) -> Artifact:
+    """Train (or reuse) this config's PCP for ``delta``; an imported one cannot be trained."""
     if run.cfg.pcp.source == "authors":
         raise UserError(
             f"pcp.source is 'authors': that PCP is imported, not trained; run "
-            f"`{make_command(run, delta)}` with the authors' release directory."
+            f"`{pipeline.command(run, pipeline.pcp(delta))}` with the authors' release directory."
         )
-    config = pcp_config(run, delta)
     aid = pcp_id(run, delta)
     artifact, cached = build(
-        run, "pcp", aid, config, [], lambda directory: _train(run, delta, aid, directory)
+        run,
+        "pcp",
+        aid,
+        pcp_config(run, delta),
+        [],
+        lambda directory: _train(run, delta, aid, directory),
     )
     if cached:
         run.log(f"cached: pcp {aid}")
@@ -89,120 +59,58 @@ def run(run: Run, delta: int) -> Artifact:
     return artifact
 
 
-run_stage = run
-
-
 def _train(run: Run, delta: int, aid: str, directory: Path) -> dict:
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    from perp_cli.policies.trpo import make_training_env, save_model, train_trpo
-
-    cfg = run.cfg
-    pcp = cfg.pcp
-    trials, rows, best = [], [], None
-    for trial in range(pcp.trials):
-        seed = derive_seed(cfg.seed, "pcp", delta, "trial", trial)
-        venv = make_training_env(
-            pcp,
-            seed,
-            hold_length=delta,
-            warmup_steps=pcp.warmup_steps,
-            horizon=pcp.horizon,
-            driver=pcp.driver,
-            action="pcp",
-            record="ego",
-            scenario=cfg.scenario,
-        )
-        of_trials = f" trial {trial + 1}/{pcp.trials}" if pcp.trials > 1 else ""
-        label = f"pcp δ={delta}{of_trials}"
-        try:
-            with progress_bar(
-                run.progress, label, pcp.iterations, fields="ego {mean_ego_speed:.2f} m/s"
-            ) as advance:
-                trained = train_trpo(
-                    venv,
-                    pcp,
-                    hold_length=delta,
-                    seed=seed,
-                    tensorboard_dir=directory / "tensorboard" / f"trial-{trial}",
-                    on_iteration=lambda row: advance(mean_ego_speed=row["mean_ego_speed"]),
-                    # The PCP's reward is v_ego/35 averaged over the hold: its mean ego speed.
-                    speed_of_reward=lambda rewards: np.asarray(rewards) * cfg.scenario.max_speed,
-                    checkpoints=checkpoints(
-                        run,
-                        "pcp",
-                        aid,
-                        f"trial-{trial}.ckpt",
-                        f"pcp {aid}{of_trials}",
-                        pcp.checkpoint_every,
-                    ),
-                )
-        finally:
-            venv.close()
-        score = _score(run, delta, trained.model) if pcp.trials > 1 else None
-        trials.append(
-            {
-                "trial": trial,
-                "seed": seed,
-                "score_mean_ego_speed": score,
-                "final_mean_ego_speed": trained.final_mean_ego_speed,
-                "wall_seconds": trained.wall_seconds,
-            }
-        )
-        rows += [{"trial": trial, **row} for row in trained.curve]
-        if best is None or (score is not None and score > trials[best[0]]["score_mean_ego_speed"]):
-            best = (trial, trained)
-        run.debug(f"trial {trial}: seed {seed}, score {score}")
-    assert best is not None
-    best_trial, trained = best
-    save_model(trained.model, directory / "model.zip")
-    pq.write_table(pa.Table.from_pylist(rows), directory / CURVE_FILE)
-    wall = sum(t["wall_seconds"] for t in trials)
-    sim_steps = trained.sim_steps * pcp.trials
+    pcp = run.cfg.pcp
+    env_kwargs = {
+        "hold_length": delta,
+        "driver": pcp.driver,
+        "action": "pcp",
+        "record": "ego",
+        "scenario": run.cfg.scenario,
+    }
+    best = trials.train_best(
+        run,
+        trials.Trials(
+            name=f"pcp δ={delta}",
+            settings=pcp,
+            seed_labels=("pcp", delta),
+            env_kwargs=env_kwargs,
+            checkpoints=lambda file, of_trials: checkpoints(
+                run, "pcp", aid, file, f"pcp {aid}{of_trials}", pcp.checkpoint_every
+            ),
+            score=lambda model: _score(run, delta, env_kwargs, model),
+            score_key="score_mean_ego_speed",
+            # The PCP's reward is v_ego/35 averaged over the hold: its mean ego speed.
+            speed_of_reward=lambda rewards: np.asarray(rewards) * run.cfg.scenario.max_speed,
+        ),
+        directory,
+    )
+    wall = best.wall_seconds
     return {
-        "final_mean_ego_speed": trained.final_mean_ego_speed,
+        "final_mean_ego_speed": best.trained.final_mean_ego_speed,
         "iterations": pcp.iterations,
-        "sim_steps": sim_steps,
+        "sim_steps": best.sim_steps,
         "wall_seconds": wall,
-        "sim_steps_per_second": sim_steps / wall if wall > 0 else None,
+        "sim_steps_per_second": best.sim_steps / wall if wall > 0 else None,
         "decisions_per_iteration": decisions_per_iteration(pcp, delta),
         "backend": pcp.backend,
         "update": pcp.update,
-        "best_trial": best_trial,
-        "trials": trials,
+        "best_trial": best.trial,
+        "trials": best.trials,
     }
 
 
-def _score(run: Run, delta: int, model) -> float:
+def _score(run: Run, delta: int, env_kwargs: dict, model) -> float:
     """Mean ego speed of ``pcp.trial_rollouts`` seeded rollouts with the five traits."""
     from perp_cli.policies.pcp import advisor_from_model
-    from perp_cli.sim import RingEnv
 
-    cfg = run.cfg
-    advisor = advisor_from_model(model, cfg.scenario.max_speed)
-    speeds = []
-    env = RingEnv(
-        hold_length=delta,
-        warmup_steps=cfg.pcp.warmup_steps,
-        horizon=cfg.pcp.horizon,
-        driver="trait",
-        action="pcp",
-        record="ego",
-        scenario=cfg.scenario,
+    v_max = run.cfg.scenario.max_speed
+    advisor = advisor_from_model(model, v_max)
+    return trials.score_rollouts(
+        run.cfg.pcp,
+        {**env_kwargs, "driver": "trait"},
+        (run.cfg.seed, f"pcp-trial-score-{delta}"),
+        act=advisor.action,
+        # The PCP's reward is v_ego/35: a rollout's mean reward is its mean ego speed.
+        measure=lambda rewards, info: float(np.mean(rewards)) * v_max,
     )
-    try:
-        for i, seed in enumerate(
-            episode_seeds(cfg.seed, f"pcp-trial-score-{delta}", cfg.pcp.trial_rollouts)
-        ):
-            env.trait_mu = TRAITS[i % len(TRAITS)]
-            obs, _ = env.reset(seed=seed)
-            done, rewards = False, []
-            while not done:
-                obs, reward, terminated, truncated, _ = env.step(advisor.action(obs))
-                rewards.append(reward)
-                done = terminated or truncated
-            speeds.append(float(np.mean(rewards)) * cfg.scenario.max_speed)
-    finally:
-        env.close()
-    return float(np.mean(speeds))

@@ -9,52 +9,20 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from perp_cli import portable
-from perp_cli.config import stage_config
+from perp_cli import pipeline
 from perp_cli.errors import UserError
 from perp_cli.names import VARIANTS
+from perp_cli.pipeline import Need, residual_config
 from perp_cli.policies.residual import OBSERVE
-from perp_cli.policies.trpo import training_code
-from perp_cli.progress import progress_bar
 from perp_cli.runtime import Run
 from perp_cli.seeding import derive_seed
-from perp_cli.stages import train_dti, train_pcp
-from perp_cli.stages.common import build, checkpoints, existing, require
-from perp_cli.store import Artifact, artifact_id
-
-CURVE_FILE = "training_curve.parquet"
-
-
-def residual_config(run: Run, delta: int, variant: str) -> dict:
-    return {
-        "delta": delta,
-        "variant": variant,
-        "seed": run.cfg.seed,
-        **stage_config(run.cfg, "scenario", "residual"),
-    } | training_code(run.cfg.residual) | portable.tag(run.cfg)
-
-
-def input_ids(run: Run, delta: int, variant: str) -> list[str]:
-    """The ids of the PCP (and for PeRP the DTI) this residual stands on, under this config."""
-    ids = [train_pcp.pcp_id(run, delta)]
-    if variant == "perp":
-        ids.append(train_dti.dti_id(run))
-    return ids
-
-
-def inputs_for(run: Run, delta: int, variant: str) -> list[Artifact]:
-    """The PCP (and for PeRP the DTI) this residual stands on; built under --build-missing."""
-    pcp = train_pcp.require_pcp(run, delta)
-    return [pcp, train_dti.require_dti(run)] if variant == "perp" else [pcp]
+from perp_cli.stages import trials
+from perp_cli.stages.common import build, checkpoints, existing
+from perp_cli.store import Artifact
 
 
 def residual_id(run: Run, delta: int, variant: str) -> str:
-    return artifact_id(
-        "residual",
-        residual_config(run, delta, variant),
-        input_ids(run, delta, variant),
-        f"{variant}-d{delta}",
-    )
+    return pipeline.artifact_id(run, pipeline.residual(delta, variant))
 
 
 def find(run: Run, delta: int, variant: str) -> Artifact | None:
@@ -62,21 +30,12 @@ def find(run: Run, delta: int, variant: str) -> Artifact | None:
     return existing(run, "residual", residual_id(run, delta, variant))
 
 
-def require_residual(run: Run, delta: int, variant: str) -> Artifact:
-    return require(
-        run,
-        "residual",
-        residual_id(run, delta, variant),
-        f"{variant} residual for hold length {delta}",
-        f"perp train-perp --delta {delta} --variant {variant}",
-        lambda: run_stage(run, delta, variant),
-    )
-
-
-def run(run: Run, delta: int, variant: str) -> Artifact:
+def train_residual(run: Run, delta: int, variant: str, need: Need) -> Artifact:
+    """Train (or reuse) this config's residual; its PCP (and for PeRP its DTI) from ``need``."""
     if variant not in VARIANTS:
         raise UserError(f"--variant {variant!r} is not one of: {', '.join(VARIANTS)}.")
-    inputs = inputs_for(run, delta, variant)
+    node = pipeline.residual(delta, variant)
+    inputs = [need(i) for i in pipeline.inputs(run, node)]
     aid = residual_id(run, delta, variant)
     artifact, cached = build(
         run,
@@ -95,9 +54,6 @@ def run(run: Run, delta: int, variant: str) -> Artifact:
             f"{m['wall_seconds']:.1f} s ({m['sim_steps_per_second']:,.0f} sim steps/s)"
         )
     return artifact
-
-
-run_stage = run
 
 
 def env_kwargs(run: Run, delta: int, variant: str, inputs: list[Artifact]) -> dict:
@@ -136,96 +92,51 @@ def _train(
 ) -> dict:
     """One training, or with ``residual.trials = N`` N seeds scored in SUMO, the best kept
     (trial 0 has the seed a single training has, so trials = 1 is that training)."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    from perp_cli.policies.trpo import make_training_env, save_model, train_trpo
-
     r = run.cfg.residual
     kwargs = env_kwargs(run, delta, variant, inputs)
-    trials, rows, best = [], [], None
-    for trial in range(r.trials):
-        labels = ("trial", trial) if trial else ()  # trial 0: the single training's seed
-        seed = derive_seed(run.cfg.seed, "residual", delta, variant, *labels)
-        of_trials = f" trial {trial + 1}/{r.trials}" if r.trials > 1 else ""
-        venv = make_training_env(r, seed, warmup_steps=r.warmup_steps, horizon=r.horizon, **kwargs)
-        try:
-            with progress_bar(
-                run.progress,
-                f"{variant} δ={delta}{of_trials}",
-                r.iterations,
-                fields="ego {mean_ego_speed:.2f} m/s",
-            ) as advance:
-                trained = train_trpo(
-                    venv,
-                    r,
-                    hold_length=delta,
-                    seed=seed,
-                    tensorboard_dir=directory / "tensorboard" / (f"trial-{trial}" if trial else ""),
-                    on_iteration=lambda row: advance(mean_ego_speed=row["mean_ego_speed"]),
-                    checkpoints=_checkpoints(
-                        run, aid, kwargs["base_policy"].sample, trial, of_trials
-                    ),
-                )
-        finally:
-            venv.close()
-        score = _score(run, delta, kwargs, trained.model) if r.trials > 1 else None
-        trials.append({"trial": trial, "seed": seed, "score_fleet_speed": score,
-                       "final_mean_ego_speed": trained.final_mean_ego_speed,
-                       "wall_seconds": trained.wall_seconds})  # fmt: skip
-        rows += [{"trial": trial, **row} if r.trials > 1 else row for row in trained.curve]
-        if best is None or (score is not None and score > trials[best[0]]["score_fleet_speed"]):
-            best = (trial, trained, seed)
-    assert best is not None
-    best_trial, trained, seed = best
-    save_model(trained.model, directory / "model.zip")
-    pq.write_table(pa.Table.from_pylist(rows), directory / CURVE_FILE)
-    wall = sum(t["wall_seconds"] for t in trials)
+    sampling = kwargs["base_policy"].sample
+    best = trials.train_best(
+        run,
+        trials.Trials(
+            name=f"{variant} δ={delta}",
+            settings=r,
+            seed_labels=("residual", delta, variant),
+            env_kwargs=kwargs,
+            checkpoints=lambda file, of_trials: _checkpoints(run, aid, sampling, file, of_trials),
+            score=lambda model: _score(run, delta, kwargs, model),
+            score_key="score_fleet_speed",
+            first_is_the_training=True,
+        ),
+        directory,
+    )
     metrics = {
-        "final_mean_ego_speed": trained.final_mean_ego_speed,
-        "final_mean_episode_reward": trained.curve[-1]["mean_episode_reward"],
+        "final_mean_ego_speed": best.trained.final_mean_ego_speed,
+        "final_mean_episode_reward": best.trained.curve[-1]["mean_episode_reward"],
         "iterations": r.iterations,
-        "sim_steps": trained.sim_steps * r.trials,
-        "wall_seconds": wall,
-        "sim_steps_per_second": trained.sim_steps * r.trials / wall,
-        "seed": seed,
+        "sim_steps": best.sim_steps,
+        "wall_seconds": best.wall_seconds,
+        "sim_steps_per_second": best.sim_steps / best.wall_seconds,
+        "seed": best.seed,
         "backend": r.backend,
         "update": r.update,
     }
     if r.trials > 1:
-        metrics |= {"best_trial": best_trial, "trials": trials}
+        metrics |= {"best_trial": best.trial, "trials": best.trials}
     return metrics
 
 
 def _score(run: Run, delta: int, kwargs: dict, model) -> float:
-    """A trial's validation score: the fleet's average speed over ``residual.trial_rollouts``
-    seeded SUMO rollouts with the five traits (whatever backend it trained on)."""
-    import numpy as np
-
-    from perp_cli.config import TRAITS
-    from perp_cli.seeding import episode_seeds
-    from perp_cli.sim import RingEnv
-
-    r = run.cfg.residual
-    env = RingEnv(**{**kwargs, "record": "all"}, warmup_steps=r.warmup_steps, horizon=r.horizon)
-    speeds = []
-    try:
-        seeds = episode_seeds(run.cfg.seed, f"residual-trial-score-{delta}", r.trial_rollouts)
-        for i, seed in enumerate(seeds):
-            env.trait_mu = TRAITS[i % len(TRAITS)]
-            obs, _ = env.reset(seed=seed)
-            done = False
-            while not done:
-                action, _ = model.predict(obs, deterministic=True)
-                obs, _, terminated, truncated, info = env.step(action)
-                done = terminated or truncated
-            speeds.append(info["metrics"]["avg_speed"])
-    finally:
-        env.close()
-    return float(np.mean(speeds))
+    """The fleet's average speed over ``residual.trial_rollouts`` seeded rollouts."""
+    return trials.score_rollouts(
+        run.cfg.residual,
+        {**kwargs, "record": "all"},
+        (run.cfg.seed, f"residual-trial-score-{delta}"),
+        act=lambda obs: model.predict(obs, deterministic=True)[0],
+        measure=lambda rewards, info: info["metrics"]["avg_speed"],
+    )
 
 
-def _checkpoints(run: Run, aid: str, sampling: bool, trial: int = 0, of_trials: str = ""):
+def _checkpoints(run: Run, aid: str, sampling: bool, file: str, of_trials: str):
     """Resume checkpoints, unless the frozen PCP samples (``residual.pcp_action = "sample"``,
     or an imported authors' PCP, which always does): its sampling stream moves with every
     decision and is not part of what a checkpoint rebuilds."""
@@ -235,12 +146,6 @@ def _checkpoints(run: Run, aid: str, sampling: bool, trial: int = 0, of_trials: 
             "if this training is interrupted, it starts again from scratch."
         )
         return None
-    name = f"trial-{trial}.ckpt" if trial else "train.ckpt"
     return checkpoints(
-        run,
-        "residual",
-        aid,
-        name,
-        f"residual {aid}{of_trials}",
-        run.cfg.residual.checkpoint_every,
+        run, "residual", aid, file, f"residual {aid}{of_trials}", run.cfg.residual.checkpoint_every
     )
