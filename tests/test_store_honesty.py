@@ -210,10 +210,10 @@ def test_a_forced_pcp_with_other_weights_makes_everything_on_it_stale(built, tmp
     store = ["--artifacts", str(root), "--no-progress", "--no-shipped", *_sets()]
     # Other weights under the same id: what an accepted code change that did change the
     # results would make (training is otherwise deterministic, see the next test).
-    from perp_cli.stages import train_pcp
+    from perp_cli.stages import trials
 
-    seed = train_pcp.derive_seed
-    monkeypatch.setattr(train_pcp, "derive_seed", lambda *parts: seed(*parts) + 1)
+    seed = trials.derive_seed
+    monkeypatch.setattr(trials, "derive_seed", lambda *parts: seed(*parts) + 1)
     assert runner.invoke(app, ["train-pcp", "--delta", "20", "--force", *store]).exit_code == 0
     monkeypatch.undo()
     refused = runner.invoke(app, ["eval", "--delta", "20", *store])
