@@ -22,6 +22,7 @@ from perp_cli import portable
 from perp_cli.config import stage_config
 from perp_cli.manifest import artifact_id as hashed_id
 from perp_cli.names import POLICIES, VARIANTS
+from perp_cli.policies.residual import OBSERVE
 from perp_cli.policies.trpo import training_code
 from perp_cli.runtime import Run
 
@@ -160,8 +161,15 @@ class Stage:
     names_missing_inputs: bool = False
 
 
+def _residual_inputs(run: Run, node: Node) -> list[Node]:
+    """Its frozen PCP, and the DTI if it observes the DTI's latent (PeRP)."""
+    return [pcp(node.delta), *([dti()] if "latent" in OBSERVE[node.variant] else [])]
+
+
 def _eval_inputs(run: Run, node: Node) -> list[Node]:
-    """The PCP and the residuals among the policies: the rest learn nothing."""
+    """The PCP and the residuals among the policies (the rest learn nothing), in the order a
+    plan line lists them: the PCP, then ``names.VARIANTS``. (The eval itself builds and
+    records them in its tables' row order; the id sorts its inputs, so either order is it.)"""
     found = [pcp(node.delta)] if "pcp" in node.policies else []
     return found + [residual(node.delta, v) for v in VARIANTS if v in node.policies]
 
@@ -206,8 +214,7 @@ STAGES: dict[str, Stage] = {
     ),
     "residual": Stage(
         config=lambda run, node: residual_config(run, node.delta, node.variant),
-        # PeRP alone observes the DTI's latent.
-        inputs=lambda run, node: [pcp(node.delta), *([dti()] if node.variant == "perp" else [])],
+        inputs=_residual_inputs,
         argv=lambda run, node: (
             "train-perp",
             "--delta",
