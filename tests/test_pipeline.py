@@ -1,0 +1,78 @@
+"""The stage graph declared once (``perp_cli.pipeline``): the plan line, the refusals and the
+guard that a stage stands on what the graph says. Pure logic over ids: nothing is built."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import pytest
+
+from perp_cli import pipeline
+from perp_cli.errors import UserError
+from perp_cli.stages import plan
+
+
+def test_the_plan_line_lists_the_chain_each_after_its_inputs(make_run, capsys):
+    run = make_run(build_missing=True)
+    policies = ["perp", "osl", "pcp", "vrp", "tarp"]
+    plan.announce(run, plan.steps(run, pipeline.evaluation(20, policies)))
+    aid = lambda node: pipeline.artifact_id(run, node)  # noqa: E731
+    expected = [
+        f"perp train-pcp --delta 20 → {aid(pipeline.pcp(20))}",
+        f"perp collect --delta 20 → {aid(pipeline.dataset(20))}",
+        f"perp train-dti → {aid(pipeline.dti())}",
+        *(
+            f"perp train-perp --delta 20 --variant {v} → {aid(pipeline.residual(20, v))}"
+            for v in ("perp", "vrp", "tarp")
+        ),
+        f"perp eval --delta 20 → {aid(pipeline.evaluation(20, policies))}",
+    ]
+    line = f"plan: 7 artifact(s) to build: {'; '.join(expected)}\n"
+    assert capsys.readouterr().err == line
+
+
+def test_every_command_is_perp_and_the_argv_a_sweep_runs(make_run):
+    run = make_run()
+    policies = ("pcp", "perp", "osl")
+    for node in pipeline.closure(run, [pipeline.evaluation(20, policies)]):
+        argv = " ".join(pipeline.argv(run, node))
+        if node.kind == "eval":  # a plan line names the command typed; a job pins policies
+            assert argv == "eval --delta 20 --policy pcp --baselines perp,osl"
+            assert pipeline.command(run, node) == "perp eval --delta 20"
+        else:
+            assert pipeline.command(run, node) == f"perp {argv}"
+
+
+def test_a_refused_dti_names_the_collects_still_to_run_first(make_run):
+    run = make_run("dti.deltas=[10,20]")
+    with pytest.raises(UserError) as refused:
+        plan.require(run, pipeline.dti())
+    assert "run `perp collect --delta 10 && perp collect --delta 20 && perp train-dti`" in str(
+        refused.value
+    )
+
+
+def test_a_stage_that_stands_on_other_inputs_than_declared_is_caught(make_run, monkeypatch):
+    # Its id hashes the declared inputs: built on others, the artifact would lie about them.
+    fake = SimpleNamespace(manifest=SimpleNamespace(inputs=[]))
+    monkeypatch.setitem(plan.BUILDERS, "dataset", lambda run, node, need: fake)
+    with pytest.raises(AssertionError):
+        plan.build(make_run(), pipeline.dataset(20))
+
+
+@pytest.mark.parametrize(
+    "node",
+    [
+        pipeline.pcp(20),
+        pipeline.dataset(10),
+        pipeline.dti(),
+        pipeline.residual(50, "tarp"),
+        pipeline.evaluation(20, ["osl", "pcp"]),
+    ],
+)
+def test_a_manifest_config_names_its_node_again(make_run, node):
+    """``perp artifacts reproduce`` finds a stored artifact's node from its config."""
+    run = make_run()
+    config = pipeline.STAGES[node.kind].config(run, node)
+    again = pipeline.node_of(node.kind, config)
+    assert pipeline.artifact_id(run, again) == pipeline.artifact_id(run, node)
