@@ -139,6 +139,54 @@ def test_vec_env_residual_with_base_trait_and_latent_matches_ringenv():
         assert dones[0]  # 20 holds of 5 steps: the horizon
 
 
+class _SluggishDriver:
+    """A test-only driver model (design §11, "where to add a driver model"): it closes half
+    the gap between its own speed at the decision and the advice, then holds that: it
+    depends on the state, not only on the advice (no noise, so the test can check it)."""
+
+    @staticmethod
+    def model():
+        from perp_cli.sim.driver import PerfectDriver
+
+        class Sluggish(PerfectDriver):
+            def speeds(self, advised_speed, n, state=None):
+                target = state[0] + 0.5 * (advised_speed - state[0])
+                return np.clip(target + self.offsets(n), 0.0, self.max_speed)
+
+        return Sluggish
+
+
+def test_a_new_driver_model_is_one_class_and_both_simulations_take_it(monkeypatch):
+    # Adding a model is its class in perp_cli/sim/driver.py plus its name in DRIVERS (the
+    # driver options read it); neither RingEnv nor the twin is edited for it.
+    from perp_cli.sim import driver as drivers
+
+    monkeypatch.setitem(drivers.DRIVERS, "sluggish", _SluggishDriver.model())
+    kwargs = dict(
+        hold_length=10, warmup_steps=300, horizon=200, action="speed", driver="sluggish",
+        scenario=ScenarioConfig(speed_dev=0.0),
+    )  # fmt: skip
+    with _both(1, 8, kwargs) as (twin, twin_obs, env, obs):
+        for advice in (12.0, 3.0, 20.0, 8.0):
+            v_ego = obs[0] * env.v_max  # the state this decision is made in
+            twin_obs, rewards, _, infos = twin.step(np.array([[advice]]))
+            obs, reward, _, _, info = env.step(np.array([advice]))
+            # The commanded speed is the model's: half-way from the ego's own speed.
+            halfway = v_ego + 0.5 * (advice - v_ego)
+            assert info["driver_speed"] == pytest.approx(halfway, abs=1e-5)
+            assert abs(info["driver_speed"] - advice) > 0.1  # not the trait model's
+            assert infos[0]["driver_speed"] == pytest.approx(info["driver_speed"], abs=1e-6)
+            np.testing.assert_allclose(twin_obs[0], obs, atol=1e-6)
+            assert rewards[0] == pytest.approx(reward, abs=1e-6)
+
+
+def test_an_unknown_driver_model_is_one_sentence():
+    from perp_cli.sim import RingEnv
+
+    with pytest.raises(UserError, match="driver must be one of 'trait', 'perfect'"):
+        RingEnv(driver="sloppy")
+
+
 def test_vec_env_refuses_what_only_sumo_does():
     from perp_cli.twin import TwinVecEnv
 

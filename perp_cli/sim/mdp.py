@@ -1,21 +1,27 @@
-"""The ring env's decision problem: what an action means, what is observed, what is rewarded.
+"""The ring's decision problem, written once for a batch: what an action means, what is
+observed, what is rewarded, and how an episode's randomness is drawn.
 
-Each choice of ``EnvOptions`` (``action``, ``observe``, ``reward``) is a small object that
-carries its own space, so ``RingEnv`` is only the reset/step loop around SUMO. They run once
-per decision, never per sim step. Nothing here touches SUMO.
+Each choice of ``EnvOptions`` (``action``, ``observe``, ``reward``; the driver is
+``perp_cli.sim.driver``) is a small object that carries its own space and works on arrays
+whose first axis is the batch: ``RingEnv`` calls it with a batch of one (its ego),
+``TwinVecEnv`` with a row per twin ring. So a new advice, observation extra or reward is
+written here once and both simulations take it. They run once per decision, never per sim
+step. Nothing here touches SUMO.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from gymnasium import spaces
 from gymnasium.error import InvalidAction
 
-from perp_cli.names import PCP_LEVELS, pcp_speed
+from perp_cli.names import PCP_LEVELS
+from perp_cli.sim import network
+from perp_cli.sim.driver import DriverModel, driver_for, episode_trait
 from perp_cli.sim.options import EnvOptions
 
 #: The trait extra is trait_mu / TRAIT_SCALE (the largest trait of the paper).
@@ -32,14 +38,24 @@ class BadAction(InvalidAction, ValueError):
 
 
 class Advice:
-    """What an action means: ``speed(action, base)`` is the advised speed (m/s)."""
+    """What an action means: ``speeds(actions, bases)`` are the advised speeds (m/s), (B,),
+    from a batch of actions and each row's base advice (NaN where there is none)."""
 
     space: spaces.Space
     #: False only for no advice, where the ego is left to IDM.
     applies = True
 
-    def speed(self, action: Any, base: float | None) -> float:
+    def speeds(self, actions: Any, bases: np.ndarray) -> np.ndarray:
         raise NotImplementedError
+
+    def check(self, action: Any) -> np.ndarray:
+        """One env's action as a batch of one, or ``BadAction``."""
+        raise NotImplementedError
+
+    def speed(self, action: Any, base: float | None) -> float:
+        """One env's advised speed: the batch of one."""
+        bases = np.array([math.nan if base is None else base])
+        return float(self.speeds(self.check(action), bases)[0])
 
 
 class PCPLevelAdvice(Advice):
@@ -49,11 +65,15 @@ class PCPLevelAdvice(Advice):
         self.v_max = v_max
         self.space = spaces.Discrete(PCP_LEVELS)
 
-    def speed(self, action: Any, base: float | None) -> float:
-        index = int(np.asarray(action).reshape(()))
-        if not 0 <= index < PCP_LEVELS:
-            raise BadAction(f"pcp action must be in 0..{PCP_LEVELS - 1}, got {index}")
-        return pcp_speed(index, self.v_max)
+    def check(self, action: Any) -> np.ndarray:
+        return np.array([int(np.asarray(action).reshape(()))])
+
+    def speeds(self, actions: Any, bases: np.ndarray) -> np.ndarray:
+        levels = np.asarray(actions).reshape(len(bases)).astype(np.int64)
+        if levels.min() < 0 or levels.max() >= PCP_LEVELS:
+            shown = levels[0] if len(levels) == 1 else levels
+            raise BadAction(f"pcp action must be in 0..{PCP_LEVELS - 1}, got {shown}")
+        return levels * self.v_max / (PCP_LEVELS - 1)
 
 
 class SpeedAdvice(Advice):
@@ -63,8 +83,11 @@ class SpeedAdvice(Advice):
         self.v_max = v_max
         self.space = spaces.Box(0.0, v_max, (1,), dtype=np.float32)
 
-    def speed(self, action: Any, base: float | None) -> float:
-        return min(max(scalar(action, "a speed action"), 0.0), self.v_max)
+    def check(self, action: Any) -> np.ndarray:
+        return np.array([scalar(action, "a speed action")])
+
+    def speeds(self, actions: Any, bases: np.ndarray) -> np.ndarray:
+        return np.clip(finite_rows(actions, len(bases), "a speed action"), 0.0, self.v_max)
 
 
 class ResidualAdvice(Advice):
@@ -74,8 +97,12 @@ class ResidualAdvice(Advice):
         self.v_max = v_max
         self.space = spaces.Box(-bound, bound, (1,), dtype=np.float32)
 
-    def speed(self, action: Any, base: float | None) -> float:
-        return min(max(base + scalar(action, "a residual action"), 0.0), self.v_max)
+    def check(self, action: Any) -> np.ndarray:
+        return np.array([scalar(action, "a residual action")])
+
+    def speeds(self, actions: Any, bases: np.ndarray) -> np.ndarray:
+        residuals = finite_rows(actions, len(bases), "a residual action")
+        return np.clip(bases + residuals, 0.0, self.v_max)
 
 
 class NoAdvice(Advice):
@@ -86,8 +113,11 @@ class NoAdvice(Advice):
     def __init__(self) -> None:
         self.space = spaces.Discrete(1)
 
-    def speed(self, action: Any, base: float | None) -> float:
-        return math.nan
+    def check(self, action: Any) -> np.ndarray:
+        return np.zeros(1)
+
+    def speeds(self, actions: Any, bases: np.ndarray) -> np.ndarray:
+        return np.full(len(bases), math.nan)
 
 
 def advice_for(options: EnvOptions) -> Advice:
@@ -134,19 +164,11 @@ class Observation:
             np.array(low, np.float32), np.array(high, np.float32), dtype=np.float32
         )
 
-    def normalise(self, state: State) -> np.ndarray:
-        v_ego, v_leader, headway = state
-        s = np.array(
-            [v_ego / self.v_max, v_leader / self.v_max, headway / self.circumference],
-            dtype=np.float32,
-        )
-        return np.clip(s, 0.0, 1.0, out=s)
-
     def normalise_rows(self, raw: Any) -> np.ndarray:
-        """States (T, 3) in m/s and m → float32 rows in [0, 1]."""
+        """States (B, 3) in m/s and m → float32 rows in [0, 1]."""
         scale = np.array([self.v_max, self.v_max, self.circumference])
         rows = np.asarray(raw, dtype=np.float64).reshape(-1, 3)
-        return np.clip(rows / scale, 0.0, 1.0).astype(np.float32)
+        return np.clip((rows / scale).astype(np.float32), 0.0, 1.0)
 
     def window(self, states: Sequence[State]) -> np.ndarray:
         """The last ``window_length`` states, normalised, (T, 3)."""
@@ -159,36 +181,42 @@ class Observation:
 
     def __call__(
         self,
-        state: State,
-        base: float | None,
-        trait_mu: float,
-        window: Callable[[], np.ndarray],
+        states: np.ndarray,
+        bases: np.ndarray,
+        traits: np.ndarray,
+        window: Callable[[int], np.ndarray] | None,
     ) -> np.ndarray:
-        s = self.normalise(state)
-        if not self.extras:
-            return s
-        parts = [s]
+        """The observations (B, n) of states (B, 3), base advice (B,) and traits (B,);
+        ``window(i)`` is row i's normalised window, called only for the latent."""
+        parts = [self.normalise_rows(states)]
         if "base_speed" in self.extras:
-            parts.append(np.array([base / self.v_max], dtype=np.float32))
+            parts.append((np.asarray(bases) / self.v_max).astype(np.float32)[:, None])
         if "trait" in self.extras:
-            trait = min(max(trait_mu / TRAIT_SCALE, -self.trait_bound), self.trait_bound)
-            parts.append(np.array([trait], dtype=np.float32))
+            scaled = np.asarray(traits, dtype=np.float64) / TRAIT_SCALE
+            bound = self.trait_bound
+            parts.append(np.clip(scaled, -bound, bound).astype(np.float32)[:, None])
         if "latent" in self.extras:
-            z = np.asarray(self.trait_encoder(window()), dtype=np.float32)
-            if z.size != self.latent_dim:
-                raise ValueError(
-                    f"trait_encoder returned {z.size} values, expected latent_dim={self.latent_dim}"
-                )
-            parts.append(z.reshape(self.latent_dim))
-        return np.concatenate(parts)
+            parts.append(np.stack([self._latent(window(i)) for i in range(len(parts[0]))]))
+        return parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1)
+
+    def _latent(self, window: np.ndarray) -> np.ndarray:
+        z = np.asarray(self.trait_encoder(window), dtype=np.float32)
+        if z.size != self.latent_dim:
+            raise ValueError(
+                f"trait_encoder returned {z.size} values, expected latent_dim={self.latent_dim}"
+            )
+        return z.reshape(self.latent_dim)
 
 
-def base_advice(options: EnvOptions, observation: Observation, state: State) -> float | None:
-    """``options.base_policy`` on the normalised state, clipped to [0, v_max] (None without)."""
+def base_advice(options: EnvOptions, observation: Observation, states: np.ndarray) -> np.ndarray:
+    """``options.base_policy`` on each row's normalised state, clipped to [0, v_max], (B,);
+    NaN without a base policy. The policy sees one state at a time, as it was trained."""
+    rows = np.asarray(states, dtype=np.float64).reshape(-1, 3)
     if options.base_policy is None:
-        return None
-    value = scalar(options.base_policy(observation.normalise(state)), "base_policy(s)")
-    return min(max(value, 0.0), options.v_max)
+        return np.full(len(rows), math.nan)
+    normalised = observation.normalise_rows(rows)
+    values = [scalar(options.base_policy(s), "base_policy(s)") for s in normalised]
+    return np.array([min(max(value, 0.0), options.v_max) for value in values])
 
 
 # --------------------------------------------------------------------------- rewards
@@ -203,14 +231,26 @@ class Reward:
     def __init__(self, v_max: float) -> None:
         self.v_max = v_max
 
+    def per_step(self, ego_speeds: Any, commands: np.ndarray, bases: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def __call__(
+        self, ego_speeds: Any, commands: np.ndarray, steps: np.ndarray, bases: np.ndarray
+    ) -> np.ndarray:
+        """Each row's reward, (B,): ``ego_speeds`` and ``commands`` are (B, H), of which row
+        i's first ``steps[i]`` were driven; ``bases`` the decision's base advice (B,)."""
+        taken = np.arange(commands.shape[1]) < steps[:, None]
+        per_step = self.per_step(ego_speeds, commands, np.asarray(bases)[:, None])
+        return np.where(taken, per_step, 0.0).sum(axis=1) / steps / self.v_max
+
 
 class SpeedReward(Reward):
     """``v_ego``: the PCP's reward, and the residual's with ``reward="speed"``."""
 
     reads_ego_speed = True
 
-    def __call__(self, ego_speeds: list[float], applied: np.ndarray, base: float | None) -> float:
-        return float(np.mean(ego_speeds)) / self.v_max
+    def per_step(self, ego_speeds, commands, bases):
+        return ego_speeds
 
 
 class PaperReward(Reward):
@@ -218,14 +258,58 @@ class PaperReward(Reward):
 
     reads_ego_speed = False
 
-    def __call__(self, ego_speeds: list[float], applied: np.ndarray, base: float | None) -> float:
-        return float(np.mean(applied - np.abs(applied - base))) / self.v_max
+    def per_step(self, ego_speeds, commands, bases):
+        return commands - np.abs(commands - bases)
 
 
 def reward_for(options: EnvOptions) -> Reward:
     if options.action == "residual" and options.reward == "paper":
         return PaperReward(options.v_max)
     return SpeedReward(options.v_max)
+
+
+# --------------------------------------------------------------------------- episodes
+
+
+class EpisodeDraw(NamedTuple):
+    """One episode's randomness, from one seed (``draw_episode``)."""
+
+    driver: DriverModel
+    #: Every front bumper's place along the ring at the start (m), ego first.
+    positions: np.ndarray
+    #: The car a perturbation brakes (``scenario.perturbation_step``), 1 … N − 1.
+    perturbed: int
+    #: SUMO's ``--seed``, from which SUMO draws the vehicles' speed factors.
+    sumo_seed: int
+    #: The stream the twin draws the speed factors from (the twin cannot read SUMO's).
+    speed_factor_seed: np.random.SeedSequence
+
+
+def draw_episode(options: EnvOptions, entropy: int, chosen_trait: float | None) -> EpisodeDraw:
+    """An episode's driver, start and SUMO seed from ``entropy``: the one definition of how
+    a seed is expanded (SUMO's, the start's, the driver's and the trait's streams, in this
+    order), which RingEnv and the twin both read, so that their episodes pair."""
+    sumo_seq, gaps_seq, driver_seq, trait_seq = np.random.SeedSequence(entropy).spawn(4)
+    trait_mu = episode_trait(
+        options.driver, options.traits, np.random.default_rng(trait_seq), chosen_trait
+    )
+    driver = driver_for(options.driver, trait_mu, np.random.default_rng(driver_seq), options.v_max)
+    gaps_rng = np.random.default_rng(gaps_seq)
+    positions = network.initial_positions(options.scenario, gaps_rng)
+    perturbed = int(gaps_rng.integers(1, options.scenario.num_vehicles))
+    sumo_seed = int(sumo_seq.generate_state(1)[0] >> 1)
+    return EpisodeDraw(driver, positions, perturbed, sumo_seed, sumo_seq)
+
+
+def finite_rows(actions: Any, rows: int, what: str) -> np.ndarray:
+    """A batch of one-number actions as (rows,) float64, else ``BadAction``."""
+    array = np.asarray(actions, dtype=np.float64)
+    if array.size != rows:
+        raise BadAction(f"{what} must be one number per env, got shape {array.shape}")
+    array = array.reshape(rows)
+    if not np.isfinite(array).all():
+        raise BadAction(f"{what} must be finite, got {array}")
+    return array
 
 
 def scalar(value: Any, what: str) -> float:

@@ -18,6 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from perp_cli.config import TRAITS, ScenarioConfig
 from perp_cli.errors import UserError
 from perp_cli.sim import network
+from perp_cli.sim.driver import DRIVERS
 
 #: libsumo speed modes of the ego after warm-up. "sumo" is mode 31 without bit 2 ("regard
 #: maximum deceleration"): in SUMO 1.28 that bit stops the ego from braking harder than its
@@ -42,8 +43,10 @@ class EnvOptions(BaseModel):
     hold_length: int = Field(1, ge=1, description="sim steps an advice is held (δ)")
     warmup_steps: int = Field(600, ge=0, description="sim steps of pure IDM before step 0")
     horizon: int = Field(4000, ge=1, description="sim steps after warm-up in an episode")
-    driver: Literal["trait", "perfect"] = Field(
-        "trait", description="'trait': advice + N(trait_mu, 1); 'perfect': the advice exactly"
+    driver: str = Field(
+        "trait",
+        description="a model of perp_cli.sim.driver.DRIVERS: 'trait' (advice + N(trait_mu, 1)), "
+        "'perfect' (the advice exactly)",
     )
     trait_mu: float | None = Field(
         None, allow_inf_nan=False, description="every episode's trait; None draws from traits"
@@ -98,6 +101,13 @@ class EnvOptions(BaseModel):
     def _default_scenario(cls, value: Any) -> Any:
         return ScenarioConfig() if value is None else value
 
+    @field_validator("driver")
+    @classmethod
+    def _known_driver(cls, value: str) -> str:
+        if value not in DRIVERS:
+            raise ValueError(f"driver must be one of {', '.join(map(repr, DRIVERS))}")
+        return value
+
     @field_validator("observe", mode="before")
     @classmethod
     def _observe_names(cls, value: Any) -> Any:
@@ -117,8 +127,8 @@ class EnvOptions(BaseModel):
                 raise UserError(f"RingEnv: {message}.")
 
         need(
-            self.driver == "trait" or self.trait_mu is None,
-            "trait_mu is for driver='trait' (a perfect driver has no offset)",
+            DRIVERS[self.driver].uses_trait or self.trait_mu is None,
+            f"trait_mu is for a driver with a trait (driver={self.driver!r} has none)",
         )
         need(
             self.base_policy is not None

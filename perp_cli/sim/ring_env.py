@@ -5,21 +5,19 @@ platoons), then a warm-up of pure IDM out of which stop-and-go waves grow — an
 is one advice held for ``hold_length`` sim steps while the driver's noise is redrawn every
 0.1 s (design §1–3). The observation returned is the one at the end of the hold.
 
-The env is split by concern: ``options`` (the validated arguments), ``mdp`` (what an action
-means, what is observed and rewarded, each with its space), ``sumo`` (libsumo's one
-simulation per process, TraCI's for any env beyond it), ``network`` (the ring's files and
-start), ``driver`` and ``metrics``; the drawing of ``render`` is ``perp_cli.viz.ring``; this
-module is the reset/step loop. Speed is the point of how the loop is
-written: a training step reads only the ego (set its speed, step, read its speed, check
-collisions); every vehicle is read only with ``record="all"``; warm-ups run inside SUMO with
-no Python per step. Nothing here imports the CLI. The file is over 400 lines only by the
-class docstring, the env's documentation in Gymnasium's layout.
+The env is split by concern: ``options`` (the validated arguments), ``mdp`` (the decision
+problem, written once for a batch: what an action means, what is observed and rewarded,
+how a seed becomes an episode; this env is its batch of one), ``driver``, ``sumo_ring``
+(the episode in SUMO: build, warm up, hold an advice, read the ring), ``sumo`` (libsumo's
+one simulation per process, TraCI's for any env beyond it), ``network`` (the ring's files
+and start) and ``metrics``; the drawing of ``render`` is ``perp_cli.viz.ring``; this module
+is the gymnasium reset/step loop. Nothing here imports the CLI.
 """
 
 from __future__ import annotations
 
 import contextlib
-from collections import deque
+import math
 from typing import Any
 
 import gymnasium
@@ -27,11 +25,14 @@ import numpy as np
 from gymnasium.error import ClosedEnvironmentError, ResetNeeded
 
 from perp_cli.errors import SimulationError, UserError
-from perp_cli.sim import network
-from perp_cli.sim.driver import DriverModel, episode_trait
-from perp_cli.sim.emissions import fleet_co2_rate, fuel_per_co2
-from perp_cli.sim.mdp import Observation, State, advice_for, base_advice, reward_for
-from perp_cli.sim.metrics import FleetRecorder
+from perp_cli.sim.mdp import (
+    Observation,
+    State,
+    advice_for,
+    base_advice,
+    draw_episode,
+    reward_for,
+)
 from perp_cli.sim.options import (
     EXTRAS,
     RESIDUAL_BOUND,
@@ -39,7 +40,8 @@ from perp_cli.sim.options import (
     EnvOptions,
     check_env_kwargs,
 )
-from perp_cli.sim.sumo import Simulation, check_display, libsumo, sumo_binary
+from perp_cli.sim.sumo import check_display, libsumo, sumo_binary
+from perp_cli.sim.sumo_ring import SumoRing
 
 __all__ = [
     "EXTRAS",
@@ -208,90 +210,45 @@ class RingEnv(gymnasium.Env):
         self._reward = reward_for(options)
         self.action_space = self._advice.space
         self.observation_space = self._observation.space
-        self.files = network.build_ring(self.scenario)
-        self.vehicle_ids = network.vehicle_ids(self.scenario.num_vehicles)
-        self.ego_id = network.EGO_ID
-        self._leader_id = self.vehicle_ids[1]
         self._needs_window = options.return_window or "latent" in options.observe
         self._running = False
-        self._api: Any = None  # libsumo or a traci.Connection, from the first reset on
         self._started = False  # an episode was built: render() has a ring to draw
         self._last_advice: tuple[float, float] | None = None  # (advised, commanded) m/s
         # SUMO starts at the first reset, on libsumo if this process's is free, else TraCI.
-        self._sumo = Simulation(gui=render_mode == "human")
+        self._ring = SumoRing(options, gui=render_mode == "human")
+        self.files = self._ring.files
+        self.vehicle_ids = self._ring.vehicle_ids
+        self.ego_id = self._ring.ego_id
 
     # ----------------------------------------------------------------- gymnasium API
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        if self._sumo.closed:
+        if self._ring.sim.closed:
             raise EnvClosed("this RingEnv is closed: create a new one to simulate again.")
         super().reset(seed=seed)
         entropy = seed if seed is not None else int(self.np_random.integers(0, 2**63))
-        sumo_seq, gaps_seq, driver_seq, trait_seq = np.random.SeedSequence(entropy).spawn(4)
         chosen = (options or {}).get("trait_mu")
-        trait_mu = episode_trait(
-            self.options.driver,
-            self.options.traits,
-            np.random.default_rng(trait_seq),
-            chosen if chosen is not None else self.trait_mu,
-        )
-        self._driver = DriverModel(
-            self.options.driver, trait_mu, np.random.default_rng(driver_seq), self.v_max
-        )
-        gaps_rng = np.random.default_rng(gaps_seq)
-        positions = network.initial_positions(self.scenario, gaps_rng)
-        perturbed = self.vehicle_ids[int(gaps_rng.integers(1, len(self.vehicle_ids)))]
-        sumo_seed = int(sumo_seq.generate_state(1)[0] >> 1)
-
+        draw = draw_episode(self.options, entropy, chosen if chosen is not None else self.trait_mu)
+        self._driver = draw.driver
         self._running = False
-        self._start = positions
-        # Odometers give each front bumper's place on the ring without a lane lookup; on one
-        # lane nobody overtakes, so the ego's leader is the same car all episode.
-        self._headway_offset = float(positions[1] - positions[0] - self.scenario.vehicle_length)
-        if self._sumo.start(
-            network.sumo_command(self.files, self.scenario, sumo_seed), self.files.net_file.parent
-        ):
-            self._bind()
-        api = self._api
-        steps = max(self.options.warmup_steps, 1) + self.options.horizon
-        laps = network.route_laps(self.scenario, steps)
-        try:
-            network.populate(api, self.files, self.scenario, positions, laps)
-            self._warm_up(perturbed)
-            self._configure_ego()
-            count = api.vehicle.getIDCount()
-        except self._sumo.errors as exc:
-            raise SimulationError(f"SUMO failed while building the episode: {exc}.") from None
-        if count != self.scenario.num_vehicles:
-            raise SimulationError(
-                f"only {count} of {self.scenario.num_vehicles} vehicles are left on the ring "
-                "when warm-up ends: a vehicle left the simulation."
-            )
+        ring = self._ring
+        ring.build(draw, advised=self._advice.applies, keep_window=self._needs_window)
+        self._start = draw.positions
         self._t = 0
         self._states: list[State] | None = [] if self.options.record_states else None
         self._recorder = None
         if self.options.record == "all":
-            lookup = self._sumo.native
-            get_distance = lookup("vehicle", "getDistance") if self.options.trajectory else None
-            self._recorder = FleetRecorder(
-                self.vehicle_ids,
-                lookup("vehicle", "getSpeed"),
-                fleet_co2_rate(self.files.edges, lookup),
-                get_distance,
-            )
-            self._fuel_per_co2 = fuel_per_co2(self.vehicle_ids, api.vehicle)
+            self._recorder, self._fuel_per_co2 = ring.recorder()
         self._running = True
         self._started = True
         self._last_advice = None
         if self.render_mode == "human":
             # sumo-gui draws every car yellow: the advised one in red.
-            api.vehicle.setColor(self.ego_id, (255, 0, 0, 255))
+            ring.api.vehicle.setColor(self.ego_id, (255, 0, 0, 255))
 
-        state = self._state()
-        self._base = self._base_speed(state)
-        obs = self._observe(state)
+        obs = self._decide(self._state())
         info = {
             "ego_id": self.ego_id,
             "sim_step": 0,
@@ -305,7 +262,7 @@ class RingEnv(gymnasium.Env):
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if not self._running:
-            if self._sumo.closed:
+            if self._ring.sim.closed:
                 raise EnvClosed("this RingEnv is closed: create a new one to simulate again.")
             raise EpisodeNotRunning(
                 "the episode is over or never began: call reset() before step()."
@@ -313,78 +270,30 @@ class RingEnv(gymnasium.Env):
         base = self._base
         advised = self._advice.speed(action, base)
         n = min(self.options.hold_length, self.options.horizon - self._t)
-        driver_speeds = self._driver.speeds(advised, n)
-
-        set_speed, get_speed, colliding = self._set_speed, self._get_speed, self._colliding
-        advance = self._advance
-        ego = self.ego_id
-        track_speed = self._reward.reads_ego_speed
-        ego_speeds: list[float] = []
-        window = self._window
-        states = self._states
-        per_step_state = window is not None or states is not None
-        recorder = self._recorder
-        collided = False
-        steps = 0
+        driver_speeds = self._driver.speeds(advised, n, self._decision_state)
         try:
-            if not per_step_state and recorder is None:
-                # Training's path: nothing but the ego is read.
-                for speed in driver_speeds.tolist():
-                    set_speed(ego, speed)
-                    advance()
-                    steps += 1
-                    if track_speed:
-                        ego_speeds.append(get_speed(ego))
-                    if colliding():
-                        collided = True
-                        break
-            else:
-                for speed in driver_speeds.tolist():
-                    set_speed(ego, speed)
-                    advance()
-                    steps += 1
-                    if recorder is not None:
-                        ego_speed = recorder.record()
-                        if track_speed:
-                            ego_speeds.append(ego_speed)
-                    elif track_speed:
-                        ego_speeds.append(get_speed(ego))
-                    if per_step_state:
-                        state = self._raw_state()
-                        if window is not None:
-                            window.append(state)
-                        if states is not None:
-                            states.append(state)
-                    if colliding():
-                        collided = True
-                        break
-            count = self._api.vehicle.getIDCount()
-        except self._sumo.errors as exc:
+            ego_speeds, steps, collided = self._ring.hold(
+                driver_speeds, self._t, self._reward.reads_ego_speed, self._states, self._recorder
+            )
+        except SimulationError:
             self._running = False
-            raise SimulationError(
-                f"SUMO failed at sim step {self._t + steps} after warm-up: {exc}."
-            ) from None
+            raise
         collision_step = self._t + steps - 1 if collided else -1
         self._t += steps
-        if count != self.scenario.num_vehicles:
-            self._running = False
-            raise SimulationError(
-                f"only {count} of {self.scenario.num_vehicles} vehicles are left on the ring "
-                f"at sim step {self._t} after warm-up: a vehicle left the simulation."
-            )
 
         if collided:
             reward = float(self.scenario.collision_penalty)
         else:
-            reward = self._reward(ego_speeds, driver_speeds[:steps], base)
+            ego = np.asarray(ego_speeds)[None] if self._reward.reads_ego_speed else None
+            bases = np.array([math.nan if base is None else base])
+            drove = driver_speeds[None, :steps]
+            reward = float(self._reward(ego, drove, np.array([steps]), bases)[0])
 
-        state = self._state()
         terminated = collided
         truncated = not collided and self._t >= self.options.horizon
-        self._base = self._base_speed(state)
-        obs = self._observe(state)
+        obs = self._decide(self._state())
         info: dict[str, Any] = {
-            "ego_id": ego,
+            "ego_id": self.ego_id,
             "sim_step": self._t,
             "trait_mu": self._driver.trait_mu,
             "advised_speed": advised,
@@ -398,10 +307,10 @@ class RingEnv(gymnasium.Env):
             info["window"] = self._window_array()
         if terminated or truncated:
             self._running = False
-            if states is not None:
-                info["states"] = self._observation.normalise_rows(states)
-            if recorder is not None:
-                info |= recorder.episode(
+            if self._states is not None:
+                info["states"] = self._observation.normalise_rows(self._states)
+            if self._recorder is not None:
+                info |= self._recorder.episode(
                     step_length=self.scenario.step_length,
                     fuel_per_co2=self._fuel_per_co2,
                     collided=collided,
@@ -423,7 +332,7 @@ class RingEnv(gymnasium.Env):
             return None
         if self.render_mode == "human":
             return None
-        if self._sumo.closed:
+        if self._ring.sim.closed:
             raise EnvClosed("this RingEnv is closed: create a new one to simulate again.")
         if not self._started:
             raise EpisodeNotRunning("nothing to draw yet: call reset() before render().")
@@ -449,9 +358,9 @@ class RingEnv(gymnasium.Env):
     def close(self) -> None:
         """Stop SUMO and free what it held (libsumo's slot, a TraCI process); idempotent."""
         self._running = False
-        sumo = getattr(self, "_sumo", None)  # None when __init__ failed before it
-        if sumo is not None:
-            sumo.close()
+        ring = getattr(self, "_ring", None)  # None when __init__ failed before it
+        if ring is not None:
+            ring.sim.close()
 
     def __del__(self) -> None:
         with contextlib.suppress(Exception):
@@ -462,103 +371,33 @@ class RingEnv(gymnasium.Env):
     @property
     def backend(self) -> str | None:
         """``"libsumo"`` or ``"traci"``: how this env talks to SUMO (None before a reset)."""
-        return self._sumo.backend
+        return self._ring.sim.backend
 
     def fleet_speeds(self) -> np.ndarray:
         """Every vehicle's speed now (m/s), in ring order from the ego."""
-        get_speed = self._api.vehicle.getSpeed
-        return np.fromiter(map(get_speed, self.vehicle_ids), float, len(self.vehicle_ids))
+        return self._ring.fleet_speeds()
 
     def ring_positions(self) -> np.ndarray:
         """Every front bumper's place along the ring now (m, in [0, L)), ego first."""
-        get_distance = self._api.vehicle.getDistance
-        odometer = np.fromiter(map(get_distance, self.vehicle_ids), float)
-        return np.mod(self._start + odometer, self.scenario.circumference)
-
-    # ----------------------------------------------------------------- episode building
-
-    def _bind(self) -> None:
-        """The step loop's SUMO calls, looked up once per simulation (``Simulation.native``)."""
-        lookup = self._sumo.native
-        self._api = self._sumo.api
-        self._set_speed = lookup("vehicle", "setSpeed") if self._advice.applies else _no_advice
-        self._get_speed = lookup("vehicle", "getSpeed")
-        self._colliding = lookup("simulation", "getCollidingVehiclesNumber")
-        # libsumo.simulationStep adds two Python frames and a pass over traci's step
-        # listeners, which perp never registers: about 1 µs of a 70 µs step.
-        self._advance = lookup("simulation", "step")
-
-    def _warm_up(self, perturbed: str) -> None:
-        dt = self.scenario.step_length
-        total = max(self.options.warmup_steps, 1)
-
-        api = self._api
-
-        def run_until(step: int) -> None:
-            if step > done[0]:
-                api.simulationStep(round(step * dt, 6))
-                done[0] = step
-
-        done = [0]
-        run_until(1)  # the vehicles enter on the first step
-        if api.vehicle.getIDCount() != self.scenario.num_vehicles:
-            raise SimulationError(
-                f"only {api.vehicle.getIDCount()} of {self.scenario.num_vehicles} "
-                "vehicles could enter the ring at t = 0: check scenario.initial_state and its gaps."
-            )
-        p = self.scenario.perturbation_step
-        if p is not None and p < total:
-            run_until(p)
-            # An option, off by default: with random gaps, some seeds stay nearly uniform at
-            # step 600, and one car braking to a stop early starts a wave on every seed.
-            api.vehicle.slowDown(perturbed, 0.0, self.scenario.perturbation_duration)
-        self._window = None
-        if not self._needs_window:
-            run_until(total)
-            return
-        window_length = self.options.window_length
-        self._window = deque(maxlen=window_length)
-        run_until(max(total - window_length, done[0]))
-        for _ in range(total - done[0]):
-            api.simulationStep()
-            self._window.append(self._raw_state())
-        done[0] = total
-        if not self._window:
-            self._window.append(self._raw_state())
-
-    def _configure_ego(self) -> None:
-        if self.options.action == "none":
-            return  # no advice: the ego stays the IDM human it was in warm-up
-        self._api.vehicle.setSpeedMode(self.ego_id, SPEED_MODES[self.options.safety])
-        self._api.vehicle.setMinGap(self.ego_id, self.scenario.ego_min_gap)
+        return self._ring.ring_positions()
 
     # ----------------------------------------------------------------- per decision
 
-    def _raw_state(self) -> State:
-        get_speed = self._api.vehicle.getSpeed
-        get_distance = self._api.vehicle.getDistance
-        leader = self._leader_id
-        headway = (
-            get_distance(leader) - get_distance(self.ego_id) + self._headway_offset
-        ) % self.scenario.circumference
-        return get_speed(self.ego_id), get_speed(leader), headway
-
     def _state(self) -> State:
-        if self._window is not None:
-            return self._window[-1]
+        if self._ring.window is not None:
+            return self._ring.window[-1]
         if self._states:
             return self._states[-1]
-        return self._raw_state()
+        return self._ring.raw_state()
 
     def _window_array(self) -> np.ndarray:
-        return self._observation.window(self._window)
+        return self._observation.window(self._ring.window)
 
-    def _base_speed(self, state: State) -> float | None:
-        return base_advice(self.options, self._observation, state)
-
-    def _observe(self, state: State) -> np.ndarray:
-        return self._observation(state, self._base, self._driver.trait_mu, self._window_array)
-
-
-def _no_advice(vehicle: str, speed: float) -> None:
-    """The ``"none"`` action's stand-in for ``setSpeed``: the ego is left to IDM."""
+    def _decide(self, state: State) -> np.ndarray:
+        """The observation of ``state``, the decision's base advice and driver state."""
+        states = np.array([state])
+        base = base_advice(self.options, self._observation, states)
+        self._base = None if self.options.base_policy is None else float(base[0])
+        self._decision_state = state
+        traits = np.array([self._driver.trait_mu])
+        return self._observation(states, base, traits, lambda _: self._window_array())[0]

@@ -1,13 +1,13 @@
 """``TwinVecEnv``: ``RingEnv``'s decision problem on B twin rings, as one SB3 ``VecEnv``.
 
 The decision problem is RingEnv's own objects (``perp_cli.sim.mdp``: the advice, the
-observation, the reward; ``perp_cli.sim.driver``), built from the same ``EnvOptions``; only
-the simulation under them is the twin (``perp_cli.twin.ring``). Episodes are seeded as
-RingEnv seeds them (``reset(seed)`` expanded by ``SeedSequence`` into the start, the
-driver's noise and the trait; the speed factors come from the stream RingEnv gives SUMO's
-``--seed``), so env i of a ``TwinVecEnv`` and of a ``DummyVecEnv`` of RingEnvs, seeded
-alike, play the same episode sequence up to the speed factors, which SUMO draws from its
-own generator.
+observation, the reward, the episode's draw; ``perp_cli.sim.driver``), built from the same
+``EnvOptions`` and called on a batch of one row per ring; only the simulation under them is
+the twin (``perp_cli.twin.ring``). Episodes are drawn by ``mdp.draw_episode`` as RingEnv
+draws them (the start, the driver's noise and the trait; the speed factors come from the
+stream RingEnv gives SUMO's ``--seed``), so env i of a ``TwinVecEnv`` and of a
+``DummyVecEnv`` of RingEnvs, seeded alike, play the same episode sequence up to the speed
+factors, which SUMO draws from its own generator.
 
 All rings hold their advice together: one ``step`` is one decision of every env, ``δ`` sim
 steps of the whole batch (a ring that collides stops there, as RingEnv does). An env whose
@@ -26,31 +26,18 @@ from gymnasium.utils import seeding
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from perp_cli.errors import UserError
-from perp_cli.names import PCP_LEVELS
-from perp_cli.sim import network
-from perp_cli.sim.driver import DriverModel, episode_trait
-from perp_cli.sim.mdp import (
-    TRAIT_SCALE,
-    BadAction,
-    Observation,
-    PaperReward,
-    PCPLevelAdvice,
-    SpeedReward,
-    advice_for,
-    base_advice,
-    reward_for,
-)
+from perp_cli.sim.driver import DriverModel, drive
+from perp_cli.sim.mdp import Observation, advice_for, base_advice, draw_episode, reward_for
 from perp_cli.sim.options import SPEED_MODES, EnvOptions
 from perp_cli.twin.ring import TwinRing, speed_factors
 
 
 class _Episode:
-    """One env's episode: its driver, its base advice and its state window (its clock and
-    its driver's offsets are rows of the env's arrays)."""
+    """One env's episode: its driver and its state window (its clock, base advice and state
+    at the decision are rows of the env's arrays)."""
 
     def __init__(self, driver: DriverModel, window: deque | None) -> None:
         self.driver = driver
-        self.base: float | None = None
         self.window = window
 
 
@@ -78,9 +65,11 @@ class TwinVecEnv(VecEnv):
         self._episodes: list[_Episode | None] = [None] * n
         self._actions: np.ndarray | None = None
         self._warm_x = np.zeros((n, self.scenario.num_vehicles))
-        #: Each env's sim steps since warm-up, and its episode's driver offsets, (n, H).
+        #: Each env's sim steps since warm-up; its base advice (NaN without) and its state
+        #: (v_ego, v_leader, headway) at the decision being held.
         self._clock = np.zeros(n, dtype=np.int64)
-        self._offsets = np.zeros((n, options.horizon))
+        self._bases = np.full(n, np.nan)
+        self._states = np.zeros((n, 3))
         self._rows = np.arange(n)
         #: Mutable like RingEnv's: the trait of every later episode (None draws one).
         self.trait_mu = [options.trait_mu] * n
@@ -102,18 +91,12 @@ class TwinVecEnv(VecEnv):
         n_envs, ring = self.num_envs, self.ring
         hold, horizon = self.options.hold_length, self.options.horizon
         episodes = self._episodes
-        bases = [e.base for e in episodes]
-        advised = self._advised(self._actions, bases)
+        bases = self._bases.copy()
+        advised = self._advice.speeds(self._actions, bases)
         clock = self._clock
         lengths = np.minimum(hold, horizon - clock)
-        # The driver's offsets, each env's episode drawn from its own stream at reset
-        # (RingEnv's draws: numpy's normals do not depend on how many are drawn per call).
-        within = np.arange(hold) < lengths[:, None]
-        taken = self._offsets[
-            self._rows[:, None], np.minimum(clock[:, None] + np.arange(hold), horizon - 1)
-        ]
-        commands = np.where(within, advised[:, None] + taken, 0.0)
-        np.clip(commands, 0.0, self.v_max, out=commands)
+        drivers = [e.driver for e in episodes]
+        commands = drive(drivers, advised, lengths, self._states, hold)
         ego_speeds = np.zeros((n_envs, hold))
         steps = np.zeros(n_envs, dtype=np.int64)
         collided = np.zeros(n_envs, dtype=bool)
@@ -131,21 +114,18 @@ class TwinVecEnv(VecEnv):
                 ego_speeds[live, k] = ring.v[live, 0]
                 collided[live] |= hit
             if windows:
-                states = self._raw_states()
+                states = self._raw_states(self._rows)
                 for i in np.flatnonzero(live):
                     episodes[i].window.append(tuple(states[i]))
 
-        rewards = self._rewards(ego_speeds, commands, steps, bases).astype(np.float32)
+        rewards = self._reward(ego_speeds, commands, steps, bases).astype(np.float32)
         rewards[collided] = self.scenario.collision_penalty
         clock += steps
-        states = self._raw_states()
-        if self.options.base_policy is not None:
-            for i, e in enumerate(episodes):
-                e.base = base_advice(self.options, self._observation, tuple(states[i]))
-        obs = self._observe_all(states)
+        obs = self._decide(self._rows)
         dones = collided | (clock >= horizon)
         sim_steps, collided_list = clock.tolist(), collided.tolist()
         advised_list = advised.tolist()
+        has_base = self.options.base_policy is not None
         driver_list = commands[self._rows, steps - 1].tolist()
         infos = []
         for i, e in enumerate(episodes):
@@ -156,8 +136,8 @@ class TwinVecEnv(VecEnv):
                 "driver_speed": driver_list[i],
                 "collided": collided_list[i],
             }
-            if bases[i] is not None:
-                info["base_speed"] = bases[i]
+            if has_base:
+                info["base_speed"] = float(bases[i])
             infos.append(info)
         ended = np.flatnonzero(dones).tolist()
         for i in ended:
@@ -173,55 +153,27 @@ class TwinVecEnv(VecEnv):
             obs[ended] = self._reset(ended, [None] * len(ended))
         return obs, rewards, dones, infos
 
-    # ----------------------------------------------------------------- all envs at once
-    # The per-decision arithmetic of sim/mdp.py's objects over every env in one numpy call
-    # (the objects themselves work on one env); each must give what they give.
-
-    def _advised(self, actions: np.ndarray, bases: list[float | None]) -> np.ndarray:
-        advice = self._advice
-        if isinstance(advice, PCPLevelAdvice):
-            levels = np.asarray(actions).reshape(self.num_envs).astype(np.int64)
-            if levels.min() < 0 or levels.max() >= PCP_LEVELS:
-                raise BadAction(f"pcp action must be in 0..{PCP_LEVELS - 1}, got {levels}")
-            return levels * self.v_max / (PCP_LEVELS - 1)
-        return np.array([advice.speed(actions[i], bases[i]) for i in range(self.num_envs)])
-
-    def _rewards(self, ego_speeds, commands, steps, bases) -> np.ndarray:
-        taken = np.arange(commands.shape[1]) < steps[:, None]
-        if isinstance(self._reward, SpeedReward):
-            per_step = ego_speeds
-        elif isinstance(self._reward, PaperReward):
-            base = np.array(bases, dtype=np.float64)[:, None]
-            per_step = commands - np.abs(commands - base)
-        else:  # pragma: no cover - a reward added to mdp.py without a batched form here
-            raise TypeError(f"no batched form of {type(self._reward).__name__}")
-        return np.where(taken, per_step, 0.0).sum(axis=1) / steps / self.v_max
-
-    def _raw_states(self) -> np.ndarray:
-        """(v_ego, v_leader, headway) of every ring now, (n, 3) in m/s and m."""
-        x, v = self.ring.x, self.ring.v
+    def _raw_states(self, rings: np.ndarray) -> np.ndarray:
+        """(v_ego, v_leader, headway) of the rings now, (k, 3) in m/s and m."""
+        x, v = self.ring.x[rings], self.ring.v[rings]
         headway = (x[:, 1] - x[:, 0]) % self.scenario.circumference - self.scenario.vehicle_length
         return np.stack([v[:, 0], v[:, 1], headway], axis=1)
 
-    def _observe_all(self, states: np.ndarray) -> np.ndarray:
+    def _decide(self, rings: np.ndarray) -> np.ndarray:
+        """The rings' observations now, (k, obs); their base advice and state at the decision
+        are kept for the step that holds it."""
+        states = self._raw_states(rings)
+        self._states[rings] = states
+        self._bases[rings] = base_advice(self.options, self._observation, states)
+        episodes = [self._episodes[i] for i in rings]
+        traits = np.array([e.driver.trait_mu for e in episodes])
         observation = self._observation
-        scale = np.array([self.v_max, self.v_max, observation.circumference])
-        parts = [np.clip((states / scale).astype(np.float32), 0.0, 1.0)]
-        episodes = self._episodes
-        if "base_speed" in observation.extras:
-            bases = np.array([e.base for e in episodes], dtype=np.float64)
-            parts.append((bases / self.v_max).astype(np.float32)[:, None])
-        if "trait" in observation.extras:
-            traits = np.array([e.driver.trait_mu / TRAIT_SCALE for e in episodes])
-            bound = observation.trait_bound
-            parts.append(np.clip(traits, -bound, bound).astype(np.float32)[:, None])
-        if "latent" in observation.extras:
-            latents = [
-                np.asarray(observation.trait_encoder(observation.window(e.window)), np.float32)
-                for e in episodes
-            ]
-            parts.append(np.stack([z.reshape(observation.latent_dim) for z in latents]))
-        return np.concatenate(parts, axis=1)
+        return observation(
+            states,
+            self._bases[rings],
+            traits,
+            lambda j: observation.window(episodes[j].window),
+        )
 
     def close(self) -> None:
         self._episodes = [None] * self.num_envs
@@ -263,17 +215,12 @@ class TwinVecEnv(VecEnv):
                 window.append(self._raw_state(i))
         if self._advice.applies:
             self.ring.advise(rings, self._mode)
-        obs = []
         for i, window in zip(rings, windows, strict=True):
             if window is not None and not window:
                 window.append(self._raw_state(i))
             self._warm_x[i] = self.ring.x[i]
-            # The window's last state, when there is one, is this one.
-            state = self._raw_state(i)
-            episode = self._episodes[i]
-            episode.base = base_advice(self.options, self._observation, state)
-            obs.append(self._observe(i, state))
-        return np.stack(obs)
+        # The window's last state, when there is one, is the state now.
+        return self._decide(rings)
 
     def _start(self, i: int, seed: int | None) -> None:
         """Env i's next episode drawn as RingEnv.reset draws it, its ring at the start."""
@@ -282,34 +229,18 @@ class TwinVecEnv(VecEnv):
             entropy = seed
         else:
             entropy = int(self._np_random[i].integers(0, 2**63))
-        sumo_seq, gaps_seq, driver_seq, trait_seq = np.random.SeedSequence(entropy).spawn(4)
-        trait_mu = episode_trait(
-            self.options.driver, self.options.traits, np.random.default_rng(trait_seq),
-            self.trait_mu[i],
-        )  # fmt: skip
-        driver = DriverModel(
-            self.options.driver, trait_mu, np.random.default_rng(driver_seq), self.v_max
-        )
-        positions = network.initial_positions(self.scenario, np.random.default_rng(gaps_seq))
+        draw = draw_episode(self.options, entropy, self.trait_mu[i])
         factors = speed_factors(
-            self.scenario.speed_dev, (self.scenario.num_vehicles,), np.random.default_rng(sumo_seq)
+            self.scenario.speed_dev,
+            (self.scenario.num_vehicles,),
+            np.random.default_rng(draw.speed_factor_seed),
         )
         window = deque(maxlen=self.options.window_length) if self._needs_window else None
-        self._episodes[i] = _Episode(driver, window)
+        self._episodes[i] = _Episode(draw.driver, window)
         self._clock[i] = 0
-        self._offsets[i] = driver.offsets(self.options.horizon)
-        self.ring.start(np.array([i]), positions[None], factors[None])
+        self.ring.start(np.array([i]), draw.positions[None], factors[None])
 
     def _raw_state(self, i: int) -> tuple[float, float, float]:
         x, v = self.ring.x[i], self.ring.v[i]
         headway = (x[1] - x[0]) % self.scenario.circumference - self.scenario.vehicle_length
         return float(v[0]), float(v[1]), float(headway)
-
-    def _observe(self, i: int, state) -> np.ndarray:
-        episode = self._episodes[i]
-        return self._observation(
-            state,
-            episode.base,
-            episode.driver.trait_mu,
-            lambda: self._observation.window(episode.window),
-        )

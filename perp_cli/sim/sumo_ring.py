@@ -1,0 +1,214 @@
+"""``SumoRing``: the SUMO side of ``RingEnv``, one ring's episodes in one simulation.
+
+It owns the simulation (``perp_cli.sim.sumo.Simulation``: libsumo while this process's is
+free, else TraCI), the ring's files and vehicles, and what an episode does in SUMO: build
+and warm it up, hold one advice for δ sim steps, read the advised car's state and the
+fleet's. ``RingEnv`` is the gymnasium API over it and the decision problem
+(``perp_cli.sim.mdp``). Speed is the point of how the hold is written: a training step reads
+only the ego (set its speed, step, read its speed, check collisions); every vehicle is read
+only when a ``FleetRecorder`` is on; warm-ups run inside SUMO with no Python per step.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import Any
+
+import numpy as np
+
+from perp_cli.errors import SimulationError
+from perp_cli.sim import network
+from perp_cli.sim.emissions import fleet_co2_rate, fuel_per_co2
+from perp_cli.sim.mdp import EpisodeDraw, State
+from perp_cli.sim.metrics import FleetRecorder
+from perp_cli.sim.options import SPEED_MODES, EnvOptions
+from perp_cli.sim.sumo import Simulation
+
+
+class SumoRing:
+    """The ring of ``options`` in SUMO (see the module); SUMO starts at the first ``build``."""
+
+    def __init__(self, options: EnvOptions, gui: bool = False) -> None:
+        self.options = options
+        self.scenario = options.scenario
+        self.files = network.build_ring(self.scenario)
+        self.vehicle_ids = network.vehicle_ids(self.scenario.num_vehicles)
+        self.ego_id = network.EGO_ID
+        self._leader_id = self.vehicle_ids[1]
+        self.api: Any = None  # libsumo or a traci.Connection, from the first build on
+        self.sim = Simulation(gui=gui)
+        #: The last ``window_length`` states, when the env keeps a window.
+        self.window: deque | None = None
+        #: Every front bumper's place at the episode's start (m), ego first.
+        self.start: np.ndarray | None = None
+
+    # ----------------------------------------------------------------- an episode
+
+    def build(self, draw: EpisodeDraw, advised: bool, keep_window: bool) -> None:
+        """Start ``draw``'s episode: the vehicles standing at its start, the warm-up of
+        pure IDM, then (``advised``) the ego's speed mode and minGap; ``SimulationError`` if
+        SUMO fails or a vehicle is missing."""
+        self.start = draw.positions
+        # Odometers give each front bumper's place on the ring without a lane lookup; on one
+        # lane nobody overtakes, so the ego's leader is the same car all episode.
+        self._headway_offset = float(
+            draw.positions[1] - draw.positions[0] - self.scenario.vehicle_length
+        )
+        command = network.sumo_command(self.files, self.scenario, draw.sumo_seed)
+        if self.sim.start(command, self.files.net_file.parent):
+            self._bind(advised)
+        steps = max(self.options.warmup_steps, 1) + self.options.horizon
+        laps = network.route_laps(self.scenario, steps)
+        try:
+            network.populate(self.api, self.files, self.scenario, draw.positions, laps)
+            self._warm_up(self.vehicle_ids[draw.perturbed], keep_window)
+            if advised:
+                self.api.vehicle.setSpeedMode(self.ego_id, SPEED_MODES[self.options.safety])
+                self.api.vehicle.setMinGap(self.ego_id, self.scenario.ego_min_gap)
+            count = self.api.vehicle.getIDCount()
+        except self.sim.errors as exc:
+            raise SimulationError(f"SUMO failed while building the episode: {exc}.") from None
+        if count != self.scenario.num_vehicles:
+            raise SimulationError(
+                f"only {count} of {self.scenario.num_vehicles} vehicles are left on the ring "
+                "when warm-up ends: a vehicle left the simulation."
+            )
+
+    def recorder(self) -> tuple[FleetRecorder, float]:
+        """A recorder of every vehicle for the episode's metrics, and the fleet's fuel per
+        CO2 (``perp_cli.sim.emissions``)."""
+        lookup = self.sim.native
+        get_distance = lookup("vehicle", "getDistance") if self.options.trajectory else None
+        recorder = FleetRecorder(
+            self.vehicle_ids,
+            lookup("vehicle", "getSpeed"),
+            fleet_co2_rate(self.files.edges, lookup),
+            get_distance,
+        )
+        return recorder, fuel_per_co2(self.vehicle_ids, self.api.vehicle)
+
+    def hold(
+        self,
+        driver_speeds: np.ndarray,
+        t: int,
+        track_speed: bool,
+        states: list[State] | None,
+        recorder: FleetRecorder | None,
+    ) -> tuple[list[float], int, bool]:
+        """Drive one hold from sim step ``t``: the ego's speeds (``track_speed``), the sim
+        steps done and whether a collision ended it; every vehicle must still be there.
+        Each step's state goes into the window and ``states`` when they are kept."""
+        set_speed, get_speed, colliding = self._set_speed, self._get_speed, self._colliding
+        advance, ego, window = self._advance, self.ego_id, self.window
+        per_step_state = window is not None or states is not None
+        ego_speeds: list[float] = []
+        collided = False
+        steps = 0
+        try:
+            for speed in driver_speeds.tolist():
+                set_speed(ego, speed)
+                advance()
+                steps += 1
+                if recorder is not None:
+                    ego_speed = recorder.record()
+                    if track_speed:
+                        ego_speeds.append(ego_speed)
+                elif track_speed:
+                    ego_speeds.append(get_speed(ego))
+                if per_step_state:
+                    state = self.raw_state()
+                    if window is not None:
+                        window.append(state)
+                    if states is not None:
+                        states.append(state)
+                if colliding():
+                    collided = True
+                    break
+            count = self.api.vehicle.getIDCount()
+        except self.sim.errors as exc:
+            raise SimulationError(
+                f"SUMO failed at sim step {t + steps} after warm-up: {exc}."
+            ) from None
+        if count != self.scenario.num_vehicles:
+            raise SimulationError(
+                f"only {count} of {self.scenario.num_vehicles} vehicles are left on the ring "
+                f"at sim step {t + steps} after warm-up: a vehicle left the simulation."
+            )
+        return ego_speeds, steps, collided
+
+    # ----------------------------------------------------------------- reading the ring
+
+    def raw_state(self) -> State:
+        """(v_ego, v_leader, headway) now, m/s and m."""
+        get_speed = self.api.vehicle.getSpeed
+        get_distance = self.api.vehicle.getDistance
+        leader = self._leader_id
+        headway = (
+            get_distance(leader) - get_distance(self.ego_id) + self._headway_offset
+        ) % self.scenario.circumference
+        return get_speed(self.ego_id), get_speed(leader), headway
+
+    def fleet_speeds(self) -> np.ndarray:
+        """Every vehicle's speed now (m/s), in ring order from the ego."""
+        get_speed = self.api.vehicle.getSpeed
+        return np.fromiter(map(get_speed, self.vehicle_ids), float, len(self.vehicle_ids))
+
+    def ring_positions(self) -> np.ndarray:
+        """Every front bumper's place along the ring now (m, in [0, L)), ego first."""
+        get_distance = self.api.vehicle.getDistance
+        odometer = np.fromiter(map(get_distance, self.vehicle_ids), float)
+        return np.mod(self.start + odometer, self.scenario.circumference)
+
+    # ----------------------------------------------------------------- inside
+
+    def _bind(self, advised: bool) -> None:
+        """The hold's SUMO calls, looked up once per simulation (``Simulation.native``)."""
+        lookup = self.sim.native
+        self.api = self.sim.api
+        self._set_speed = lookup("vehicle", "setSpeed") if advised else _no_advice
+        self._get_speed = lookup("vehicle", "getSpeed")
+        self._colliding = lookup("simulation", "getCollidingVehiclesNumber")
+        # libsumo.simulationStep adds two Python frames and a pass over traci's step
+        # listeners, which perp never registers: about 1 µs of a 70 µs step.
+        self._advance = lookup("simulation", "step")
+
+    def _warm_up(self, perturbed: str, keep_window: bool) -> None:
+        dt = self.scenario.step_length
+        total = max(self.options.warmup_steps, 1)
+        api = self.api
+
+        def run_until(step: int) -> None:
+            if step > done[0]:
+                api.simulationStep(round(step * dt, 6))
+                done[0] = step
+
+        done = [0]
+        run_until(1)  # the vehicles enter on the first step
+        if api.vehicle.getIDCount() != self.scenario.num_vehicles:
+            raise SimulationError(
+                f"only {api.vehicle.getIDCount()} of {self.scenario.num_vehicles} "
+                "vehicles could enter the ring at t = 0: check scenario.initial_state and its gaps."
+            )
+        p = self.scenario.perturbation_step
+        if p is not None and p < total:
+            run_until(p)
+            # An option, off by default: with random gaps, some seeds stay nearly uniform at
+            # step 600, and one car braking to a stop early starts a wave on every seed.
+            api.vehicle.slowDown(perturbed, 0.0, self.scenario.perturbation_duration)
+        self.window = None
+        if not keep_window:
+            run_until(total)
+            return
+        window_length = self.options.window_length
+        self.window = deque(maxlen=window_length)
+        run_until(max(total - window_length, done[0]))
+        for _ in range(total - done[0]):
+            api.simulationStep()
+            self.window.append(self.raw_state())
+        done[0] = total
+        if not self.window:
+            self.window.append(self.raw_state())
+
+
+def _no_advice(vehicle: str, speed: float) -> None:
+    """The ``"none"`` action's stand-in for ``setSpeed``: the ego is left to IDM."""
