@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import tomllib
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from perp_cli.errors import UserError
 
@@ -36,6 +36,12 @@ class ScenarioConfig(_Model):
 
     circumference: float = Field(640.0, gt=50, description="ring length in metres")
     num_vehicles: int = Field(40, ge=2, description="vehicles on the ring, the ego included")
+    advised: int = Field(
+        1,
+        ge=1,
+        description="advised cars, spread evenly around the ring from the ego, each with its "
+        "own driver and trait; the others drive IDM",
+    )
     vehicle_length: float = Field(5.0, gt=0, description="length of every vehicle (m)")
     lane_speed_limit: float = Field(17.88, gt=0, description="lane limit; IDM's desired speed")
     step_length: float = Field(0.1, gt=0, description="SUMO step (s)")
@@ -91,6 +97,16 @@ class ScenarioConfig(_Model):
     perturbation_duration: float = Field(
         5.0, gt=0, description="with perturbation_step, that car slows to a stop over this (s)"
     )
+
+
+    @model_validator(mode="after")
+    def _advised_fit(self) -> ScenarioConfig:
+        if self.advised > self.num_vehicles:
+            raise ValueError(
+                f"scenario.advised ({self.advised}) cannot exceed scenario.num_vehicles "
+                f"({self.num_vehicles})"
+            )
+        return self
 
 
 class TRPOConfig(_Model):
@@ -445,6 +461,7 @@ HASHED_UNLESS_DEFAULT: dict[str, dict[str, Any]] = {
     "pcp": {"backend": "sumo", "update": "sb3-contrib"},
     "residual": {"backend": "sumo", "update": "sb3-contrib", "trials": 1, "trial_rollouts": 5},
     "eval": {"seed": None},
+    "scenario": {"advised": 1},
 }
 #: Settings that change nothing unless another has a value: in the id only then.
 HASHED_ONLY_WITH: dict[str, tuple[str, Any]] = {"twin_rings": ("backend", "twin")}

@@ -274,7 +274,8 @@ def reward_for(options: EnvOptions) -> Reward:
 class EpisodeDraw(NamedTuple):
     """One episode's randomness, from one seed (``draw_episode``)."""
 
-    driver: DriverModel
+    #: One driver per advised car (``scenario.advised``), the ego's first.
+    drivers: list[DriverModel]
     #: Every front bumper's place along the ring at the start (m), ego first.
     positions: np.ndarray
     #: The car a perturbation brakes (``scenario.perturbation_step``), 1 … N − 1.
@@ -284,21 +285,35 @@ class EpisodeDraw(NamedTuple):
     #: The stream the twin draws the speed factors from (the twin cannot read SUMO's).
     speed_factor_seed: np.random.SeedSequence
 
+    @property
+    def driver(self) -> DriverModel:
+        """The ego's driver."""
+        return self.drivers[0]
+
 
 def draw_episode(options: EnvOptions, entropy: int, chosen_trait: float | None) -> EpisodeDraw:
     """An episode's driver, start and SUMO seed from ``entropy``: the one definition of how
     a seed is expanded (SUMO's, the start's, the driver's and the trait's streams, in this
-    order), which RingEnv and the twin both read, so that their episodes pair."""
-    sumo_seq, gaps_seq, driver_seq, trait_seq = np.random.SeedSequence(entropy).spawn(4)
-    trait_mu = episode_trait(
-        options.driver, options.traits, np.random.default_rng(trait_seq), chosen_trait
-    )
-    driver = driver_for(options.driver, trait_mu, np.random.default_rng(driver_seq), options.v_max)
+    order), which RingEnv and the twin both read, so that their episodes pair. Advised cars
+    after the ego draw their driver and trait from further streams spawned after those, so
+    one advised car's episode is the same whatever ``scenario.advised`` is."""
+    parent = np.random.SeedSequence(entropy)
+    sumo_seq, gaps_seq, driver_seq, trait_seq = parent.spawn(4)
+    streams = [(driver_seq, trait_seq)]
+    extra = parent.spawn(2 * (options.scenario.advised - 1))
+    streams += list(zip(extra[::2], extra[1::2], strict=True))
+    drivers = []
+    for car_driver_seq, car_trait_seq in streams:
+        trait_mu = episode_trait(
+            options.driver, options.traits, np.random.default_rng(car_trait_seq), chosen_trait
+        )
+        rng = np.random.default_rng(car_driver_seq)
+        drivers.append(driver_for(options.driver, trait_mu, rng, options.v_max))
     gaps_rng = np.random.default_rng(gaps_seq)
     positions = network.initial_positions(options.scenario, gaps_rng)
     perturbed = int(gaps_rng.integers(1, options.scenario.num_vehicles))
     sumo_seed = int(sumo_seq.generate_state(1)[0] >> 1)
-    return EpisodeDraw(driver, positions, perturbed, sumo_seed, sumo_seq)
+    return EpisodeDraw(drivers, positions, perturbed, sumo_seed, sumo_seq)
 
 
 def finite_rows(actions: Any, rows: int, what: str) -> np.ndarray:

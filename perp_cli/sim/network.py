@@ -56,9 +56,19 @@ def human_ids(num_vehicles: int) -> list[str]:
     return [f"human_{i:0{width}d}" for i in range(1, num_vehicles)]
 
 
-def vehicle_ids(num_vehicles: int) -> list[str]:
-    """Every vehicle in ring order, the ego first; vehicle i+1 is vehicle i's leader."""
-    return [EGO_ID, *human_ids(num_vehicles)]
+def advised_indices(num_vehicles: int, advised: int = 1) -> list[int]:
+    """Where the ``advised`` cars are in ring order: spread evenly, the first at 0 (the ego)."""
+    return [j * num_vehicles // advised for j in range(advised)]
+
+
+def vehicle_ids(num_vehicles: int, advised: int = 1) -> list[str]:
+    """Every vehicle in ring order, the ego first; vehicle i+1 is vehicle i's leader. With
+    several advised cars, the ones after the ego are ``advised_<index>``."""
+    ids = [EGO_ID, *human_ids(num_vehicles)]
+    width = len(str(num_vehicles - 1))
+    for index in advised_indices(num_vehicles, advised)[1:]:
+        ids[index] = f"advised_{index:0{width}d}"
+    return ids
 
 
 # --------------------------------------------------------------------------- files
@@ -350,13 +360,14 @@ def populate(
     for start in range(len(edges)):
         loop = edges[start:] + edges[:start]
         sumo.route.add(f"ring_{start}", list(loop) * laps)
-    ids = vehicle_ids(scenario.num_vehicles)
+    ids = vehicle_ids(scenario.num_vehicles, scenario.advised)
+    advised = {ids[i] for i in advised_indices(scenario.num_vehicles, scenario.advised)}
     for vid, front in zip(ids, positions, strict=True):
         arc = min(int(front // files.edge_length), len(edges) - 1)
         sumo.vehicle.add(
             vid,
             f"ring_{arc}",
-            typeID=EGO_TYPE if vid == EGO_ID else HUMAN_TYPE,
+            typeID=EGO_TYPE if vid in advised else HUMAN_TYPE,
             depart="now",
             departLane="0",
             departPos=repr(float(front - arc * files.edge_length)),

@@ -191,6 +191,11 @@ class RingEnv(gymnasium.Env):
             raise UserError("RingEnv takes EnvOptions or keyword arguments, not both.")
         if options is None:
             options = EnvOptions.of(**kwargs)
+        if options.scenario.advised != 1:
+            raise UserError(
+                f"RingEnv advises one car; scenario.advised = {options.scenario.advised} is "
+                "the multi-agent RingParallelEnv's (perp_cli.sim.RingParallelEnv)."
+            )
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise UserError(
                 f"RingEnv: render_mode {render_mode!r} is not one of {', '.join(RENDER_MODES)}."
@@ -272,8 +277,12 @@ class RingEnv(gymnasium.Env):
         n = min(self.options.hold_length, self.options.horizon - self._t)
         driver_speeds = self._driver.speeds(advised, n, self._decision_state)
         try:
-            ego_speeds, steps, collided = self._ring.hold(
-                driver_speeds, self._t, self._reward.reads_ego_speed, self._states, self._recorder
+            speeds, steps, collided = self._ring.hold(
+                driver_speeds[None],
+                self._t,
+                self._reward.reads_ego_speed,
+                self._states,
+                self._recorder,
             )
         except SimulationError:
             self._running = False
@@ -284,7 +293,7 @@ class RingEnv(gymnasium.Env):
         if collided:
             reward = float(self.scenario.collision_penalty)
         else:
-            ego = np.asarray(ego_speeds)[None] if self._reward.reads_ego_speed else None
+            ego = np.asarray(speeds) if self._reward.reads_ego_speed else None
             bases = np.array([math.nan if base is None else base])
             drove = driver_speeds[None, :steps]
             reward = float(self._reward(ego, drove, np.array([steps]), bases)[0])
@@ -384,14 +393,14 @@ class RingEnv(gymnasium.Env):
     # ----------------------------------------------------------------- per decision
 
     def _state(self) -> State:
-        if self._ring.window is not None:
-            return self._ring.window[-1]
+        if self._ring.windows is not None:
+            return self._ring.windows[0][-1]
         if self._states:
             return self._states[-1]
         return self._ring.raw_state()
 
     def _window_array(self) -> np.ndarray:
-        return self._observation.window(self._ring.window)
+        return self._observation.window(self._ring.windows[0])
 
     def _decide(self, state: State) -> np.ndarray:
         """The observation of ``state``, the decision's base advice and driver state."""

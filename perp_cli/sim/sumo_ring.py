@@ -32,13 +32,17 @@ class SumoRing:
         self.options = options
         self.scenario = options.scenario
         self.files = network.build_ring(self.scenario)
-        self.vehicle_ids = network.vehicle_ids(self.scenario.num_vehicles)
+        n, k = self.scenario.num_vehicles, self.scenario.advised
+        self.vehicle_ids = network.vehicle_ids(n, k)
         self.ego_id = network.EGO_ID
-        self._leader_id = self.vehicle_ids[1]
+        #: The advised cars' places in ring order (the ego's is 0) and their ids.
+        self.advised_indices = network.advised_indices(n, k)
+        self.advised_ids = [self.vehicle_ids[i] for i in self.advised_indices]
+        self._leader_ids = [self.vehicle_ids[(i + 1) % n] for i in self.advised_indices]
         self.api: Any = None  # libsumo or a traci.Connection, from the first build on
         self.sim = Simulation(gui=gui)
-        #: The last ``window_length`` states, when the env keeps a window.
-        self.window: deque | None = None
+        #: Each advised car's last ``window_length`` states, when the env keeps windows.
+        self.windows: list[deque] | None = None
         #: Every front bumper's place at the episode's start (m), ego first.
         self.start: np.ndarray | None = None
 
@@ -50,10 +54,12 @@ class SumoRing:
         SUMO fails or a vehicle is missing."""
         self.start = draw.positions
         # Odometers give each front bumper's place on the ring without a lane lookup; on one
-        # lane nobody overtakes, so the ego's leader is the same car all episode.
-        self._headway_offset = float(
-            draw.positions[1] - draw.positions[0] - self.scenario.vehicle_length
-        )
+        # lane nobody overtakes, so each advised car's leader is the same car all episode.
+        n, length = self.scenario.num_vehicles, self.scenario.vehicle_length
+        self._headway_offsets = [
+            float(draw.positions[(i + 1) % n] - draw.positions[i] - length)
+            for i in self.advised_indices
+        ]
         command = network.sumo_command(self.files, self.scenario, draw.sumo_seed)
         if self.sim.start(command, self.files.net_file.parent):
             self._bind(advised)
@@ -63,8 +69,9 @@ class SumoRing:
             network.populate(self.api, self.files, self.scenario, draw.positions, laps)
             self._warm_up(self.vehicle_ids[draw.perturbed], keep_window)
             if advised:
-                self.api.vehicle.setSpeedMode(self.ego_id, SPEED_MODES[self.options.safety])
-                self.api.vehicle.setMinGap(self.ego_id, self.scenario.ego_min_gap)
+                for vid in self.advised_ids:
+                    self.api.vehicle.setSpeedMode(vid, SPEED_MODES[self.options.safety])
+                    self.api.vehicle.setMinGap(vid, self.scenario.ego_min_gap)
             count = self.api.vehicle.getIDCount()
         except self.sim.errors as exc:
             raise SimulationError(f"SUMO failed while building the episode: {exc}.") from None
@@ -89,38 +96,40 @@ class SumoRing:
 
     def hold(
         self,
-        driver_speeds: np.ndarray,
+        commands: np.ndarray,
         t: int,
         track_speed: bool,
         states: list[State] | None,
         recorder: FleetRecorder | None,
-    ) -> tuple[list[float], int, bool]:
-        """Drive one hold from sim step ``t``: the ego's speeds (``track_speed``), the sim
-        steps done and whether a collision ended it; every vehicle must still be there.
-        Each step's state goes into the window and ``states`` when they are kept."""
+    ) -> tuple[list[list[float]], int, bool]:
+        """Drive one hold from sim step ``t``, ``commands`` (k, n) the advised cars' speeds
+        per sim step: each car's speeds (``track_speed``), the sim steps done and whether a
+        collision ended it; every vehicle must still be there. Each step's states go into the
+        windows, and the ego's into ``states``, when they are kept."""
         set_speed, get_speed, colliding = self._set_speed, self._get_speed, self._colliding
-        advance, ego, window = self._advance, self.ego_id, self.window
-        per_step_state = window is not None or states is not None
-        ego_speeds: list[float] = []
+        advance, cars, windows = self._advance, self.advised_ids, self.windows
+        per_step_state = windows is not None or states is not None
+        # The fleet recorder reads every speed anyway: the ego's is its return value.
+        recorded_ego = recorder is not None and len(cars) == 1
+        speeds: list[list[float]] = [[] for _ in cars]
         collided = False
         steps = 0
         try:
-            for speed in driver_speeds.tolist():
-                set_speed(ego, speed)
+            for step_commands in commands.T.tolist():
+                for vid, speed in zip(cars, step_commands, strict=True):
+                    set_speed(vid, speed)
                 advance()
                 steps += 1
                 if recorder is not None:
                     ego_speed = recorder.record()
-                    if track_speed:
-                        ego_speeds.append(ego_speed)
-                elif track_speed:
-                    ego_speeds.append(get_speed(ego))
+                if track_speed:
+                    if recorded_ego:
+                        speeds[0].append(ego_speed)
+                    else:
+                        for car, vid in zip(speeds, cars, strict=True):
+                            car.append(get_speed(vid))
                 if per_step_state:
-                    state = self.raw_state()
-                    if window is not None:
-                        window.append(state)
-                    if states is not None:
-                        states.append(state)
+                    self._keep_states(windows, states)
                 if colliding():
                     collided = True
                     break
@@ -134,19 +143,34 @@ class SumoRing:
                 f"only {count} of {self.scenario.num_vehicles} vehicles are left on the ring "
                 f"at sim step {t + steps} after warm-up: a vehicle left the simulation."
             )
-        return ego_speeds, steps, collided
+        return speeds, steps, collided
+
+    def _keep_states(self, windows: list[deque] | None, states: list[State] | None) -> None:
+        if windows is not None:
+            for j, window in enumerate(windows):
+                window.append(self.raw_state(j))
+        if states is not None:
+            states.append(windows[0][-1] if windows is not None else self.raw_state())
+
+    def colliding_ids(self) -> list[str]:
+        """The vehicles in a collision this sim step (SUMO lists both sides)."""
+        return sorted(set(self.api.simulation.getCollidingVehiclesIDList()))
 
     # ----------------------------------------------------------------- reading the ring
 
-    def raw_state(self) -> State:
-        """(v_ego, v_leader, headway) now, m/s and m."""
+    def raw_state(self, car: int = 0) -> State:
+        """Advised car ``car``'s (v, v_leader, headway) now, m/s and m (car 0: the ego)."""
         get_speed = self.api.vehicle.getSpeed
         get_distance = self.api.vehicle.getDistance
-        leader = self._leader_id
+        vid, leader = self.advised_ids[car], self._leader_ids[car]
         headway = (
-            get_distance(leader) - get_distance(self.ego_id) + self._headway_offset
+            get_distance(leader) - get_distance(vid) + self._headway_offsets[car]
         ) % self.scenario.circumference
-        return get_speed(self.ego_id), get_speed(leader), headway
+        return get_speed(vid), get_speed(leader), headway
+
+    def raw_states(self) -> np.ndarray:
+        """Every advised car's state now, (k, 3)."""
+        return np.array([self.raw_state(j) for j in range(len(self.advised_ids))])
 
     def fleet_speeds(self) -> np.ndarray:
         """Every vehicle's speed now (m/s), in ring order from the ego."""
@@ -195,19 +219,19 @@ class SumoRing:
             # An option, off by default: with random gaps, some seeds stay nearly uniform at
             # step 600, and one car braking to a stop early starts a wave on every seed.
             api.vehicle.slowDown(perturbed, 0.0, self.scenario.perturbation_duration)
-        self.window = None
+        self.windows = None
         if not keep_window:
             run_until(total)
             return
         window_length = self.options.window_length
-        self.window = deque(maxlen=window_length)
+        self.windows = [deque(maxlen=window_length) for _ in self.advised_ids]
         run_until(max(total - window_length, done[0]))
         for _ in range(total - done[0]):
             api.simulationStep()
-            self.window.append(self.raw_state())
+            self._keep_states(self.windows, None)
         done[0] = total
-        if not self.window:
-            self.window.append(self.raw_state())
+        if not self.windows[0]:
+            self._keep_states(self.windows, None)
 
 
 def _no_advice(vehicle: str, speed: float) -> None:

@@ -52,6 +52,11 @@ class TwinVecEnv(VecEnv):
                 "the twin is for training: it records the ego only (record='ego', no "
                 "trajectory or states); evaluate on SUMO."
             )
+        if options.scenario.advised != 1:
+            raise UserError(
+                "the twin steps one advised car per ring so far: train with scenario.advised "
+                "= 1, or on SUMO."
+            )
         self.options = options
         self.scenario = options.scenario
         self.v_max = options.v_max

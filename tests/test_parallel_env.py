@@ -1,0 +1,115 @@
+"""Several advised cars on one ring (``RingParallelEnv``, PettingZoo's ParallelEnv): real
+SUMO through libsumo on short horizons."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from perp_cli.config import ScenarioConfig
+from perp_cli.errors import UserError
+
+pytestmark = pytest.mark.sumo
+
+SHORT = dict(hold_length=10, warmup_steps=200, horizon=100)
+
+
+def _env(advised, **kwargs):
+    from perp_cli.sim import RingParallelEnv
+
+    scenario = kwargs.pop("scenario", ScenarioConfig(advised=advised))
+    return RingParallelEnv(**(SHORT | {"action": "speed", "scenario": scenario} | kwargs))
+
+
+def test_pettingzoos_parallel_api_test_passes():
+    from pettingzoo.test import parallel_api_test
+
+    env = _env(4)
+    try:
+        parallel_api_test(env, num_cycles=30)
+    finally:
+        env.close()
+
+
+def test_each_advised_car_drives_its_own_advice_plus_its_own_offset():
+    env = _env(4)
+    try:
+        obs, infos = env.reset(seed=3)
+        assert env.agents == ["ego", "advised_10", "advised_20", "advised_30"]
+        traits = [infos[a]["trait_mu"] for a in env.agents]
+        # Each car's trait is its own draw: four cars of five traits, seed 3, not all alike.
+        assert len(set(traits)) > 1
+        advice = {a: np.array([6.0 + 2 * j]) for j, a in enumerate(env.agents)}
+        offsets = {a: [] for a in env.agents}
+        for _ in range(8):
+            obs, _rewards, _terms, _truncs, infos = env.step(advice)
+            for a in infos:
+                assert infos[a]["advised_speed"] == pytest.approx(float(advice[a][0]))
+                offsets[a].append(infos[a]["driver_speed"] - infos[a]["advised_speed"])
+            if not env.agents:
+                break
+        for a, trait in zip(offsets, traits, strict=True):
+            # advice + N(trait, 1), every car drawn from its own stream: the sample mean
+            # of 8 draws is within 4 standard errors of the car's trait, and no two cars'
+            # offsets are the same numbers.
+            assert abs(np.mean(offsets[a]) - trait) < 4 / np.sqrt(len(offsets[a]))
+        assert len({tuple(np.round(v, 9)) for v in offsets.values()}) == 4
+        # Each car observes itself: four different own speeds after holding different advice.
+        assert len({round(float(o[0]), 6) for o in obs.values()}) == 4
+    finally:
+        env.close()
+
+
+def test_one_advised_car_is_ringenvs_episode():
+    from perp_cli.sim import RingEnv
+
+    kwargs = SHORT | {"action": "pcp"}
+    many = _env(1, **kwargs)
+    try:
+        obs, _ = many.reset(seed=11)
+        ours = []
+        for level in (3, 7, 12, 5):
+            obs, rewards, *_, infos = many.step({"ego": level})
+            ours.append((obs["ego"], rewards["ego"], infos["ego"]["driver_speed"]))
+    finally:
+        many.close()
+    env = RingEnv(**kwargs)
+    try:
+        env.reset(seed=11)
+        for (o, r, d), level in zip(ours, (3, 7, 12, 5), strict=True):
+            obs, reward, _, _, info = env.step(level)
+            np.testing.assert_array_equal(obs, o)
+            assert reward == r and info["driver_speed"] == d
+    finally:
+        env.close()
+
+
+def test_a_collision_of_an_advised_car_ends_the_episode_and_names_it():
+    # Speed mode "off" (32) applies the command exactly: 30 m/s into a platoon collides.
+    env = _env(2, ego_safety="off", horizon=400)
+    try:
+        env.reset(seed=0)
+        for _ in range(40):
+            agents = list(env.agents)
+            _obs, _rewards, terms, truncs, infos = env.step({a: np.array([30.0]) for a in agents})
+            if any(terms.values()):
+                break
+        assert all(terms.values()) and not any(truncs.values())
+        assert env.agents == []
+        colliding = infos["ego"]["colliding_ids"]
+        assert colliding and set(colliding) & {"ego", "advised_20"}
+        assert all(info["collided"] for info in infos.values())
+    finally:
+        env.close()
+
+
+def test_ringenv_and_the_twin_say_where_several_cars_go():
+    from perp_cli.sim import RingEnv
+    from perp_cli.twin import TwinVecEnv
+
+    with pytest.raises(UserError, match="RingParallelEnv"):
+        RingEnv(scenario=ScenarioConfig(advised=2))
+    with pytest.raises(UserError, match="one advised car per ring"):
+        TwinVecEnv(2, scenario=ScenarioConfig(advised=2))
+    with pytest.raises(Exception, match=r"cannot exceed scenario\.num_vehicles"):
+        ScenarioConfig(advised=41)
