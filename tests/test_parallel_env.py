@@ -103,13 +103,43 @@ def test_a_collision_of_an_advised_car_ends_the_episode_and_names_it():
         env.close()
 
 
-def test_ringenv_and_the_twin_say_where_several_cars_go():
+def test_ringenv_says_where_several_cars_go():
     from perp_cli.sim import RingEnv
-    from perp_cli.twin import TwinVecEnv
 
     with pytest.raises(UserError, match="RingParallelEnv"):
         RingEnv(scenario=ScenarioConfig(advised=2))
-    with pytest.raises(UserError, match="one advised car per ring"):
-        TwinVecEnv(2, scenario=ScenarioConfig(advised=2))
     with pytest.raises(Exception, match=r"cannot exceed scenario\.num_vehicles"):
         ScenarioConfig(advised=41)
+
+
+@pytest.mark.parametrize("advised", [2, 4])
+def test_the_twin_plays_the_parallel_envs_episode_car_by_car(advised):
+    # Without speed factors (SUMO draws its own) the twin is SUMO's physics: k cars a ring
+    # are k envs of the twin's VecEnv, each car's observation, reward and command equal.
+    from perp_cli.twin import TwinVecEnv
+
+    kwargs = SHORT | {"action": "pcp", "scenario": ScenarioConfig(advised=advised, speed_dev=0.0)}
+    twin = TwinVecEnv(2, **kwargs)
+    assert twin.num_envs == 2 * advised
+    twin.seed(21)
+    twin_obs = twin.reset()
+    env = _env(advised, **kwargs)
+    try:
+        obs, _ = env.reset(seed=21)
+        levels = np.random.default_rng(2).integers(0, 18, (9, advised))
+        for step, row in enumerate(levels):
+            np.testing.assert_allclose(twin_obs[:advised], np.stack(list(obs.values())), atol=1e-6)
+            actions = np.concatenate([row, row])  # ring 1 (another seed) holds the same
+            twin_obs, rewards, dones, infos = twin.step(actions)
+            advice = dict(zip(env.possible_agents, row, strict=True))
+            obs, reward, _, truncs, info = env.step(advice)
+            for car, agent in enumerate(env.possible_agents):
+                assert rewards[car] == pytest.approx(reward[agent], abs=1e-6)
+                assert infos[car]["driver_speed"] == pytest.approx(info[agent]["driver_speed"])
+                assert infos[car]["trait_mu"] == info[agent]["trait_mu"]
+            if all(truncs.values()):
+                assert dones[:advised].all() and step == len(levels) - 1
+                twin_obs = np.stack([infos[car]["terminal_observation"] for car in range(advised)])
+                np.testing.assert_allclose(twin_obs, np.stack(list(obs.values())), atol=1e-6)
+    finally:
+        env.close()

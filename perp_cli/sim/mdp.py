@@ -291,21 +291,26 @@ class EpisodeDraw(NamedTuple):
         return self.drivers[0]
 
 
-def draw_episode(options: EnvOptions, entropy: int, chosen_trait: float | None) -> EpisodeDraw:
+def draw_episode(
+    options: EnvOptions, entropy: int, chosen_trait: float | Sequence[float | None] | None
+) -> EpisodeDraw:
     """An episode's driver, start and SUMO seed from ``entropy``: the one definition of how
     a seed is expanded (SUMO's, the start's, the driver's and the trait's streams, in this
     order), which RingEnv and the twin both read, so that their episodes pair. Advised cars
     after the ego draw their driver and trait from further streams spawned after those, so
-    one advised car's episode is the same whatever ``scenario.advised`` is."""
+    one advised car's episode is the same whatever ``scenario.advised`` is. ``chosen_trait``
+    is every car's trait, or one per car; None draws it."""
     parent = np.random.SeedSequence(entropy)
     sumo_seq, gaps_seq, driver_seq, trait_seq = parent.spawn(4)
     streams = [(driver_seq, trait_seq)]
     extra = parent.spawn(2 * (options.scenario.advised - 1))
     streams += list(zip(extra[::2], extra[1::2], strict=True))
+    if chosen_trait is None or isinstance(chosen_trait, (int, float)):
+        chosen_trait = [chosen_trait] * len(streams)
     drivers = []
-    for car_driver_seq, car_trait_seq in streams:
+    for (car_driver_seq, car_trait_seq), chosen in zip(streams, chosen_trait, strict=True):
         trait_mu = episode_trait(
-            options.driver, options.traits, np.random.default_rng(car_trait_seq), chosen_trait
+            options.driver, options.traits, np.random.default_rng(car_trait_seq), chosen
         )
         rng = np.random.default_rng(car_driver_seq)
         drivers.append(driver_for(options.driver, trait_mu, rng, options.v_max))

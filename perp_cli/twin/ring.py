@@ -105,8 +105,9 @@ class TwinRing:
 
     ``start(positions, factors)`` puts the standing vehicles on the rings (the insertion
     step); ``step(command)`` advances every ring one sim step and returns which collided.
-    ``advise(mode, rings)`` turns the ego of those rings into an advised ego: its speed mode
-    and ``scenario.ego_min_gap``; before that the ego is the IDM human it is in warm-up.
+    ``advise(mode, rings)`` turns the advised cars of those rings (``scenario.advised`` of
+    them, the ego first, ``network.advised_indices``) into advised cars: their speed mode
+    and ``scenario.ego_min_gap``; before that each is the IDM human it is in warm-up.
     """
 
     def __init__(self, scenario: ScenarioConfig, batch: int) -> None:
@@ -117,14 +118,20 @@ class TwinRing:
         self.v = np.zeros(shape)
         self.v0 = np.full(shape, min(s.lane_speed_limit, s.max_speed))
         self.min_gap = np.full(shape, s.min_gap)
-        #: Per ring: 0 while the ego is a human (warm-up, or no advice), else its speed mode.
-        self.ego_mode = np.zeros(batch, dtype=np.int64)
+        #: The advised cars' places in ring order, and each vehicle's slot among them (-1
+        #: for a human): a command row holds one speed per advised car.
+        self.advised = np.array(network.advised_indices(s.num_vehicles, s.advised))
+        self._slot = np.full(s.num_vehicles, -1, dtype=np.int64)
+        self._slot[self.advised] = np.arange(len(self.advised))
+        #: Per vehicle: 0 while a human (warm-up, no advice, or never advised), else the
+        #: advised car's speed mode.
+        self.mode = np.zeros(shape, dtype=np.int64)
         # Each car's arc and its back bumper's, as the last step left them: the next step
         # plans on the same positions, so the kernel reuses them (SUMO's lane of each).
         self._arc = np.zeros(shape, dtype=np.int64)
         self._back_arc = np.zeros(shape, dtype=np.int64)
         self._all = np.arange(batch, dtype=np.int64)
-        self._no_command = np.zeros(batch)
+        self._no_command = np.zeros((batch, len(self.advised)))
         dt = s.step_length
         # The kernel's constants, in its order (``_step``).
         self._params = np.array([
@@ -143,32 +150,34 @@ class TwinRing:
         self.v[rings] = 0.0
         self.v0[rings] = np.minimum(s.lane_speed_limit * factors, s.max_speed)
         self.min_gap[rings] = s.min_gap
-        self.ego_mode[rings] = 0
+        self.mode[rings] = 0
         _place(self.x, np.asarray(rings, dtype=np.int64), self._arc, self._back_arc, self._params)
 
     def advise(self, rings: np.ndarray, mode: int) -> None:
-        """After warm-up: the ego of ``rings`` takes commands under speed ``mode``."""
+        """After warm-up: the advised cars of ``rings`` take commands under speed ``mode``."""
         if mode not in EGO_MODES:
             raise UserError(f"the twin implements the ego speed modes {EGO_MODES}, not {mode}.")
-        self.ego_mode[rings] = mode
-        self.min_gap[rings, 0] = self.scenario.ego_min_gap
+        cars = np.ix_(np.asarray(rings, dtype=np.int64), self.advised)
+        self.mode[cars] = mode
+        self.min_gap[cars] = self.scenario.ego_min_gap
 
     # ----------------------------------------------------------------- one sim step
 
     def step(self, command: np.ndarray | None = None, rings: np.ndarray | None = None):
-        """One sim step of ``rings`` (all by default): the humans drive IDM, an advised ego
-        drives ``command`` ((k,) m/s, one per ring) within its speed mode. Returns a (k,)
-        bool array: which of those rings had a collision in this step."""
+        """One sim step of ``rings`` (all by default): the humans drive IDM, the advised cars
+        drive ``command`` (m/s: (r, k), a row per ring of one speed per advised car, or (r,)
+        with one advised car) within their speed mode. Returns an (r,) bool array: which of
+        those rings had a collision in this step."""
         if rings is None:
             rings = self._all
         if command is None:
-            if (self.ego_mode[rings] != 0).any():
-                raise ValueError("an advised ego needs a command")
+            if (self.mode[rings] != 0).any():
+                raise ValueError("an advised car needs a command")
             command = self._no_command[: len(rings)]
+        command = np.asarray(command, dtype=np.float64).reshape(len(rings), len(self.advised))
         return _step(
-            self.x, self.v, self.v0, self.min_gap, self.ego_mode, self._arc, self._back_arc,
-            np.asarray(rings, dtype=np.int64), np.asarray(command, dtype=np.float64),
-            self._params,
+            self.x, self.v, self.v0, self.min_gap, self.mode, self._arc, self._back_arc,
+            np.asarray(rings, dtype=np.int64), command, self._slot, self._params,
         )  # fmt: skip
 
     def warm_up(self, rings: np.ndarray, steps: int) -> None:
@@ -176,20 +185,20 @@ class TwinRing:
         one kernel call: what ``step()`` would do ``steps`` times, ignoring collisions as a
         warm-up does, without a Python round trip per step."""
         rings = np.asarray(rings, dtype=np.int64)
-        if (self.ego_mode[rings] != 0).any():
-            raise ValueError("warm_up() is for rings whose ego is not advised yet")
+        if (self.mode[rings] != 0).any():
+            raise ValueError("warm_up() is for rings whose cars are not advised yet")
         if steps > 0:
             _advance(
-                self.x, self.v, self.v0, self.min_gap, self.ego_mode, self._arc,
-                self._back_arc, rings, self._no_command[: len(rings)], self._params, steps,
+                self.x, self.v, self.v0, self.min_gap, self.mode, self._arc, self._back_arc,
+                rings, self._no_command[: len(rings)], self._slot, self._params, steps,
             )  # fmt: skip
 
 
 @njit(cache=True)
-def _advance(x, v, v0, min_gap, ego_mode, arc, back_arc, rings, command, params, steps):
+def _advance(x, v, v0, min_gap, mode, arc, back_arc, rings, command, slot, params, steps):
     """``steps`` sim steps of ``rings`` in one call (warm-up: nothing is read between)."""
     for _ in range(steps):
-        _step(x, v, v0, min_gap, ego_mode, arc, back_arc, rings, command, params)
+        _step(x, v, v0, min_gap, mode, arc, back_arc, rings, command, slot, params)
 
 
 @njit(cache=True)
@@ -228,10 +237,10 @@ def _idm(gap, v, v_leader, v0, min_gap, tau, two_sqrt_ab, accel, delta, dt):
 
 
 @njit(cache=True)
-def _step(x, v, v0, min_gap, ego_mode, ring_arc, ring_back_arc, rings, command, params):
+def _step(x, v, v0, min_gap, mode, ring_arc, ring_back_arc, rings, command, slot, params):
     """One sim step of ``rings`` in place (the class docstring's rules); which collided.
     ``ring_arc`` / ``ring_back_arc`` hold each car's arcs, read at the start and rewritten
-    after the move."""
+    after the move; ``command[r, slot[i]]`` is advised car i's speed on ring ``rings[r]``."""
     circumference, arc_length, length, dt, accel, tau, delta = params[:7]
     two_sqrt_ab, max_speed, comfort_brake, emergency_brake, ego_brake = params[7:]
     n = x.shape[1]
@@ -274,17 +283,17 @@ def _step(x, v, v0, min_gap, ego_mode, ring_arc, ring_back_arc, rings, command, 
                 # Nobody seen: freeSpeed, IDM towards the desired speed with no minGap.
                 planned = _idm(FREE_ROAD_GAP, vb[i], v0[b, i], v0[b, i], 0.0, tau,
                                two_sqrt_ab, accel, delta, dt)  # fmt: skip
-            mode = ego_mode[b] if i == 0 else 0
-            if mode == 0:
+            car_mode = mode[b, i]
+            if car_mode == 0:
                 # A human's braking bounds; IDM never asks more than accel·dt.
                 floor = min(max(vb[i] - comfort_brake, 0.0), max(planned, vb[i] - emergency_brake))
                 speed = max(floor, planned)
                 new_v[i] = 0.0 if speed < STOP_SPEED else speed
-            elif mode == 32:
-                new_v[i] = command[r]
+            elif car_mode == 32:
+                new_v[i] = command[r, slot[i]]
             else:
-                capped = min(command[r], planned, vb[i] + accel * dt, max_speed, v0[b, i])
-                if mode == 31:
+                capped = min(command[r, slot[i]], planned, vb[i] + accel * dt, max_speed, v0[b, i])
+                if car_mode == 31:
                     capped = max(capped, max(vb[i] - ego_brake, 0.0))
                 new_v[i] = capped
         for i in range(n):

@@ -33,16 +33,18 @@ from perp_cli.twin.ring import TwinRing, speed_factors
 
 
 class _Episode:
-    """One env's episode: its driver and its state window (its clock, base advice and state
-    at the decision are rows of the env's arrays)."""
+    """One ring's episode: its advised cars' drivers and state windows (its clock is a row
+    of the env's arrays, and each car's base advice and state at the decision too)."""
 
-    def __init__(self, driver: DriverModel, window: deque | None) -> None:
-        self.driver = driver
-        self.window = window
+    def __init__(self, drivers: list[DriverModel], windows: list[deque] | None) -> None:
+        self.drivers = drivers
+        self.windows = windows
 
 
 class TwinVecEnv(VecEnv):
-    """``n`` envs of ``options`` on one ``TwinRing`` of ``n`` rings (see the module)."""
+    """``options`` on one ``TwinRing`` of ``n`` rings (see the module): ``n · k`` envs for
+    ``k = scenario.advised`` advised cars a ring, env ``r`` being car ``r % k`` of ring
+    ``r // k`` (parameter sharing: every car's decisions are samples of one policy)."""
 
     def __init__(self, n: int, options: EnvOptions | None = None, **kwargs: Any) -> None:
         if options is None:
@@ -52,11 +54,6 @@ class TwinVecEnv(VecEnv):
                 "the twin is for training: it records the ego only (record='ego', no "
                 "trajectory or states); evaluate on SUMO."
             )
-        if options.scenario.advised != 1:
-            raise UserError(
-                "the twin steps one advised car per ring so far: train with scenario.advised "
-                "= 1, or on SUMO."
-            )
         self.options = options
         self.scenario = options.scenario
         self.v_max = options.v_max
@@ -64,27 +61,34 @@ class TwinVecEnv(VecEnv):
         self._observation = Observation(options)
         self._reward = reward_for(options)
         self.ring = TwinRing(self.scenario, n)
+        self.rings = n
+        #: Advised cars a ring, their places in ring order, and their leaders'.
+        self.cars = k = len(self.ring.advised)
+        self._advised = self.ring.advised
+        self._leaders = (self._advised + 1) % self.scenario.num_vehicles
         self._mode = SPEED_MODES[options.safety]
         self._needs_window = options.return_window or "latent" in options.observe
         self._np_random = [seeding.np_random()[0] for _ in range(n)]
         self._episodes: list[_Episode | None] = [None] * n
         self._actions: np.ndarray | None = None
         self._warm_x = np.zeros((n, self.scenario.num_vehicles))
-        #: Each env's sim steps since warm-up; its base advice (NaN without) and its state
-        #: (v_ego, v_leader, headway) at the decision being held.
+        #: Each ring's sim steps since warm-up; each car's base advice (NaN without) and its
+        #: state (v, v_leader, headway) at the decision being held.
         self._clock = np.zeros(n, dtype=np.int64)
-        self._bases = np.full(n, np.nan)
-        self._states = np.zeros((n, 3))
-        self._rows = np.arange(n)
-        #: Mutable like RingEnv's: the trait of every later episode (None draws one).
-        self.trait_mu = [options.trait_mu] * n
+        self._bases = np.full(n * k, np.nan)
+        self._states = np.zeros((n * k, 3))
+        self._all_rings = np.arange(n)
+        self._rows = np.arange(n * k)
+        #: Mutable like RingEnv's, per env: the trait of every later episode (None draws).
+        self.trait_mu = [options.trait_mu] * (n * k)
         self.render_mode = None
-        super().__init__(n, self._observation.space, self._advice.space)
+        super().__init__(n * k, self._observation.space, self._advice.space)
 
     # ----------------------------------------------------------------- VecEnv API
 
     def reset(self) -> np.ndarray:
-        obs = self._reset(range(self.num_envs), self._seeds)
+        # A ring's episode is seeded by its first car's env seed (SB3 seeds env i with s + i).
+        obs = self._reset(self._all_rings, self._seeds[:: self.cars])
         self._reset_seeds()
         self._reset_options()
         return obs
@@ -93,95 +97,113 @@ class TwinVecEnv(VecEnv):
         self._actions = actions
 
     def step_wait(self):
-        n_envs, ring = self.num_envs, self.ring
+        """One decision of every car of every ring: δ sim steps of the whole batch (the
+        function is long only by the per-env infos SB3 expects)."""
+        n, k, ring = self.rings, self.cars, self.ring
         hold, horizon = self.options.hold_length, self.options.horizon
         episodes = self._episodes
         bases = self._bases.copy()
         advised = self._advice.speeds(self._actions, bases)
         clock = self._clock
-        lengths = np.minimum(hold, horizon - clock)
-        drivers = [e.driver for e in episodes]
-        commands = drive(drivers, advised, lengths, self._states, hold)
-        ego_speeds = np.zeros((n_envs, hold))
-        steps = np.zeros(n_envs, dtype=np.int64)
-        collided = np.zeros(n_envs, dtype=bool)
-        windows = self._needs_window
-        for k in range(int(lengths.max())):
-            live = (k < lengths) & ~collided
+        ring_lengths = np.minimum(hold, horizon - clock)
+        drivers = [driver for e in episodes for driver in e.drivers]
+        commands = drive(drivers, advised, np.repeat(ring_lengths, k), self._states, hold)
+        by_ring = commands.reshape(n, k, hold)
+        speeds = np.zeros((n * k, hold))
+        speeds_by_ring = speeds.reshape(n, k, hold)
+        steps = np.zeros(n, dtype=np.int64)
+        collided = np.zeros(n, dtype=bool)
+        for t in range(int(ring_lengths.max())):
+            live = (t < ring_lengths) & ~collided
             if live.all():
-                hit = ring.step(commands[:, k])
+                hit = ring.step(by_ring[:, :, t])
                 steps += 1
-                ego_speeds[:, k] = ring.v[:, 0]
+                speeds_by_ring[:, :, t] = ring.v[:, self._advised]
                 collided |= hit
             else:
-                hit = ring.step(commands[live, k], np.flatnonzero(live))
+                hit = ring.step(by_ring[live, :, t], np.flatnonzero(live))
                 steps[live] += 1
-                ego_speeds[live, k] = ring.v[live, 0]
+                speeds_by_ring[live, :, t] = ring.v[live][:, self._advised]
                 collided[live] |= hit
-            if windows:
-                states = self._raw_states(self._rows)
-                for i in np.flatnonzero(live):
-                    episodes[i].window.append(tuple(states[i]))
+            if self._needs_window:
+                self._keep_windows(np.flatnonzero(live))
 
-        rewards = self._reward(ego_speeds, commands, steps, bases).astype(np.float32)
-        rewards[collided] = self.scenario.collision_penalty
+        row_steps, row_collided = np.repeat(steps, k), np.repeat(collided, k)
+        rewards = self._reward(speeds, commands, row_steps, bases).astype(np.float32)
+        rewards[row_collided] = self.scenario.collision_penalty
         clock += steps
-        obs = self._decide(self._rows)
-        dones = collided | (clock >= horizon)
+        obs = self._decide(self._all_rings)
+        ring_dones = collided | (clock >= horizon)
         sim_steps, collided_list = clock.tolist(), collided.tolist()
         advised_list = advised.tolist()
         has_base = self.options.base_policy is not None
-        driver_list = commands[self._rows, steps - 1].tolist()
+        driver_list = commands[self._rows, row_steps - 1].tolist()
         infos = []
-        for i, e in enumerate(episodes):
+        for r, driver in enumerate(drivers):
             info: dict[str, Any] = {
-                "sim_step": sim_steps[i],
-                "trait_mu": e.driver.trait_mu,
-                "advised_speed": advised_list[i],
-                "driver_speed": driver_list[i],
-                "collided": collided_list[i],
+                "sim_step": sim_steps[r // k],
+                "trait_mu": driver.trait_mu,
+                "advised_speed": advised_list[r],
+                "driver_speed": driver_list[r],
+                "collided": collided_list[r // k],
             }
             if has_base:
-                info["base_speed"] = float(bases[i])
+                info["base_speed"] = float(bases[r])
             infos.append(info)
-        ended = np.flatnonzero(dones).tolist()
-        for i in ended:
-            info = infos[i]
+        ended = np.flatnonzero(ring_dones)
+        for b in ended.tolist():
             # Every vehicle's mean speed since warm-up: the paper's average speed.
-            travelled = ring.x[i] - self._warm_x[i]
-            info["fleet_mean_speed"] = float(travelled.mean()) / (
-                sim_steps[i] * self.scenario.step_length
-            )
-            info["terminal_observation"] = obs[i].copy()
-            info["TimeLimit.truncated"] = not collided_list[i]
-        if ended:
-            obs[ended] = self._reset(ended, [None] * len(ended))
-        return obs, rewards, dones, infos
+            travelled = ring.x[b] - self._warm_x[b]
+            fleet = float(travelled.mean()) / (sim_steps[b] * self.scenario.step_length)
+            for r in range(b * k, b * k + k):
+                infos[r]["fleet_mean_speed"] = fleet
+                infos[r]["terminal_observation"] = obs[r].copy()
+                infos[r]["TimeLimit.truncated"] = not collided_list[b]
+        if len(ended):
+            obs[self._rows_of(ended)] = self._reset(ended, [None] * len(ended))
+        return obs, rewards, np.repeat(ring_dones, k), infos
+
+    def _rows_of(self, rings: np.ndarray) -> np.ndarray:
+        """The envs (rows) of ``rings``, ring by ring."""
+        return (np.asarray(rings)[:, None] * self.cars + np.arange(self.cars)).ravel()
 
     def _raw_states(self, rings: np.ndarray) -> np.ndarray:
-        """(v_ego, v_leader, headway) of the rings now, (k, 3) in m/s and m."""
+        """(v, v_leader, headway) of every advised car of ``rings`` now, (len · k, 3) in m/s
+        and m, ring by ring."""
         x, v = self.ring.x[rings], self.ring.v[rings]
-        headway = (x[:, 1] - x[:, 0]) % self.scenario.circumference - self.scenario.vehicle_length
-        return np.stack([v[:, 0], v[:, 1], headway], axis=1)
+        cars, leaders = self._advised, self._leaders
+        headway = (x[:, leaders] - x[:, cars]) % self.scenario.circumference
+        headway -= self.scenario.vehicle_length
+        return np.stack([v[:, cars], v[:, leaders], headway], axis=2).reshape(-1, 3)
+
+    def _keep_windows(self, rings: np.ndarray) -> None:
+        """Each advised car of ``rings`` appends its state now to its window."""
+        states = self._raw_states(rings)
+        k = self.cars
+        for j, b in enumerate(rings.tolist()):
+            for car, window in enumerate(self._episodes[b].windows):
+                window.append(tuple(states[j * k + car]))
 
     def _decide(self, rings: np.ndarray) -> np.ndarray:
-        """The rings' observations now, (k, obs); their base advice and state at the decision
-        are kept for the step that holds it."""
+        """The observations of the envs of ``rings`` now, (len · k, obs); each car's base
+        advice and state at the decision are kept for the step that holds it."""
+        rows = self._rows_of(rings)
         states = self._raw_states(rings)
-        self._states[rings] = states
-        self._bases[rings] = base_advice(self.options, self._observation, states)
-        episodes = [self._episodes[i] for i in rings]
-        traits = np.array([e.driver.trait_mu for e in episodes])
+        self._states[rows] = states
+        self._bases[rows] = base_advice(self.options, self._observation, states)
+        k = self.cars
+        episodes = [self._episodes[b] for b in rings]
+        traits = np.array([driver.trait_mu for e in episodes for driver in e.drivers])
         observation = self._observation
         return observation(
             states,
-            self._bases[rings],
+            self._bases[rows],
             traits,
-            lambda j: observation.window(episodes[j].window),
+            lambda j: observation.window(episodes[j // k].windows[j % k]),
         )
 
     def close(self) -> None:
-        self._episodes = [None] * self.num_envs
+        self._episodes = [None] * self.rings
 
     def get_attr(self, attr_name: str, indices=None) -> list[Any]:
         if attr_name == "trait_mu":
@@ -202,50 +224,44 @@ class TwinVecEnv(VecEnv):
 
     # ----------------------------------------------------------------- one env
 
-    def _reset(self, indices, seeds) -> np.ndarray:
-        """RingEnv.reset for the envs ``indices`` (each with its seed or None): the same
-        seed expansion, start and warm-up; their observations, (k, obs). The rings are
-        independent, so they warm up together in one kernel call."""
-        rings = np.asarray(list(indices), dtype=np.int64)
-        for i, seed in zip(rings, seeds, strict=True):
-            self._start(int(i), seed)
+    def _reset(self, rings, seeds) -> np.ndarray:
+        """RingEnv.reset for ``rings`` (each with its seed or None): the same seed
+        expansion, start and warm-up; their envs' observations, (len · k, obs). The rings
+        are independent, so they warm up together in one kernel call."""
+        rings = np.asarray(rings, dtype=np.int64)
+        for b, seed in zip(rings.tolist(), seeds, strict=True):
+            self._start(b, seed)
         total = max(self.options.warmup_steps, 1)
-        windows = [self._episodes[i].window for i in rings]
-        # Steps 2 … total (step 1 was the insertion); the window holds the last of them.
+        # Steps 2 … total (step 1 was the insertion); the windows hold the last of them.
         recorded = min(self.options.window_length, total - 1) if self._needs_window else 0
         self.ring.warm_up(rings, total - 1 - recorded)
         for _ in range(recorded):
             self.ring.step(None, rings)
-            for i, window in zip(rings, windows, strict=True):
-                window.append(self._raw_state(i))
+            self._keep_windows(rings)
         if self._advice.applies:
             self.ring.advise(rings, self._mode)
-        for i, window in zip(rings, windows, strict=True):
-            if window is not None and not window:
-                window.append(self._raw_state(i))
-            self._warm_x[i] = self.ring.x[i]
-        # The window's last state, when there is one, is the state now.
+        if self._needs_window and recorded == 0:
+            self._keep_windows(rings)
+        self._warm_x[rings] = self.ring.x[rings]
+        # The windows' last state, when there are windows, is the state now.
         return self._decide(rings)
 
-    def _start(self, i: int, seed: int | None) -> None:
-        """Env i's next episode drawn as RingEnv.reset draws it, its ring at the start."""
+    def _start(self, b: int, seed: int | None) -> None:
+        """Ring b's next episode drawn as RingEnv.reset draws it, the ring at the start."""
         if seed is not None:
-            self._np_random[i] = seeding.np_random(seed)[0]
+            self._np_random[b] = seeding.np_random(seed)[0]
             entropy = seed
         else:
-            entropy = int(self._np_random[i].integers(0, 2**63))
-        draw = draw_episode(self.options, entropy, self.trait_mu[i])
+            entropy = int(self._np_random[b].integers(0, 2**63))
+        k = self.cars
+        draw = draw_episode(self.options, entropy, self.trait_mu[b * k : b * k + k])
         factors = speed_factors(
             self.scenario.speed_dev,
             (self.scenario.num_vehicles,),
             np.random.default_rng(draw.speed_factor_seed),
         )
-        window = deque(maxlen=self.options.window_length) if self._needs_window else None
-        self._episodes[i] = _Episode(draw.driver, window)
-        self._clock[i] = 0
-        self.ring.start(np.array([i]), draw.positions[None], factors[None])
-
-    def _raw_state(self, i: int) -> tuple[float, float, float]:
-        x, v = self.ring.x[i], self.ring.v[i]
-        headway = (x[1] - x[0]) % self.scenario.circumference - self.scenario.vehicle_length
-        return float(v[0]), float(v[1]), float(headway)
+        window_length = self.options.window_length
+        windows = [deque(maxlen=window_length) for _ in range(k)] if self._needs_window else None
+        self._episodes[b] = _Episode(draw.drivers, windows)
+        self._clock[b] = 0
+        self.ring.start(np.array([b]), draw.positions[None], factors[None])
