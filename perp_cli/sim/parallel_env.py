@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 from pettingzoo import ParallelEnv
 
-from perp_cli.errors import SimulationError, UserError
+from perp_cli.errors import UserError
 from perp_cli.sim.driver import drive
 from perp_cli.sim.mdp import Observation, advice_for, base_advice, draw_episode, reward_for
 from perp_cli.sim.options import EnvOptions
@@ -193,6 +193,3 @@ class RingParallelEnv(ParallelEnv):
             return {}
         base = float(self._bases[j])
         return {} if math.isnan(base) else {"base_speed": base}
-
-
-__all__ = ["RingParallelEnv", "SimulationError"]
