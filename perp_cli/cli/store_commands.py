@@ -39,7 +39,8 @@ def config_show(
     quick: Annotated[bool, typer.Option("--quick", help="Apply experiments/quick.toml.")] = False,
 ) -> None:
     """Every config key with its value and what it means (the keys `--set` takes)."""
-    from perp_cli.config import describe, resolve_config
+    from perp_cli.config import resolve_config
+    from perp_cli.config_text import describe
     from perp_cli.runtime import EXPERIMENTS_DIR
 
     with _user_errors():
@@ -99,7 +100,7 @@ def artifacts_list(
         store = _open_store(ctx, artifacts, no_shipped)
         rows = []
         for manifest in store.manifests(kind):
-            path = store._dir(manifest.kind, manifest.id)
+            path = store.path_of(manifest.kind, manifest.id)
             rows.append(
                 {
                     "id": manifest.id,
