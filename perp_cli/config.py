@@ -130,7 +130,6 @@ class ScenarioConfig(_Model):
         5.0, gt=0, description="with perturbation_step, that car slows to a stop over this (s)"
     )
 
-
     @model_validator(mode="after")
     def _advised_fit(self) -> ScenarioConfig:
         if self.advised > self.num_vehicles:

@@ -138,7 +138,11 @@ def test_the_keys_each_section_hashes_at_its_defaults():
     assert hashed["eval"] == {
         "rollouts", "warmup_steps", "horizon", "trajectory_rollout", "trajectory_stride"
     }  # fmt: skip
-    assert set(stage_config(cfg, "scenario")["scenario"]) == set(type(cfg.scenario).model_fields)
+    # Every scenario key but advised, added after the shipped stores (hashed once set).
+    scenario_keys = set(type(cfg.scenario).model_fields) - {"advised"}
+    assert set(stage_config(cfg, "scenario")["scenario"]) == scenario_keys
+    four = resolve_config([], ["scenario.advised=4"])
+    assert stage_config(four, "scenario")["scenario"]["advised"] == 4
     twin = resolve_config([], ["pcp.backend=twin", "residual.update=fast", "eval.seed=3"])
     assert {"backend", "twin_rings"} <= set(stage_config(twin, "pcp")["pcp"])
     assert "update" in stage_config(twin, "residual")["residual"]
