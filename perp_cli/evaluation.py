@@ -74,27 +74,30 @@ def run_rollout(task: RolloutTask) -> tuple[dict[str, Any], dict[str, np.ndarray
             advisor.reset()
         if hasattr(advisor, "reseed"):
             advisor.reseed(derive_seed(task.seed, "advice"))
-    env = RingEnv(
-        **{
-            **spec.env_kwargs,
-            "hold_length": task.delta,
-            "warmup_steps": task.warmup_steps,
-            "horizon": task.horizon,
-            "driver": "trait",
-            "trait_mu": task.trait_mu,
-            "action": spec.env_action,
-            "record": "all",
-            "trajectory": task.trajectory,
-        }
-    )
-    try:
-        obs, _ = env.reset(seed=task.seed)
-        done = False
-        while not done:
-            obs, _, terminated, truncated, info = env.step(spec.action(obs))
-            done = terminated or truncated
-    finally:
-        env.close()
+    kwargs = {
+        **spec.env_kwargs,
+        "hold_length": task.delta,
+        "warmup_steps": task.warmup_steps,
+        "horizon": task.horizon,
+        "driver": "trait",
+        "trait_mu": task.trait_mu,
+        "action": spec.env_action,
+        "record": "all",
+        "trajectory": task.trajectory,
+    }
+    scenario = kwargs.get("scenario")
+    if scenario is not None and scenario.advised > 1:
+        info = _several_advised(spec, kwargs, task.seed)
+    else:
+        env = RingEnv(**kwargs)
+        try:
+            obs, _ = env.reset(seed=task.seed)
+            done = False
+            while not done:
+                obs, _, terminated, truncated, info = env.step(spec.action(obs))
+                done = terminated or truncated
+        finally:
+            env.close()
     row = {
         "policy": spec.name,
         "delta": task.delta,
@@ -104,6 +107,28 @@ def run_rollout(task: RolloutTask) -> tuple[dict[str, Any], dict[str, np.ndarray
         **info["metrics"],
     }
     return row, info.get("trajectory") if task.trajectory else None
+
+
+def _several_advised(spec: PolicySpec, kwargs: dict[str, Any], seed: int) -> dict[str, Any]:
+    """One rollout with ``scenario.advised`` advised cars, each running the policy on its own
+    observation (a stateful advisor, such as a wave damper, once per car); the ego's last
+    info. The rollout's trait is the ego's; every other car's is drawn for it."""
+    import copy
+
+    from perp_cli.sim.parallel_env import RingParallelEnv
+
+    trait_mu = kwargs.pop("trait_mu")
+    env = RingParallelEnv(**kwargs)
+    specs = {agent: copy.deepcopy(spec) for agent in env.possible_agents}
+    chosen = [trait_mu] + [None] * (len(specs) - 1)
+    try:
+        obs, _ = env.reset(seed=seed, options={"trait_mu": chosen})
+        while env.agents:
+            actions = {agent: specs[agent].action(obs[agent]) for agent in env.agents}
+            obs, _, _, _, infos = env.step(actions)
+    finally:
+        env.close()
+    return infos[env.possible_agents[0]]
 
 
 def run_rollouts(

@@ -143,3 +143,32 @@ def test_the_twin_plays_the_parallel_envs_episode_car_by_car(advised):
                 np.testing.assert_allclose(twin_obs, np.stack(list(obs.values())), atol=1e-6)
     finally:
         env.close()
+
+
+def test_quick_eval_with_four_advised_cars(tmp_path, quick_eval):
+    # The whole pipeline with k = 4 (PCP, residuals and DTI trained with a row per car,
+    # the dataset from the ego among four, the evals with each car running the policy).
+    import pyarrow.parquet as pq
+    from typer.testing import CliRunner
+
+    from perp_cli.cli import app
+
+    root = tmp_path / "store"
+    argv = ["eval", "--quick", "--no-progress", "--no-shipped", "--artifacts", str(root)]
+    # Every advised car runs the wave dampers (fs, pi) too, each with its own memory.
+    sets = ["--set", "scenario.advised=4", "--baselines", "osl,human,fs,pi"]
+    result = CliRunner().invoke(app, [*argv, *sets])
+    assert result.exit_code == 0, result.output
+    assert "Table I" in result.output and "Collisions" in result.output
+    (rollouts,) = root.glob("eval/*/rollouts.parquet")
+    table = pq.read_table(rollouts).to_pandas()
+    # One row a rollout and policy: a crash is counted once, whichever car had it.
+    assert table.groupby("policy").size().eq(5).all()
+    assert table["collided"].dtype == bool
+    # Another ring than the one-car quick eval: other ids, other numbers.
+    (one_car,) = quick_eval[0].glob("eval/*/rollouts.parquet")
+    assert rollouts.parent.name != one_car.parent.name
+    one = pq.read_table(one_car).to_pandas()
+    for policy in ("osl", "fs"):
+        four, single = (t.query(f"policy == '{policy}'")["avg_speed"] for t in (table, one))
+        assert not np.allclose(four, single)

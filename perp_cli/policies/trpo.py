@@ -89,7 +89,9 @@ def train_trpo(
 
     trpo = trpo_class(settings)
     n_envs = venv.num_envs
-    n_steps = rollout_steps(settings, hold_length, n_envs)
+    # Several advised cars a ring are that many envs of the VecEnv (parameter sharing).
+    advised = venv.get_attr("scenario", [0])[0].advised
+    n_steps = rollout_steps(settings, hold_length, n_envs, advised)
     iterations = settings.iterations
     started = time.perf_counter()
     writer = resume.writer_for(
@@ -124,5 +126,5 @@ def train_trpo(
     # What an uninterrupted run leaves, so that the saved zip is the same.
     model._num_timesteps_at_start = 0
     wall = time.perf_counter() - curve.started
-    steps = sim_steps(settings, hold_length, n_envs)
+    steps = sim_steps(settings, hold_length, n_envs, advised)
     return TrainingRun(model=model, curve=curve.rows, wall_seconds=wall, sim_steps=steps)

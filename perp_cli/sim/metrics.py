@@ -103,8 +103,10 @@ class FleetRecorder:
         collision_step: int,
         start: np.ndarray | None = None,
         circumference: float | None = None,
+        advised: Sequence[int] = (0,),
     ) -> dict[str, Any]:
-        """The episode's ``metrics`` (``rollout_metrics``, the ego at index 0) and, when
+        """The episode's ``metrics`` (``rollout_metrics``, the advised cars at ``advised``,
+        the ego at index 0) and, when
         positions were recorded (``start`` and ``circumference`` given), its
         ``trajectory``: front bumpers along the ring and speeds, (H, N) float32 each."""
         shape = (len(self), len(self._ids))
@@ -115,7 +117,7 @@ class FleetRecorder:
                 np.frombuffer(self.co2, dtype=np.float64),
                 step_length=step_length,
                 fuel_per_co2=fuel_per_co2,
-                ego_index=0,
+                ego_index=advised[0] if len(advised) == 1 else tuple(advised),
                 collided=collided,
                 collision_step=collision_step,
             )
@@ -137,7 +139,7 @@ def rollout_metrics(
     *,
     step_length: float,
     fuel_per_co2: float,
-    ego_index: int = 0,
+    ego_index: int | tuple[int, ...] = 0,
     collided: bool = False,
     collision_step: int = -1,
 ) -> dict[str, Any]:
@@ -162,7 +164,7 @@ def rollout_metrics(
     co2_mg = float(co2_rate.sum()) * step_length
     return {
         "avg_speed": float(speeds.mean()),
-        "speed_std": float(speeds[:, ego_index].std()),
+        "speed_std": _advised_std(speeds, ego_index),
         "fleet_speed_std": float(speeds.std(axis=1).mean()),
         "co2_g": co2_mg / 1000.0,
         "co2_paper": float(co2_rate.sum()),
@@ -170,3 +172,10 @@ def rollout_metrics(
         "collided": bool(collided),
         "collision_step": int(collision_step),
     }
+
+
+def _advised_std(speeds: np.ndarray, ego_index: int | tuple[int, ...]) -> float:
+    """The ego's speed std over the rollout; with several advised cars, the mean of theirs."""
+    if isinstance(ego_index, tuple):
+        return float(np.mean([speeds[:, i].std() for i in ego_index]))
+    return float(speeds[:, ego_index].std())

@@ -35,7 +35,9 @@ class RingParallelEnv(ParallelEnv):
     """``scenario.advised`` advised cars on one SUMO ring (see the module).
 
     ``RingParallelEnv(**kwargs)`` or ``RingParallelEnv(options)`` takes ``RingEnv``'s
-    arguments (``perp_cli.sim.options.EnvOptions``) but ``record_states`` and ``trajectory``.
+    arguments (``perp_cli.sim.options.EnvOptions``); what RingEnv puts in its last info
+    (``metrics``, ``trajectory``, ``states``) is in the ego's, ``states`` being the ego's and
+    the speed std of ``metrics`` the mean of the advised cars'.
     """
 
     metadata = {"name": "perp_ring_parallel_v0", "render_modes": []}  # noqa: RUF012
@@ -44,10 +46,6 @@ class RingParallelEnv(ParallelEnv):
         if options is not None and kwargs:
             raise UserError("RingParallelEnv takes EnvOptions or keyword arguments, not both.")
         options = options if options is not None else EnvOptions.of(**kwargs)
-        if options.record_states or options.trajectory:
-            raise UserError(
-                "RingParallelEnv keeps no per-step states or trajectory: use RingEnv for those."
-            )
         self.options = options
         self.scenario = options.scenario
         self.render_mode = None
@@ -86,6 +84,7 @@ class RingParallelEnv(ParallelEnv):
         if self.options.record == "all":
             self._recorder, self._fuel_per_co2 = self._ring.recorder()
         self._start = draw.positions
+        self._states = [] if self.options.record_states else None
         self._t = 0
         self.agents = list(self.possible_agents)
         obs = self._decide()
@@ -108,7 +107,7 @@ class RingParallelEnv(ParallelEnv):
         n = min(self.options.hold_length, self.options.horizon - self._t)
         commands = drive(self._drivers, advised, np.full(k, n), self._decision_states, n)
         speeds, steps, collided = self._ring.hold(
-            commands, self._t, self._reward.reads_ego_speed, None, self._recorder
+            commands, self._t, self._reward.reads_ego_speed, self._states, self._recorder
         )
         colliding = self._ring.colliding_ids() if collided else []
         collision_step = self._t + steps - 1 if collided else -1
@@ -140,8 +139,11 @@ class RingParallelEnv(ParallelEnv):
                 collision_step=collision_step,
                 start=self._start,
                 circumference=self.scenario.circumference,
+                advised=self._ring.advised_indices,
             )
             infos[self.agents[0]] |= metrics
+        if (collided or truncated) and self._states is not None:
+            infos[self.agents[0]]["states"] = self._observation.normalise_rows(self._states)
         agents = self.agents
         if collided or truncated:
             self.agents = []

@@ -24,6 +24,7 @@ class ParallelVecEnv(VecEnv):
         self.agents = list(envs[0].possible_agents)
         self.cars = len(self.agents)
         self.v_max = envs[0].options.v_max
+        self.scenario = envs[0].scenario
         self.render_mode = None
         self._actions: np.ndarray | None = None
         first = self.agents[0]

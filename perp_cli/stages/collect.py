@@ -73,10 +73,11 @@ run_stage = run
 def rollout_states(
     run: Run, delta: int, advisor, trait_mu: float, seed: int, warmup_steps: int, horizon: int
 ) -> np.ndarray:
-    """Every sim step's ego state after warm-up, (horizon, 3), of one rollout."""
+    """Every sim step's ego state after warm-up, (horizon, 3), of one rollout. With several
+    advised cars every one runs the PCP, and the ego's states are the dataset's."""
     from perp_cli.sim import RingEnv
 
-    env = RingEnv(
+    kwargs = dict(
         hold_length=delta,
         warmup_steps=warmup_steps,
         horizon=horizon,
@@ -87,6 +88,9 @@ def rollout_states(
         record_states=True,
         scenario=run.cfg.scenario,
     )
+    if run.cfg.scenario.advised > 1:
+        return _ego_states_among_several(kwargs, advisor, seed)
+    env = RingEnv(**kwargs)
     try:
         obs, _ = env.reset(seed=seed)
         done = False
@@ -94,6 +98,19 @@ def rollout_states(
             obs, _, terminated, truncated, info = env.step(advisor.action(obs))
             done = terminated or truncated
         return np.asarray(info["states"], dtype=np.float32)
+    finally:
+        env.close()
+
+
+def _ego_states_among_several(kwargs: dict, advisor, seed: int) -> np.ndarray:
+    from perp_cli.sim.parallel_env import RingParallelEnv
+
+    env = RingParallelEnv(**kwargs)
+    try:
+        obs, _ = env.reset(seed=seed)
+        while env.agents:
+            obs, _, _, _, infos = env.step({a: advisor.action(o) for a, o in obs.items()})
+        return np.asarray(infos[env.possible_agents[0]]["states"], dtype=np.float32)
     finally:
         env.close()
 
