@@ -17,17 +17,21 @@ Prints, measured in one run:
    batch 1, 16 and 64 (ring steps/s), with the ratios to SUMO.
 
 Parts 1 and 2 run once per ``--ego`` (a config file of ``experiments/egos/``: its scenario,
-speed mode and ego minGap; the default is perp's own defaults, the authors-code ego), and
-the summary line of each says whether the deterministic parity (no vehicle off by more
-than 1e-6 m/s over the warm-up) and the noisy fleet speed (within 1%) hold.
+speed mode and ego minGap; the default is perp's own defaults, the authors-code ego) and
+per ``--advised`` count of advised cars (every one taking the same advice in part 1, each
+running the policy on its own observation in part 2), and the summary line of each says
+whether the deterministic parity (no vehicle off by more than 1e-6 m/s over the warm-up)
+and the noisy fleet speed (within 1%) hold.
 
     python bench/twin_fidelity.py [--rollouts 100] [--horizon 4000] [--pcp DIR]
     python bench/twin_fidelity.py --ego experiments/egos/human-gap.toml --ego ...
+    python bench/twin_fidelity.py --advised 1,2,4,8 --rollouts 20 --horizon 2000
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import time
 from pathlib import Path
 
@@ -36,7 +40,7 @@ import numpy as np
 from perp_cli.config import TRAITS, ScenarioConfig, resolve_config
 from perp_cli.names import pcp_speed
 from perp_cli.policies.osl import equilibrium_speed
-from perp_cli.sim import RingEnv, network
+from perp_cli.sim import RingEnv, RingParallelEnv, network
 from perp_cli.sim.options import SPEED_MODES
 from perp_cli.sim.sumo import libsumo
 from perp_cli.twin import TwinRing, TwinVecEnv
@@ -100,41 +104,34 @@ def noisy(args, scenario, name, action_kind, policy) -> float:
     traits = [TRAITS[i % len(TRAITS)] for i in range(args.rollouts)]
     seeds = [10_000 + i for i in range(args.rollouts)]
     sumo_speed, sumo_hits = np.zeros(args.rollouts), 0
-    env = RingEnv(**kwargs)
+    k = scenario.advised
+    env = RingEnv(**kwargs) if k == 1 else RingParallelEnv(**kwargs)
     started = time.perf_counter()
     try:
         for i, (trait, seed) in enumerate(zip(traits, seeds, strict=True)):
-            env.trait_mu = trait
-            obs, _ = env.reset(seed=seed)
-            before = np.array([libsumo.vehicle.getDistance(v) for v in env.vehicle_ids])
-            done = False
-            while not done:
-                obs, _, terminated, truncated, info = env.step(policy(obs[None])[0])
-                done = terminated or truncated
-            after = np.array([libsumo.vehicle.getDistance(v) for v in env.vehicle_ids])
-            sumo_speed[i] = (after - before).mean() / (info["sim_step"] * scenario.step_length)
-            sumo_hits += bool(info["collided"])
+            sumo_speed[i], hit = _sumo_rollout(env, policy, trait, seed, scenario)
+            sumo_hits += hit
     finally:
         env.close()
     sumo_wall = time.perf_counter() - started
     started = time.perf_counter()
-    twin = TwinVecEnv(args.rollouts, **kwargs)
+    twin = TwinVecEnv(args.rollouts, **kwargs)  # k envs (rows) a ring
     for i, trait in enumerate(traits):
-        twin.trait_mu[i] = trait
-    for i, seed in enumerate(seeds):
-        twin._seeds[i] = seed  # each rollout its own seed, as the SUMO loop gave it
+        twin.trait_mu[i * k] = trait  # the ego's trait; the other cars draw theirs
+        twin._seeds[i * k] = seed = seeds[i]  # each rollout its own seed, as in SUMO
     obs = twin.reset()
     twin_speed = np.full(args.rollouts, np.nan)
     twin_hits = 0
     while np.isnan(twin_speed).any():
         obs, _, dones, infos = twin.step(policy(obs))
-        for i in np.flatnonzero(dones):
+        for r in np.flatnonzero(dones)[::k]:
+            i = r // k
             if np.isnan(twin_speed[i]):
-                twin_speed[i] = infos[i]["fleet_mean_speed"]
-                twin_hits += bool(infos[i]["collided"])
+                twin_speed[i] = infos[r]["fleet_mean_speed"]
+                twin_hits += bool(infos[r]["collided"])
     twin_wall = time.perf_counter() - started
-    print(f"  {name} (δ = {args.delta}, {args.rollouts} rollouts; SUMO {sumo_wall:.0f} s, twin "
-          f"{twin_wall:.1f} s)")  # fmt: skip
+    print(f"  {name} (δ = {args.delta}, {k} advised, {args.rollouts} rollouts; SUMO "
+          f"{sumo_wall:.0f} s, twin {twin_wall:.1f} s)")  # fmt: skip
     print("    trait   SUMO m/s   twin m/s   twin/SUMO - 1")
     for trait in TRAITS:
         mask = np.array(traits) == trait
@@ -145,6 +142,31 @@ def noisy(args, scenario, name, action_kind, policy) -> float:
     print(f"    collisions per 100: SUMO {100 * sumo_hits / args.rollouts:.1f}, twin "
           f"{100 * twin_hits / args.rollouts:.1f}")  # fmt: skip
     return float(w / s - 1)
+
+
+def _sumo_rollout(env, policy, trait, seed, scenario) -> tuple[float, bool]:
+    """One SUMO rollout (RingEnv, or RingParallelEnv with several advised cars): the
+    fleet's mean speed since warm-up and whether it collided."""
+    several = isinstance(env, RingParallelEnv)
+    if several:
+        obs, _ = env.reset(seed=seed, options={"trait_mu": [trait] + [None] * 7})
+        ids = env._ring.vehicle_ids
+    else:
+        env.trait_mu = trait
+        obs, _ = env.reset(seed=seed)
+        ids = env.vehicle_ids
+    before = np.array([libsumo.vehicle.getDistance(v) for v in ids])
+    done = False
+    while not done:
+        if several:
+            actions = dict(zip(obs, policy(np.stack(list(obs.values()))), strict=True))
+            obs, _, _, _, infos = env.step(actions)
+            info, done = infos[env.possible_agents[0]], not env.agents
+        else:
+            obs, _, terminated, truncated, info = env.step(policy(obs[None])[0])
+            done = terminated or truncated
+    after = np.array([libsumo.vehicle.getDistance(v) for v in ids])
+    return (after - before).mean() / (info["sim_step"] * scenario.step_length), info["collided"]
 
 
 def throughput(args) -> None:
@@ -199,11 +221,13 @@ def main() -> None:
     parser.add_argument("--skip-noisy", action="store_true")
     parser.add_argument("--ego", type=Path, action="append", help="an ego config file (repeatable)")
     parser.add_argument("--skip-throughput", action="store_true")
+    parser.add_argument("--advised", default="1", help="advised cars a ring, e.g. 1,2,4,8")
     args = parser.parse_args()
 
-    for ego in args.ego or [None]:
+    for ego, advised in itertools.product(args.ego or [None], map(int, args.advised.split(","))):
         scenario = resolve_config([ego] if ego else []).scenario
-        name = ego.stem if ego else "perp's defaults (authors-code)"
+        scenario = scenario.model_copy(update={"advised": advised})
+        name = (ego.stem if ego else "perp's defaults (authors-code)") + f", {advised} advised"
         mode = SPEED_MODES[scenario.ego_safety]
         print(f"== ego: {name} (ego_safety {scenario.ego_safety}, mode {mode}, "
               f"ego minGap {scenario.ego_min_gap} m)")  # fmt: skip

@@ -14,7 +14,8 @@ from perp_cli.twin.ring import TwinRing
 def sumo_trace(scenario, steps, sumo_seed, commands=None, advise_at=None, mode=31):
     """Every vehicle's speed after each sim step in SUMO (raw libsumo, the authors' start
     or the scenario's), the speed factors SUMO drew, the start and the steps with a
-    collision; the ego takes ``commands[t]`` under ``mode`` from step ``advise_at`` on."""
+    collision; every advised car (``scenario.advised``, the ego first) takes ``commands[t]``
+    (one speed for all, or one per car) under ``mode`` from step ``advise_at`` on."""
     from perp_cli.sim.sumo import SumoSlot, libsumo
 
     files = network.build_ring(scenario)
@@ -25,13 +26,17 @@ def sumo_trace(scenario, steps, sumo_seed, commands=None, advise_at=None, mode=3
         ids = network.populate(
             libsumo, files, scenario, positions, network.route_laps(scenario, steps)
         )
+        cars = [ids[i] for i in network.advised_indices(len(ids), scenario.advised)]
         speeds, collisions = np.zeros((steps + 1, len(ids))), []
         for t in range(1, steps + 1):
             if t == advise_at:
-                libsumo.vehicle.setSpeedMode(network.EGO_ID, mode)
-                libsumo.vehicle.setMinGap(network.EGO_ID, scenario.ego_min_gap)
+                for car in cars:
+                    libsumo.vehicle.setSpeedMode(car, mode)
+                    libsumo.vehicle.setMinGap(car, scenario.ego_min_gap)
             if advise_at is not None and t >= advise_at:
-                libsumo.vehicle.setSpeed(network.EGO_ID, float(commands[t]))
+                speed = np.broadcast_to(np.asarray(commands[t], dtype=float), (len(cars),))
+                for car, v in zip(cars, speed.tolist(), strict=True):
+                    libsumo.vehicle.setSpeed(car, v)
             libsumo.simulationStep()
             speeds[t] = [libsumo.vehicle.getSpeed(v) for v in ids]
             if libsumo.simulation.getCollidingVehiclesNumber():
@@ -51,7 +56,11 @@ def twin_trace(scenario, positions, factors, steps, commands=None, advise_at=Non
     for t in range(2, steps + 1):
         if t == advise_at:
             ring.advise(np.array([0]), mode)
-        command = None if advise_at is None or t < advise_at else np.array([commands[t]])
+        if advise_at is None or t < advise_at:
+            command = None
+        else:
+            cars = len(ring.advised)
+            command = np.broadcast_to(np.asarray(commands[t], dtype=float), (cars,))[None]
         if ring.step(command)[0]:
             collisions.append(t)
         speeds[t] = ring.v[0]
