@@ -13,7 +13,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from perp_cli.config_text import describe_error, merge, parse_value, read_toml, set_dotted
 from perp_cli.errors import UserError
@@ -64,6 +64,13 @@ class ScenarioConfig(_Model):
     circumference: Hashed[float] = Field(640.0, gt=50, description="ring length in metres")
     num_vehicles: Hashed[int] = Field(
         40, ge=2, description="vehicles on the ring, the ego included"
+    )
+    # Added after the shipped stores: unmarked, so in an id only away from its default (1).
+    advised: int = Field(
+        1,
+        ge=1,
+        description="advised cars, spread evenly around the ring from the ego, each with its "
+        "own driver and trait; the others drive IDM",
     )
     vehicle_length: Hashed[float] = Field(5.0, gt=0, description="length of every vehicle (m)")
     lane_speed_limit: Hashed[float] = Field(
@@ -122,6 +129,15 @@ class ScenarioConfig(_Model):
     perturbation_duration: Hashed[float] = Field(
         5.0, gt=0, description="with perturbation_step, that car slows to a stop over this (s)"
     )
+
+    @model_validator(mode="after")
+    def _advised_fit(self) -> ScenarioConfig:
+        if self.advised > self.num_vehicles:
+            raise ValueError(
+                f"scenario.advised ({self.advised}) cannot exceed scenario.num_vehicles "
+                f"({self.num_vehicles})"
+            )
+        return self
 
 
 class TRPOConfig(_Model):

@@ -1,0 +1,174 @@
+"""Several advised cars on one ring (``RingParallelEnv``, PettingZoo's ParallelEnv): real
+SUMO through libsumo on short horizons."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from perp_cli.config import ScenarioConfig
+from perp_cli.errors import UserError
+
+pytestmark = pytest.mark.sumo
+
+SHORT = dict(hold_length=10, warmup_steps=200, horizon=100)
+
+
+def _env(advised, **kwargs):
+    from perp_cli.sim import RingParallelEnv
+
+    scenario = kwargs.pop("scenario", ScenarioConfig(advised=advised))
+    return RingParallelEnv(**(SHORT | {"action": "speed", "scenario": scenario} | kwargs))
+
+
+def test_pettingzoos_parallel_api_test_passes():
+    from pettingzoo.test import parallel_api_test
+
+    env = _env(4)
+    try:
+        parallel_api_test(env, num_cycles=30)
+    finally:
+        env.close()
+
+
+def test_each_advised_car_drives_its_own_advice_plus_its_own_offset():
+    env = _env(4)
+    try:
+        obs, infos = env.reset(seed=3)
+        assert env.agents == ["ego", "advised_10", "advised_20", "advised_30"]
+        traits = [infos[a]["trait_mu"] for a in env.agents]
+        # Each car's trait is its own draw: four cars of five traits, seed 3, not all alike.
+        assert len(set(traits)) > 1
+        advice = {a: np.array([6.0 + 2 * j]) for j, a in enumerate(env.agents)}
+        offsets = {a: [] for a in env.agents}
+        for _ in range(8):
+            obs, _rewards, _terms, _truncs, infos = env.step(advice)
+            for a in infos:
+                assert infos[a]["advised_speed"] == pytest.approx(float(advice[a][0]))
+                offsets[a].append(infos[a]["driver_speed"] - infos[a]["advised_speed"])
+            if not env.agents:
+                break
+        for a, trait in zip(offsets, traits, strict=True):
+            # advice + N(trait, 1), every car drawn from its own stream: the sample mean
+            # of 8 draws is within 4 standard errors of the car's trait, and no two cars'
+            # offsets are the same numbers.
+            assert abs(np.mean(offsets[a]) - trait) < 4 / np.sqrt(len(offsets[a]))
+        assert len({tuple(np.round(v, 9)) for v in offsets.values()}) == 4
+        # Each car observes itself: four different own speeds after holding different advice.
+        assert len({round(float(o[0]), 6) for o in obs.values()}) == 4
+    finally:
+        env.close()
+
+
+def test_one_advised_car_is_ringenvs_episode():
+    from perp_cli.sim import RingEnv
+
+    kwargs = SHORT | {"action": "pcp"}
+    many = _env(1, **kwargs)
+    try:
+        obs, _ = many.reset(seed=11)
+        ours = []
+        for level in (3, 7, 12, 5):
+            obs, rewards, *_, infos = many.step({"ego": level})
+            ours.append((obs["ego"], rewards["ego"], infos["ego"]["driver_speed"]))
+    finally:
+        many.close()
+    env = RingEnv(**kwargs)
+    try:
+        env.reset(seed=11)
+        for (o, r, d), level in zip(ours, (3, 7, 12, 5), strict=True):
+            obs, reward, _, _, info = env.step(level)
+            np.testing.assert_array_equal(obs, o)
+            assert reward == r and info["driver_speed"] == d
+    finally:
+        env.close()
+
+
+def test_a_collision_of_an_advised_car_ends_the_episode_and_names_it():
+    # Speed mode "off" (32) applies the command exactly: 30 m/s into a platoon collides.
+    env = _env(2, ego_safety="off", horizon=400)
+    try:
+        env.reset(seed=0)
+        for _ in range(40):
+            agents = list(env.agents)
+            _obs, _rewards, terms, truncs, infos = env.step({a: np.array([30.0]) for a in agents})
+            if any(terms.values()):
+                break
+        assert all(terms.values()) and not any(truncs.values())
+        assert env.agents == []
+        colliding = infos["ego"]["colliding_ids"]
+        assert colliding and set(colliding) & {"ego", "advised_20"}
+        assert all(info["collided"] for info in infos.values())
+    finally:
+        env.close()
+
+
+def test_ringenv_says_where_several_cars_go():
+    from perp_cli.sim import RingEnv
+
+    with pytest.raises(UserError, match="RingParallelEnv"):
+        RingEnv(scenario=ScenarioConfig(advised=2))
+    with pytest.raises(Exception, match=r"cannot exceed scenario\.num_vehicles"):
+        ScenarioConfig(advised=41)
+
+
+@pytest.mark.parametrize("advised", [2, 4])
+def test_the_twin_plays_the_parallel_envs_episode_car_by_car(advised):
+    # Without speed factors (SUMO draws its own) the twin is SUMO's physics: k cars a ring
+    # are k envs of the twin's VecEnv, each car's observation, reward and command equal.
+    from perp_cli.twin import TwinVecEnv
+
+    kwargs = SHORT | {"action": "pcp", "scenario": ScenarioConfig(advised=advised, speed_dev=0.0)}
+    twin = TwinVecEnv(2, **kwargs)
+    assert twin.num_envs == 2 * advised
+    twin.seed(21)
+    twin_obs = twin.reset()
+    env = _env(advised, **kwargs)
+    try:
+        obs, _ = env.reset(seed=21)
+        levels = np.random.default_rng(2).integers(0, 18, (9, advised))
+        for step, row in enumerate(levels):
+            np.testing.assert_allclose(twin_obs[:advised], np.stack(list(obs.values())), atol=1e-6)
+            actions = np.concatenate([row, row])  # ring 1 (another seed) holds the same
+            twin_obs, rewards, dones, infos = twin.step(actions)
+            advice = dict(zip(env.possible_agents, row, strict=True))
+            obs, reward, _, truncs, info = env.step(advice)
+            for car, agent in enumerate(env.possible_agents):
+                assert rewards[car] == pytest.approx(reward[agent], abs=1e-6)
+                assert infos[car]["driver_speed"] == pytest.approx(info[agent]["driver_speed"])
+                assert infos[car]["trait_mu"] == info[agent]["trait_mu"]
+            if all(truncs.values()):
+                assert dones[:advised].all() and step == len(levels) - 1
+                twin_obs = np.stack([infos[car]["terminal_observation"] for car in range(advised)])
+                np.testing.assert_allclose(twin_obs, np.stack(list(obs.values())), atol=1e-6)
+    finally:
+        env.close()
+
+
+def test_quick_eval_with_four_advised_cars(tmp_path, quick_eval):
+    # The whole pipeline with k = 4 (PCP, residuals and DTI trained with a row per car,
+    # the dataset from the ego among four, the evals with each car running the policy).
+    import pyarrow.parquet as pq
+    from typer.testing import CliRunner
+
+    from perp_cli.cli import app
+
+    root = tmp_path / "store"
+    argv = ["eval", "--quick", "--no-progress", "--no-shipped", "--artifacts", str(root)]
+    # Every advised car runs the wave dampers (fs, pi) too, each with its own memory.
+    sets = ["--set", "scenario.advised=4", "--baselines", "osl,human,fs,pi"]
+    result = CliRunner().invoke(app, [*argv, *sets])
+    assert result.exit_code == 0, result.output
+    assert "Table I" in result.output and "Collisions" in result.output
+    (rollouts,) = root.glob("eval/*/rollouts.parquet")
+    table = pq.read_table(rollouts).to_pandas()
+    # One row a rollout and policy: a crash is counted once, whichever car had it.
+    assert table.groupby("policy").size().eq(5).all()
+    assert table["collided"].dtype == bool
+    # Another ring than the one-car quick eval: other ids, other numbers.
+    (one_car,) = quick_eval[0].glob("eval/*/rollouts.parquet")
+    assert rollouts.parent.name != one_car.parent.name
+    one = pq.read_table(one_car).to_pandas()
+    for policy in ("osl", "fs"):
+        four, single = (t.query(f"policy == '{policy}'")["avg_speed"] for t in (table, one))
+        assert not np.allclose(four, single)
