@@ -92,7 +92,7 @@ def _train(run: Run, delta: int, aid: str, directory: Path) -> dict:
         "sim_steps": best.sim_steps,
         "wall_seconds": wall,
         "sim_steps_per_second": best.sim_steps / wall if wall > 0 else None,
-        "decisions_per_iteration": decisions_per_iteration(pcp, delta),
+        "decisions_per_iteration": decisions_per_iteration(pcp, delta, run.cfg.scenario.advised),
         "backend": pcp.backend,
         "update": pcp.update,
         "best_trial": best.trial,

@@ -128,10 +128,14 @@ def score_rollouts(
 ) -> float:
     """A trial's validation score: the mean of ``measure(rewards, last info)`` over
     ``settings.trial_rollouts`` SUMO rollouts of ``RingEnv(**env_kwargs)`` (whatever backend
-    it trained on), episode seeds from ``seeds`` (root, stream), the traits cycled."""
+    it trained on), episode seeds from ``seeds`` (root, stream), the traits cycled. With
+    several advised cars every car runs the trial and the ego's rewards are measured."""
     from perp_cli.sim import RingEnv
 
-    env = RingEnv(**env_kwargs, warmup_steps=settings.warmup_steps, horizon=settings.horizon)
+    kwargs = {**env_kwargs, "warmup_steps": settings.warmup_steps, "horizon": settings.horizon}
+    if kwargs["scenario"].advised > 1:
+        return _score_among_several(settings, kwargs, seeds, act, measure)
+    env = RingEnv(**kwargs)
     scores = []
     try:
         for i, seed in enumerate(episode_seeds(*seeds, settings.trial_rollouts)):
@@ -143,6 +147,25 @@ def score_rollouts(
                 rewards.append(reward)
                 done = terminated or truncated
             scores.append(measure(rewards, info))
+    finally:
+        env.close()
+    return float(np.mean(scores))
+
+
+def _score_among_several(settings, kwargs, seeds, act, measure) -> float:
+    from perp_cli.sim.parallel_env import RingParallelEnv
+
+    env = RingParallelEnv(**kwargs)
+    ego, scores = env.possible_agents[0], []
+    try:
+        for i, seed in enumerate(episode_seeds(*seeds, settings.trial_rollouts)):
+            chosen = [TRAITS[i % len(TRAITS)]] + [None] * (len(env.possible_agents) - 1)
+            obs, _ = env.reset(seed=seed, options={"trait_mu": chosen})
+            rewards = []
+            while env.agents:
+                obs, reward, _, _, infos = env.step({a: act(o) for a, o in obs.items()})
+                rewards.append(reward[ego])
+            scores.append(measure(rewards, infos[ego]))
     finally:
         env.close()
     return float(np.mean(scores))
