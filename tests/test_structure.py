@@ -1,5 +1,6 @@
-"""The package's shape (design §11): no import cycle, the library never imports the CLI, and
-a module over ~400 lines says why in its docstring. Pure logic over the source's AST."""
+"""The package's shape (design §11): no import cycle, no import upwards through the layers
+(the library never imports the CLI), no module over 450 lines, and no function over 80
+lines unless its docstring says why it is long. Pure logic over the source's AST."""
 
 from __future__ import annotations
 
@@ -9,7 +10,25 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).resolve().parent.parent / "perp_cli"
-LONG = 420  # "~400 lines": a little slack before a file must explain itself
+MAX_MODULE_LINES = 450
+MAX_FUNCTION_LINES = 80
+
+#: The layers, lowest first: a module may import its own layer and those below, never one
+#: above (the longest matching prefix places a module). The CLI is on top; the simulator,
+#: the twin and the DTI know nothing of policies, stages or the store.
+LAYERS: tuple[tuple[str, ...], ...] = (
+    # "perp_cli" is the root package alone (its version), not every module in it.
+    ("perp_cli", "perp_cli.errors", "perp_cli.names", "perp_cli.hashing", "perp_cli.config_text",
+     "perp_cli.table_schemas", "perp_cli.progress", "perp_cli.seeding"),
+    ("perp_cli.config", "perp_cli.versions", "perp_cli.portable"),
+    ("perp_cli.manifest_rules", "perp_cli.manifest", "perp_cli.store", "perp_cli.runtime"),
+    ("perp_cli.sim", "perp_cli.twin", "perp_cli.fast_trpo", "perp_cli.dti", "perp_cli.viz.ring"),
+    ("perp_cli.policies", "perp_cli.evaluation"),
+    ("perp_cli.report",),
+    ("perp_cli.pipeline",),
+    ("perp_cli.stages", "perp_cli.viz", "perp_cli.sweep", "perp_cli.study", "perp_cli.reproduce"),
+    ("perp_cli.cli", "perp_cli.__main__"),
+)  # fmt: skip
 
 
 def _modules() -> dict[str, Path]:
@@ -99,14 +118,52 @@ def test_the_library_never_imports_the_cli():
     assert offenders == []
 
 
+def _layer(name: str) -> int:
+    best, found = -1, None
+    for level, prefixes in enumerate(LAYERS):
+        for prefix in prefixes:
+            inside = prefix != "perp_cli" and name.startswith(prefix + ".")
+            if (name == prefix or inside) and len(prefix) > best:
+                best, found = len(prefix), level
+    assert found is not None, f"{name} is in no layer of LAYERS"
+    return found
+
+
+def test_no_import_goes_up_a_layer():
+    upward = [
+        f"{name} (layer {_layer(name)}) imports {other} (layer {_layer(other)})"
+        for name, imports in GRAPH.items()
+        for other in sorted(imports)
+        # A package's __init__ gathering its submodules is not an arrow between concerns.
+        if _layer(other) > _layer(name) and other.rpartition(".")[0] != name
+    ]
+    assert upward == []
+
+
 @pytest.mark.parametrize("name", sorted(MODULES))
-def test_a_long_module_says_why(name):
-    path = MODULES[name]
-    lines = len(path.read_text(encoding="utf-8").splitlines())
-    if lines <= LONG:
-        return
-    doc = ast.get_docstring(ast.parse(path.read_text(encoding="utf-8"))) or ""
-    assert "400 lines" in doc, f"{path.name} has {lines} lines and its docstring does not say why"
+def test_no_module_is_over_450_lines(name):
+    lines = len(MODULES[name].read_text(encoding="utf-8").splitlines())
+    assert lines <= MAX_MODULE_LINES, f"{MODULES[name].name} has {lines} lines: split it"
+
+
+@pytest.mark.parametrize("name", sorted(MODULES))
+def test_a_long_function_says_why(name):
+    tree = ast.parse(MODULES[name].read_text(encoding="utf-8"))
+    unexplained = [
+        f"{node.name} ({node.end_lineno - node.lineno + 1} lines)"
+        for node in ast.walk(tree)
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef)
+        and node.end_lineno - node.lineno + 1 > MAX_FUNCTION_LINES
+        and "long" not in (ast.get_docstring(node) or "")
+    ]
+    assert unexplained == [], f"{name}: a function over {MAX_FUNCTION_LINES} lines says why"
+
+
+def test_the_rules_can_fail():
+    # The checks above would pass on a package without long code; these could not.
+    assert _layer("perp_cli.cli.stage_commands") > _layer("perp_cli.stages.plan")
+    assert _layer("perp_cli.viz.ring") < _layer("perp_cli.viz.replay")
+    assert _layer("perp_cli.sim.ring_env") < _layer("perp_cli.policies.trpo")
 
 
 def test_the_graph_is_read():
