@@ -250,7 +250,11 @@ def _hold_lengths(run: Run, study: Study, ego: Ego, rollouts):
     if not paper:
         return None, ""
     paper_store = ArtifactStore(paper[0])
-    scenario = ego_run(run, study, ego).cfg.scenario.model_dump(mode="json")
+    from perp_cli.config import stage_config
+
+    # The scenario as an eval's manifest holds it (its hashed keys: a key added later is
+    # in a manifest only away from its default).
+    scenario = stage_config(ego_run(run, study, ego).cfg, "scenario")["scenario"]
     newest: dict[int, object] = {}
     for manifest in paper_store.manifests("eval"):
         config = manifest.config
