@@ -172,3 +172,37 @@ def test_quick_eval_with_four_advised_cars(tmp_path, quick_eval):
     for policy in ("osl", "fs"):
         four, single = (t.query(f"policy == '{policy}'")["avg_speed"] for t in (table, one))
         assert not np.allclose(four, single)
+
+
+def test_a_report_over_several_advised_counts_is_the_penetration_table(tmp_path):
+    # Two evals at δ = 20, k = 2 and k = 4, of the baselines that need no training.
+    from typer.testing import CliRunner
+
+    from perp_cli.cli import app
+
+    root = tmp_path / "store"
+    common = ["--quick", "--no-progress", "--no-shipped", "--artifacts", str(root)]
+    for k in (2, 4):
+        argv = ["eval", *common, "--policy", "osl", "--baselines", "human,fs"]
+        result = CliRunner().invoke(app, [*argv, "--set", f"scenario.advised={k}"])
+        assert result.exit_code == 0, result.output
+    ids = sorted(path.name for path in root.glob("eval/*"))
+    result = CliRunner().invoke(app, ["report", *ids, *common, "--format", "markdown"])
+    assert result.exit_code == 0, result.output
+    assert "Penetration: several advised cars" in result.output
+    rows = [line for line in result.output.splitlines() if line.startswith("| OSL |")]
+    assert [row.split("|")[2].strip() for row in rows] == ["2", "4"]
+    # No advice leaves every car to IDM: the same episodes whatever k, the same fleet speed.
+    human = [line.split("|")[3] for line in result.output.splitlines() if "| No advice |" in line]
+    assert len(human) == 2 and human[0] == human[1]
+    # Each eval printed its own report; the penetration report is the one with the figure.
+    (report,) = (path.parent for path in root.glob("report/*/speed_vs_advised.png"))
+    assert {p.name for p in report.glob("time_space_*.png")} == {
+        "time_space_d20_k2.png", "time_space_d20_k4.png"
+    }  # fmt: skip
+    # Evals at several counts and several δ are one sentence, not a pooled table.
+    other = ["eval", *common, "--policy", "osl", "--delta", "50", "--set", "scenario.advised=2"]
+    assert CliRunner().invoke(app, [*other, "--baselines", "human"]).exit_code == 0
+    all_ids = sorted(path.name for path in root.glob("eval/*"))
+    refused = CliRunner().invoke(app, ["report", *all_ids, *common])
+    assert refused.exit_code == 2 and "one hold length" in refused.output

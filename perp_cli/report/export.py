@@ -28,8 +28,9 @@ LEDGER = ".perp-report.json"
 #: one per δ).
 _REPORT_NAMES = re.compile(
     r"tables\.(?:md|tex|csv|json|txt)|tables_document\.tex|summary\.csv|index\.html"
-    r"|speed_vs_delta\.png"
+    r"|speed_vs_delta\.png|speed_vs_advised\.png"
     r"|dti_latent\.png|(?:time_space|training_curves)_d[1-9][0-9]*\.png"
+    r"|time_space_d[1-9][0-9]*_k[1-9][0-9]*\.png"
 )
 
 

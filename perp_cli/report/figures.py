@@ -134,6 +134,43 @@ def speed_vs_delta(
     return figure
 
 
+def speed_vs_advised(summary: pd.DataFrame, path: Path, optimal_speed: float | None) -> Figure:
+    """Average speed against the number of advised cars k (``penetration_summary``'s
+    summary), one line per policy with its CI as error bars, and the Optimal speed."""
+    if summary.empty:
+        raise ValueError("speed_vs_advised needs a summary with at least one (policy, k) row")
+    figure = Figure(figsize=(6.4, 4.2), dpi=150, layout="constrained")
+    axes = figure.add_subplot()
+    counts = sorted(int(k) for k in set(summary["advised"]))
+    for policy in sorted(set(summary["policy"]), key=policy_rank):
+        rows = summary.loc[summary["policy"] == policy].sort_values("advised")
+        mean = rows["avg_speed_mean"].to_numpy(dtype=float)
+        below = np.nan_to_num(mean - rows["avg_speed_ci_low"].to_numpy(dtype=float))
+        above = np.nan_to_num(rows["avg_speed_ci_high"].to_numpy(dtype=float) - mean)
+        axes.errorbar(
+            rows["advised"].to_numpy(dtype=float),
+            mean,
+            yerr=np.vstack([np.clip(below, 0, None), np.clip(above, 0, None)]),
+            marker="o", markersize=4, capsize=3, linewidth=1.2,
+            linestyle="--" if policy in UNLEARNED_POLICIES else "-",
+            color=POLICY_COLORS.get(policy), label=display_name(policy),
+        )  # fmt: skip
+    if optimal_speed is not None:
+        axes.axhline(
+            optimal_speed, color="black", linestyle=":", label=f"Optimal ({optimal_speed:.3f})"
+        )
+    axes.set_xscale("log", base=2)
+    axes.xaxis.set_minor_locator(NullLocator())
+    axes.set_xticks(counts, [str(k) for k in counts])
+    axes.set_xlabel("advised cars k")
+    axes.set_ylabel("average speed (m/s)")
+    axes.set_title("Average speed by the number of advised cars (95% CI)")
+    axes.grid(True, alpha=0.3)
+    axes.legend(fontsize="small")
+    _save(figure, path)
+    return figure
+
+
 def _break_at_wraps(
     time: np.ndarray, position: np.ndarray, circumference: float
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -153,8 +190,12 @@ def time_space(
     step_length: float = 0.1,
     delta: int | None = None,
     max_points_per_panel: int = 60_000,
+    advised: tuple[int, ...] = (),
 ) -> Figure:
     """Time–space diagram, one panel per policy: ring position against time, coloured by speed.
+
+    With several advised cars, ``advised`` holds the vehicle indices of the ones after the
+    ego: each is drawn as a thin black line too, so the diagram marks every advised car.
 
     Stop-and-go waves show as red bands moving backwards (down the position axis) over time.
     The ego's trace is drawn in black at full resolution; the other vehicles are sampled every
@@ -197,6 +238,13 @@ def time_space(
             linewidths=0,
             rasterized=True,
         )
+        for index, vehicle in enumerate(advised):
+            car = part.loc[part["vehicle"] == vehicle].sort_values("step")
+            time, position = _break_at_wraps(
+                car["step"].to_numpy() * step_length, car["position"].to_numpy(), circumference
+            )
+            label = "other advised cars" if index == 0 else None
+            axes.plot(time, position, color="black", linewidth=0.6, linestyle="--", label=label)
         ego = part.loc[ego_mask].sort_values("step")
         if not ego.empty:
             time, position = _break_at_wraps(

@@ -31,6 +31,8 @@ FIGURE_CAPTIONS: dict[str, str] = {
     "red bands moving backwards.",
     "training_curves": "Training curves of the policies evaluated at this δ.",
     "dti_latent": "The driver-trait inference's latent space, coloured by trait.",
+    # Last, so the order of the figures above (and of a one-car report's page) stays.
+    "speed_vs_advised": "Average speed of all vehicles against the number of advised cars k.",
 }
 
 

@@ -71,24 +71,36 @@ def select_evals(run: Run, eval_ids: list[str], latest: bool, mixed: bool) -> li
 def _provenance(run: Run, evaluation: Artifact) -> dict:
     """What must agree between the evals of one table: the eval's config less its hold length
     and policies, and the configs of the policies it evaluated less their hold length."""
-    config = {k: v for k, v in evaluation.config.items() if k not in ("delta", "policies")}
+    from perp_cli.report.penetration import without_advised
+
+    config = without_advised(
+        {k: v for k, v in evaluation.config.items() if k not in ("delta", "policies")}
+    )
     inputs = {}
     for record in evaluation.manifest.inputs:
         if run.store.exists(record.kind, record.id):
             upstream = run.store.open(record.kind, record.id, verify=False).config
             name = upstream.get("variant", record.kind)
-            inputs[name] = {k: v for k, v in upstream.items() if k != "delta"}
+            inputs[name] = without_advised({k: v for k, v in upstream.items() if k != "delta"})
     return {"eval": config, "inputs": inputs}
 
 
 def _refuse_mixed(run: Run, evals: list[Artifact]) -> None:
-    deltas = [int(a.config["delta"]) for a in evals]
-    repeated = sorted({d for d in deltas if deltas.count(d) > 1})
+    from perp_cli.report.penetration import advised_of
+
+    cells = [(int(a.config["delta"]), advised_of(a.config)) for a in evals]
+    repeated = sorted({cell for cell in cells if cells.count(cell) > 1})
     if repeated:
-        same = [a.id for a in evals if int(a.config["delta"]) == repeated[0]]
+        same = [a.id for a, cell in zip(evals, cells, strict=True) if cell == repeated[0]]
         raise UserError(
-            f"evals {', '.join(same)} are all at δ = {repeated[0]}: one table column would pool "
-            "them; report them separately, or pass --mixed to pool them anyway."
+            f"evals {', '.join(same)} are all at δ = {repeated[0][0]}: one table column would "
+            "pool them; report them separately, or pass --mixed to pool them anyway."
+        )
+    if len({k for _, k in cells}) > 1 and len({d for d, _ in cells}) > 1:
+        raise UserError(
+            "evals of several advised-car counts make a penetration report at one hold "
+            f"length; these are at δ = {', '.join(str(d) for d in sorted({d for d, _ in cells}))}: "
+            "report one δ at a time."
         )
     first = _provenance(run, evals[0])
     for other in evals[1:]:
@@ -118,6 +130,7 @@ def run(
 ) -> Artifact:
     """Render (or find) the report over ``evals`` and print its tables in ``fmt``; with
     ``out``, also copy its tables and figures there (``perp_cli.report.export``)."""
+
     if not evals:
         raise UserError(f"no eval artifact in {run.store.root}: run `perp eval` first.")
     if out is not None and out.exists() and not out.is_dir():
@@ -209,6 +222,7 @@ def _render(
     from perp_cli.policies.osl import equilibrium_speed
     from perp_cli.report import figures
     from perp_cli.report.html import Provenance, html_document
+    from perp_cli.report.penetration import advised_of
     from perp_cli.report.render import quick_scale
 
     per_eval = {a.id: _load_table(a, ROLLOUTS_FILE) for a in evals}
@@ -219,11 +233,16 @@ def _render(
     quick = quick_scale([a.config for a in evals])
     if quick is not None:
         run.log(f"these evals are at a quick scale ({quick}): the report's tables say so")
-    tables, summary = _tables(run, evals, per_eval, compare_paper, optimal, scenario, quick)
-    _write_tables(directory, tables, summary)
-    figures.speed_vs_delta(
-        summary, directory / "speed_vs_delta.png", optimal, step_length=scenario.step_length
-    )
+    if len({advised_of(a.config) for a in evals}) > 1:
+        tables, summary = _penetration(run, evals, per_eval, optimal, quick)
+        _write_tables(directory, tables, summary)
+        figures.speed_vs_advised(summary, directory / "speed_vs_advised.png", optimal)
+    else:
+        tables, summary = _tables(run, evals, per_eval, compare_paper, optimal, scenario, quick)
+        _write_tables(directory, tables, summary)
+        figures.speed_vs_delta(
+            summary, directory / "speed_vs_delta.png", optimal, step_length=scenario.step_length
+        )
     curve_figures = []
     for artifact in evals:
         _time_space(artifact, per_eval[artifact.id], directory, scenario)
@@ -281,6 +300,32 @@ def _tables(
     return tables, summary
 
 
+def _penetration(
+    run: Run,
+    evals: list[Artifact],
+    per_eval: dict[str, pd.DataFrame],
+    optimal_speed: float,
+    quick: str | None,
+) -> tuple[list[Table], pd.DataFrame]:
+    """The penetration table over evals of several advised-car counts at one δ, and its
+    summary (a column ``advised``)."""
+    from perp_cli.report.penetration import (
+        advised_of,
+        penetration_summary,
+        penetration_table,
+    )
+    from perp_cli.report.render import QUICK_SCALE_BANNER
+
+    e = run.cfg.eval
+    stats = {"confidence": e.confidence, "resamples": e.bootstrap_resamples, "seed": run.cfg.seed}
+    by_k = {advised_of(a.config): per_eval[a.id] for a in evals}
+    summary, diffs = penetration_summary(by_k, **stats)
+    banner = QUICK_SCALE_BANNER if quick is not None else ""
+    delta = int(evals[0].config["delta"])
+    sources = tuple(a.id for a in evals)
+    return [penetration_table(summary, diffs, optimal_speed, delta, sources, banner)], summary
+
+
 def _write_tables(directory: Path, tables: list[Table], summary: pd.DataFrame) -> None:
     """The tables in every format but HTML (written last, with the figures), the LaTeX
     document and the summary they were built from."""
@@ -298,18 +343,25 @@ def _time_space(
 ) -> None:
     """The eval's time–space diagram, if it recorded trajectories."""
     from perp_cli.report import figures
+    from perp_cli.report.penetration import advised_of
 
     if not any(r.path == TRAJECTORIES_FILE for r in artifact.manifest.files):
         return
+    from perp_cli.sim.network import advised_indices
+
     delta = int(artifact.config["delta"])
     rollout = int((artifact.config.get("eval") or {}).get("trajectory_rollout", 0))
+    k = advised_of(artifact.config)
+    # The advised cars after the ego are marked too; a k > 1 diagram is named by its k.
+    name = f"time_space_d{delta}.png" if k == 1 else f"time_space_d{delta}_k{k}.png"
     figures.time_space(
         _load_table(artifact, TRAJECTORIES_FILE),
-        directory / f"time_space_d{delta}.png",
+        directory / name,
         scenario.circumference,
         figures.time_space_title(delta, rollout, rollouts),
         step_length=scenario.step_length,
         delta=delta,
+        advised=tuple(advised_indices(scenario.num_vehicles, k)[1:]),
     )
 
 
@@ -355,7 +407,7 @@ def _figure_order(directory: Path) -> list[Path]:
     def key(path: Path) -> tuple[int, int, str]:
         stem = path.stem
         kind = next((i for i, p in enumerate(FIGURE_CAPTIONS) if stem.startswith(p)), 99)
-        delta = stem.rpartition("_d")[2]
+        delta = stem.rpartition("_d")[2].partition("_k")[0]
         return (kind if kind in (0, 3) else 1, int(delta) if delta.isdigit() else 0, stem)
 
     return sorted(directory.glob("*.png"), key=key)
