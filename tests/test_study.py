@@ -198,19 +198,19 @@ def quick_study(tmp_path_factory):
 @pytest.mark.sumo
 def test_the_quick_study_builds_its_grid_and_prints_the_claims(quick_study):
     root, result = quick_study
-    assert "30/30 done (0 cached)" in result.stderr
+    assert "15/15 done (0 cached)" in result.stderr
     assert "The paper's claims, tested over training seeds on each ego" in result.stdout
-    assert "| authors-code | human-gap |" in result.stdout
+    assert "| human-gap |" in result.stdout and "authors-code" not in result.stdout
     # Two seeds: every claim with a verdict says "too few" instead.
     assert "holds:" not in result.stdout and "too few" in result.stdout
     for line in result.stderr.splitlines():
         if ": built " in line:
             assert line.rstrip().endswith(" s")  # every job's wall time
-    assert "jobs (0 cached, 30 built) in" in result.stderr
+    assert "jobs (0 cached, 15 built) in" in result.stderr
     again = runner.invoke(
         app, ["study", str(CLAIMS), "--quick", "--artifacts", str(root), "--format", "markdown"]
     )
-    assert again.exit_code == 0 and "30/30 done (30 cached)" in again.stderr
+    assert again.exit_code == 0 and "15/15 done (15 cached)" in again.stderr
     assert again.stdout == result.stdout
     report = runner.invoke(
         app,

@@ -80,10 +80,9 @@ class RingParallelEnv(ParallelEnv):
         draw = draw_episode(self.options, entropy, chosen)
         self._drivers = draw.drivers
         self._ring.build(draw, advised=self._advice.applies, keep_window=self._needs_window)
-        self._recorder = None
+        self._recorder, self._fuel_per_co2 = None, 0.0
         if self.options.record == "all":
             self._recorder, self._fuel_per_co2 = self._ring.recorder()
-        self._start = draw.positions
         self._states = [] if self.options.record_states else None
         self._t = 0
         self.agents = list(self.possible_agents)
@@ -131,19 +130,13 @@ class RingParallelEnv(ParallelEnv):
             }
             if self.options.base_policy is not None:
                 infos[agent]["base_speed"] = float(bases[j])
-        if (collided or truncated) and self._recorder is not None:
-            metrics = self._recorder.episode(
-                step_length=self.scenario.step_length,
-                fuel_per_co2=self._fuel_per_co2,
-                collided=collided,
-                collision_step=collision_step,
-                start=self._start,
-                circumference=self.scenario.circumference,
-                advised=self._ring.advised_indices,
+        if collided or truncated:
+            ego = infos[self.agents[0]]
+            ego |= self._ring.episode_metrics(
+                self._recorder, self._fuel_per_co2, collided, collision_step
             )
-            infos[self.agents[0]] |= metrics
-        if (collided or truncated) and self._states is not None:
-            infos[self.agents[0]]["states"] = self._observation.normalise_rows(self._states)
+            if self._states is not None:
+                ego["states"] = self._observation.normalise_rows(self._states)
         agents = self.agents
         if collided or truncated:
             self.agents = []

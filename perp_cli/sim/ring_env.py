@@ -243,7 +243,7 @@ class RingEnv(gymnasium.Env):
         self._start = draw.positions
         self._t = 0
         self._states: list[State] | None = [] if self.options.record_states else None
-        self._recorder = None
+        self._recorder, self._fuel_per_co2 = None, 0.0
         if self.options.record == "all":
             self._recorder, self._fuel_per_co2 = ring.recorder()
         self._running = True
@@ -318,15 +318,9 @@ class RingEnv(gymnasium.Env):
             self._running = False
             if self._states is not None:
                 info["states"] = self._observation.normalise_rows(self._states)
-            if self._recorder is not None:
-                info |= self._recorder.episode(
-                    step_length=self.scenario.step_length,
-                    fuel_per_co2=self._fuel_per_co2,
-                    collided=collided,
-                    collision_step=collision_step,
-                    start=self._start,
-                    circumference=self.scenario.circumference,
-                )
+            info |= self._ring.episode_metrics(
+                self._recorder, self._fuel_per_co2, collided, collision_step
+            )
         return obs, reward, terminated, truncated, info
 
     def render(self) -> np.ndarray | None:

@@ -152,6 +152,24 @@ class SumoRing:
         if states is not None:
             states.append(windows[0][-1] if windows is not None else self.raw_state())
 
+    def episode_metrics(
+        self, recorder: FleetRecorder | None, fuel_per_co2: float, collided: bool, step: int
+    ) -> dict:
+        """What an episode's last info holds from the fleet recorder (none without one):
+        its ``metrics`` over the advised cars, and its ``trajectory`` when positions were
+        recorded; ``step`` is the collision's sim step (-1 for none)."""
+        if recorder is None:
+            return {}
+        return recorder.episode(
+            step_length=self.scenario.step_length,
+            fuel_per_co2=fuel_per_co2,
+            collided=collided,
+            collision_step=step,
+            start=self.start,
+            circumference=self.scenario.circumference,
+            advised=self.advised_indices,
+        )
+
     def colliding_ids(self) -> list[str]:
         """The vehicles in a collision this sim step (SUMO lists both sides)."""
         return sorted(set(self.api.simulation.getCollidingVehiclesIDList()))
