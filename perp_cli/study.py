@@ -38,6 +38,7 @@ class _Grid(BaseModel):
     egos: tuple[str, ...] | None = Field(None, description="ego names (file stems) to run")
     deltas: tuple[int, ...] | None = Field(None, description="hold lengths")
     seeds: str | None = Field(None, description="training seeds, e.g. '0-4'")
+    advised: tuple[int, ...] | None = Field(None, description="advised cars a ring, e.g. [1, 4]")
 
 
 class StudyFile(_Grid):
@@ -50,6 +51,8 @@ class StudyFile(_Grid):
     seeds: str = "0-4"
     variants: tuple[str, ...] = ("perp", "vrp", "tarp")
     baselines: tuple[str, ...] = UNTRAINED
+    # Several counts make a penetration study (its report: perp_cli.penetration_study).
+    advised: tuple[int, ...] = Field((1,), min_length=1)
     quick: _Grid = _Grid()
 
 
@@ -72,6 +75,8 @@ class Study:
     variants: tuple[str, ...]
     baselines: tuple[str, ...]
     quick: bool = False
+    #: The counts of advised cars (``scenario.advised``) every ego is run at.
+    advised: tuple[int, ...] = (1,)
 
     def config_files(self, ego: Ego) -> list[Path]:
         """The config files of every job of ``ego``, in order: the ego, the shared ones,
@@ -99,7 +104,7 @@ def load(path: Path, quick: bool = False) -> Study:
     egos = tuple(Ego(Path(e).stem, _existing(base / e, path, "ego")) for e in spec.egos)
     if len({e.name for e in egos}) != len(egos):
         raise UserError(f"study file {path}: two egos share a file name; rename one.")
-    deltas, seeds = spec.deltas, spec.seeds
+    deltas, seeds, advised = spec.deltas, spec.seeds, spec.advised
     if quick:
         wanted = spec.quick.egos or tuple(e.name for e in egos)
         unknown = sorted(set(wanted) - {e.name for e in egos})
@@ -108,6 +113,7 @@ def load(path: Path, quick: bool = False) -> Study:
         egos = tuple(e for e in egos if e.name in wanted)
         deltas = spec.quick.deltas or deltas
         seeds = spec.quick.seeds or seeds
+        advised = spec.quick.advised or advised
     for name in spec.variants:
         if name not in VARIANTS:
             raise UserError(f"study file {path}: unknown variant {name!r} ({', '.join(VARIANTS)}).")
@@ -119,6 +125,8 @@ def load(path: Path, quick: bool = False) -> Study:
             )
     if any(d < 1 for d in deltas):
         raise UserError(f"study file {path}: every δ must be a positive integer.")
+    if any(k < 1 for k in advised) or len(set(advised)) != len(advised):
+        raise UserError(f"study file {path}: study.advised must be distinct counts ≥ 1.")
     return Study(
         name=spec.name,
         path=path.resolve(),
@@ -129,6 +137,7 @@ def load(path: Path, quick: bool = False) -> Study:
         variants=spec.variants,
         baselines=spec.baselines,
         quick=quick,
+        advised=tuple(sorted(advised)),
     )
 
 
@@ -138,11 +147,12 @@ def _existing(path: Path, study: Path, what: str) -> Path:
     return path.resolve()
 
 
-def ego_run(run: Run, study: Study, ego: Ego) -> Run:
-    """``run`` (the study's store and flags) with the config of ``ego``'s jobs."""
+def ego_run(run: Run, study: Study, ego: Ego, advised: int = 1) -> Run:
+    """``run`` (the study's store and flags) with the config of ``ego``'s jobs at
+    ``advised`` advised cars."""
     from perp_cli.config import resolve_config
 
-    cfg = resolve_config(study.config_files(ego))
+    cfg = resolve_config(study.config_files(ego), list(advised_sets(advised)))
     if cfg.eval.seed is None:
         raise UserError(
             f"study {study.name}: its configs leave eval.seed unset, so each training seed "
@@ -152,11 +162,23 @@ def ego_run(run: Run, study: Study, ego: Ego) -> Run:
     return replace(run, cfg=cfg)
 
 
-def config_args(study: Study, ego: Ego) -> tuple[str, ...]:
+def config_args(study: Study, ego: Ego, advised: int = 1) -> tuple[str, ...]:
     args: list[str] = []
     for path in study.config_files(ego):
         args += ["--config", str(path)]
+    for item in advised_sets(advised):
+        args += ["--set", item]
     return tuple(args)
+
+
+def advised_sets(advised: int) -> tuple[str, ...]:
+    """The ``--set`` of ``advised`` cars: none for one, so a one-car study keeps its ids."""
+    return () if advised == 1 else (f"scenario.advised={advised}",)
+
+
+def prefix(ego: Ego, advised: int = 1) -> str:
+    """The key prefix of ``ego``'s jobs at ``advised`` cars: the ego's name for one car."""
+    return ego.name if advised == 1 else f"{ego.name}-k{advised}"
 
 
 def plan(run: Run, study: Study) -> list[Job]:
@@ -165,16 +187,17 @@ def plan(run: Run, study: Study) -> list[Job]:
 
     jobs: list[Job] = []
     trained = [v for v in study.variants if v in RESIDUAL_POLICIES]
-    for ego in study.egos:
-        r = ego_run(run, study, ego)
-        extra = config_args(study, ego)
+    for ego, advised in ((e, k) for e in study.egos for k in study.advised):
+        r = ego_run(run, study, ego, advised)
+        extra = config_args(study, ego, advised)
+        name = prefix(ego, advised)
         for job in sweep.plan(r, study.deltas, study.seeds, trained, []):
             jobs.append(
                 replace(
                     job,
-                    key=f"{ego.name}/{job.key}",
+                    key=f"{name}/{job.key}",
                     argv=(*job.argv, *extra),
-                    needs=tuple(f"{ego.name}/{n}" for n in job.needs),
+                    needs=tuple(f"{name}/{n}" for n in job.needs),
                 )
             )
         baselines = [p for p in POLICIES if p in study.baselines]
@@ -184,7 +207,7 @@ def plan(run: Run, study: Study) -> list[Job]:
             node = pipeline.evaluation(d, baselines)  # stands on nothing: needs no job
             argv = (*pipeline.argv(r, node), *extra)
             aid = pipeline.artifact_id(r, node)
-            jobs.append(Job(f"{ego.name}/baselines-d{d}", "eval", aid, argv, (), -1, d))
+            jobs.append(Job(f"{name}/baselines-d{d}", "eval", aid, argv, (), -1, d))
     # Seed by seed over every ego (the baselines first): a study stopped part-way has whole
     # seeds of every ego rather than every seed of one. A job's needs share its seed, so the
     # stable sort keeps each after them.
@@ -277,10 +300,14 @@ def _hold_lengths(run: Run, study: Study, ego: Ego, rollouts):
 
 
 def claims_report(run: Run, study: Study, jobs: Sequence[Job], fmt: str) -> str:
-    """The claims table of a built study in ``fmt`` (``report.formats``)."""
+    """The claims table of a built study in ``fmt`` (``report.formats``); a study at
+    several counts of advised cars gets its penetration tables instead."""
     from perp_cli.report.builders import QUICK_SCALE_BANNER, quick_scale
     from perp_cli.report.claims import claims_table
     from perp_cli.report.formats import render
+
+    if study.advised != (1,):
+        return penetration_report(run, study, jobs, fmt)
 
     found = evidence(run, study, jobs)
     # The manifests alone: ``evidence`` has just opened (and hash-checked) every eval.
@@ -295,6 +322,40 @@ def claims_report(run: Run, study: Study, jobs: Sequence[Job], fmt: str) -> str:
         footnote=f"Study {study.name} ({study.path.name}); from {sources}.",
     )
     return render([table], fmt)
+
+
+def penetration_report(run: Run, study: Study, jobs: Sequence[Job], fmt: str) -> str:
+    """Per ego and δ the penetration table (``report.penetration``) over the study's counts
+    of advised cars, every training seed's rollouts pooled (each pairs with the one
+    baselines eval on the same episodes)."""
+    import pandas as pd
+
+    from perp_cli.policies.osl import equilibrium_speed
+    from perp_cli.report.builders import QUICK_SCALE_BANNER, quick_scale
+    from perp_cli.report.formats import render
+    from perp_cli.report.penetration import penetration_summary, penetration_table
+
+    e = run.cfg.eval
+    stats = {"confidence": e.confidence, "resamples": e.bootstrap_resamples, "seed": run.cfg.seed}
+    tables = []
+    for ego, d in ((ego, d) for ego in study.egos for d in study.deltas):
+        by_k, sources, configs = {}, [], []
+        for k in study.advised:
+            mine = [
+                run.store.open("eval", j.artifact_id)
+                for j in jobs
+                if j.kind == "eval" and j.delta == d and j.key.startswith(f"{prefix(ego, k)}/")
+            ]
+            by_k[k] = pd.concat([_rollouts(a) for a in mine], ignore_index=True)
+            sources += [a.id for a in mine]
+            configs += [a.config for a in mine]
+        summary, diffs = penetration_summary(by_k, **stats)
+        optimal = equilibrium_speed(ego_run(run, study, ego).cfg.scenario)
+        banner = QUICK_SCALE_BANNER if quick_scale(configs) is not None else ""
+        table = penetration_table(summary, diffs, optimal, d, tuple(sources), banner)
+        title = f"{table.title}, ego {ego.name} (training seeds pooled)"
+        tables.append(replace(table, key=f"penetration-{ego.name}-d{d}", title=title))
+    return render(tables, fmt)
 
 
 def ego_tables(run: Run, study: Study, jobs: Sequence[Job], confidence: float = 0.95) -> str:

@@ -244,3 +244,41 @@ def test_every_seed_is_evaluated_on_the_baselines_episodes(quick_study):
                 )
                 seeds.add(tuple(frame.sort_values("rollout").drop_duplicates("rollout").seed))
         assert len(seeds) == 1  # two seeds' evals and the baselines': the same episodes
+
+
+def test_a_penetration_study_plans_each_count_as_its_own_ego(tmp_path):
+    # study.advised: every ego at every count; one car keeps the one-car study's jobs
+    # exactly, the others add `--set scenario.advised=k` and so build that config's ids.
+    from perp_cli import pipeline
+
+    spec = study.load(EXPERIMENTS_DIR / "penetration.toml")
+    assert spec.advised == (1, 2, 4, 8)
+    run = Run(cfg=resolve_config(), store=ArtifactStore(tmp_path / "store"))
+    jobs = study.plan(run, spec)
+    one_car = study.plan(run, replace_advised(spec, (1,)))
+    plain = {j.key: j for j in jobs if j.key.split("/")[0] in {e.name for e in spec.egos}}
+    assert plain == {j.key: j for j in one_car}
+    four = [j for j in jobs if j.key.startswith("human-gap-k4/")]
+    assert four and all(j.argv[-2:] == ("--set", "scenario.advised=4") for j in four)
+    ego = next(e for e in spec.egos if e.name == "human-gap")
+    r = study.ego_run(run, spec, ego, 4)
+    assert r.cfg.scenario.advised == 4
+    (baselines,) = (j for j in four if j.key.endswith("baselines-d20"))
+    node = pipeline.evaluation(20, ["human", "osl", "fs"])
+    assert baselines.artifact_id == pipeline.artifact_id(r, node)
+    one = next(j for j in one_car if j.key == "human-gap/baselines-d20")
+    assert baselines.artifact_id != one.artifact_id
+    bad = tmp_path / "bad.toml"
+    text = (EXPERIMENTS_DIR / "penetration.toml").read_text()
+    bad.write_text(text.replace("[1, 2, 4, 8]", "[0]"))
+    (tmp_path / "egos").symlink_to(EXPERIMENTS_DIR / "egos")
+    for name in ("claims-config.toml", "penetration-config.toml"):
+        (tmp_path / name).symlink_to(EXPERIMENTS_DIR / name)
+    with pytest.raises(UserError, match="advised"):
+        study.load(bad)
+
+
+def replace_advised(spec, advised):
+    from dataclasses import replace
+
+    return replace(spec, advised=advised)
