@@ -101,6 +101,9 @@ def main() -> None:
     parser.add_argument("--horizon", type=int, default=4000, help="SUMO eval sim steps")
     args = parser.parse_args()
     counts = [int(k) for k in args.advised.split(",")]
+    # One training first, not measured: torch's and numba's one-time start-up would be
+    # charged to the first count otherwise.
+    twin_training(counts[0], args)
     rows = {k: (twin_training(k, args), twin_env(k, args), sumo_eval(k, args)) for k in counts}
     base = rows[counts[0]]
     print(f"δ = {args.delta}, {args.rings} twin rings, {args.iterations} TRPO iterations; "

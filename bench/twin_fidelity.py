@@ -149,7 +149,8 @@ def _sumo_rollout(env, policy, trait, seed, scenario) -> tuple[float, bool]:
     fleet's mean speed since warm-up and whether it collided."""
     several = isinstance(env, RingParallelEnv)
     if several:
-        obs, _ = env.reset(seed=seed, options={"trait_mu": [trait] + [None] * 7})
+        others = [None] * (len(env.possible_agents) - 1)  # drawn per car
+        obs, _ = env.reset(seed=seed, options={"trait_mu": [trait, *others]})
         ids = env._ring.vehicle_ids
     else:
         env.trait_mu = trait

@@ -170,7 +170,10 @@ def rebuild(
         argv += ["--seed", str(artifact.manifest.seed)]
     child = dict(os.environ, **(env or {}))
     if inputs_too:
-        argv.append("--build-missing")
+        # An artifact with no inputs (a trained PCP) has nothing to build first, and its
+        # command takes no --build-missing.
+        if artifact.manifest.inputs:
+            argv.append("--build-missing")
         child["PERP_SHIPPED_STORE"] = ""
     else:
         layers = [store.root, *store.read_only]

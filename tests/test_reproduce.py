@@ -49,6 +49,17 @@ def test_a_pcp_and_an_eval_rebuild_identical(quick_store):
         assert done.stdout.strip().endswith(f"{aid}: identical")
 
 
+def test_inputs_too_rebuilds_an_artifact_without_inputs(quick_store):
+    # A PCP has no inputs: --inputs-too has nothing to build first (its command has no
+    # --build-missing, which it once was given and refused).
+    root, _ = quick_store
+    aid = _only(root, "pcp")
+    argv = ["artifacts", "reproduce", aid, "--inputs-too", "--artifacts", str(root)]
+    done = _perp(*argv, "--no-shipped")
+    assert done.returncode == reproduce.EXIT_CODES[reproduce.IDENTICAL], done.stderr
+    assert done.stdout.strip().endswith(f"{aid}: identical")
+
+
 def test_a_report_is_not_a_computation(quick_store):
     root, _ = quick_store
     done = _perp("artifacts", "reproduce", _only(root, "report"), "--artifacts", str(root))
