@@ -282,3 +282,22 @@ def replace_advised(spec, advised):
     from dataclasses import replace
 
     return replace(spec, advised=advised)
+
+
+@pytest.mark.slow
+@pytest.mark.sumo
+def test_the_quick_penetration_study_prints_a_penetration_table(tmp_path):
+    # experiments/penetration.toml --quick: one ego at k = 1 and 2, two seeds; PCP and PeRP
+    # trained on the twin with a row per car, every eval in SUMO with each car advised.
+    argv = ["study", str(EXPERIMENTS_DIR / "penetration.toml"), "--quick", "--format", "markdown"]
+    result = runner.invoke(app, [*argv, "--artifacts", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    assert "22/22 done (0 cached)" in result.stderr
+    assert "Penetration: several advised cars, ego human-gap" in result.stdout
+    rows = [line.split("|") for line in result.stdout.splitlines() if line.startswith("| ")]
+    counts = {(r[1].strip(), r[2].strip()) for r in rows if r[2].strip().isdigit()}
+    for policy in ("No advice", "OSL", "FollowerStopper", "PCP", "PeRP"):
+        assert {(policy, "1"), (policy, "2")} <= counts
+    # Every seed's evals pair with the one baselines eval at each k: two seeds' rollouts.
+    pcp = [r for r in rows if r[1].strip() == "PCP"]
+    assert all(r[6].strip().endswith("/10") for r in pcp)
