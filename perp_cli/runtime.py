@@ -20,6 +20,8 @@ EXPERIMENTS_DIR = Path(__file__).resolve().parent.parent / "experiments"
 SHIPPED_STORE = EXPERIMENTS_DIR / "results" / "paper"
 #: The claims study's artifacts (``perp study experiments/claims.toml``), shipped beside it.
 SHIPPED_CLAIMS_STORE = EXPERIMENTS_DIR / "results" / "claims"
+#: The penetration study's (``perp study experiments/penetration.toml``): several advised cars.
+SHIPPED_PENETRATION_STORE = EXPERIMENTS_DIR / "results" / "penetration"
 
 
 def shipped_stores() -> list[Path]:
@@ -28,7 +30,7 @@ def shipped_stores() -> list[Path]:
     override = os.environ.get("PERP_SHIPPED_STORE")
     if override is not None:
         return [Path(p) for p in override.split(os.pathsep) if p]
-    return [SHIPPED_STORE, SHIPPED_CLAIMS_STORE]
+    return [SHIPPED_STORE, SHIPPED_CLAIMS_STORE, SHIPPED_PENETRATION_STORE]
 
 
 def open_store(root: Path, shipped: bool = True) -> ArtifactStore:

@@ -1,0 +1,49 @@
+"""The shipped penetration store (`experiments/results/penetration/`): whole, verified, and
+its README's tables are what `perp report --claims experiments/penetration.toml` prints from
+it today, byte for byte."""
+
+from __future__ import annotations
+
+import pytest
+from typer.testing import CliRunner
+
+from perp_cli import study
+from perp_cli.cli import app
+from perp_cli.config import resolve_config
+from perp_cli.runtime import EXPERIMENTS_DIR, Run, open_store
+
+runner = CliRunner()
+STORE = EXPERIMENTS_DIR / "results" / "penetration"
+STUDY = EXPERIMENTS_DIR / "penetration.toml"
+
+pytestmark = pytest.mark.skipif(
+    not (STORE / "README.md").is_file(),
+    reason="the penetration study has not been shipped (perp study experiments/penetration.toml)",
+)
+
+
+def test_the_shipped_penetration_store_verifies():
+    # Its one-car PCPs and datasets are the claims store's: verified with it as a layer.
+    result = runner.invoke(app, ["artifacts", "verify", "--artifacts", str(STORE)])
+    assert result.exit_code == 0, result.output
+    assert "STALE" not in result.output
+
+
+def test_it_holds_every_trained_policy_and_eval_of_the_study(tmp_path):
+    spec = study.load(STUDY)
+    assert spec.advised == (1, 2, 4, 8) and len(spec.seeds) >= 3 and len(spec.egos) == 2
+    run = Run(cfg=resolve_config(), store=open_store(tmp_path))  # the shipped layers only
+    jobs = study.plan(run, spec)
+    missing = [
+        j.key for j in jobs if j.kind in ("eval", "dti", "pcp", "residual")
+        and not run.store.exists(j.kind, j.artifact_id)
+    ]  # fmt: skip
+    assert not missing
+
+
+def test_report_reproduces_the_readme_tables(tmp_path):
+    argv = ["report", "--claims", str(STUDY), "--format", "markdown", "--artifacts", str(tmp_path)]
+    result = runner.invoke(app, argv)
+    assert result.exit_code == 0, result.output
+    assert "Penetration: several advised cars" in result.stdout
+    assert result.stdout in (STORE / "README.md").read_text()
