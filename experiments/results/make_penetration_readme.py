@@ -26,6 +26,7 @@ import tempfile
 from pathlib import Path
 
 import pandas as pd
+from make_claims_readme import size_of  # this folder's: the same measure of a store
 
 from perp_cli import study
 from perp_cli.config import resolve_config
@@ -130,23 +131,18 @@ def diagram(run: Run, spec: study.Study, jobs: list, ego, delta: int) -> str | N
 
 def copy_study(source: Path, jobs: list, log: Path | None) -> None:
     """The plan's shipped kinds from ``source`` (what another shipped store holds stays
-    there: the one-car PCPs and datasets of the claims study)."""
-    for job in jobs:
-        found = source / job.kind / job.artifact_id
-        target = STORE / job.kind / job.artifact_id
-        if job.kind in SHIPPED_KINDS and found.is_dir() and not target.exists():
-            shutil.copytree(found, target)
-    logs = source / "logs" / "study" / "penetration"
-    if logs.is_dir():
-        shutil.copytree(logs, STORE / "logs" / "jobs", dirs_exist_ok=True)
+    there: the one-car PCPs and datasets of the claims study), its job logs and ``log``."""
+    wanted = [(j.kind, j.artifact_id) for j in jobs if j.kind in SHIPPED_KINDS]
+    for kind, aid in wanted:
+        if (source / kind / aid).is_dir() and not (STORE / kind / aid).exists():
+            shutil.copytree(source / kind / aid, STORE / kind / aid)
+    if (source / "logs" / "study" / "penetration").is_dir():
+        shutil.copytree(
+            source / "logs" / "study" / "penetration", STORE / "logs" / "jobs", dirs_exist_ok=True
+        )
     if log is not None:
         (STORE / "logs").mkdir(parents=True, exist_ok=True)
         shutil.copyfile(log, STORE / "logs" / "study.log")
-
-
-def size_of(path: Path) -> str:
-    total = sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
-    return f"{total / 2**20:.1f} MiB"
 
 
 def main() -> None:
