@@ -31,21 +31,6 @@ COLUMNS = (
 )
 
 
-def advised_of(config: dict) -> int:
-    """The advised cars an artifact's config ran (``scenario.advised``, in it only away
-    from 1)."""
-    return int((config.get("scenario") or {}).get("advised", 1))
-
-
-def without_advised(config: dict) -> dict:
-    """``config`` less ``scenario.advised``: evals of several counts make one penetration
-    report, all else must agree."""
-    if "advised" not in (config.get("scenario") or {}):
-        return config
-    scenario = {k: v for k, v in config["scenario"].items() if k != "advised"}
-    return {**config, "scenario": scenario}
-
-
 def penetration_summary(
     rollouts_by_k: Mapping[int, pd.DataFrame], **stats
 ) -> tuple[pd.DataFrame, pd.DataFrame]:

@@ -18,7 +18,6 @@ truncates it. Nothing here imports the CLI.
 from __future__ import annotations
 
 import contextlib
-import math
 from typing import Any
 
 import numpy as np
@@ -88,7 +87,7 @@ class RingParallelEnv(ParallelEnv):
         self.agents = list(self.possible_agents)
         obs = self._decide()
         infos = {
-            agent: {"sim_step": 0, "trait_mu": driver.trait_mu, **self._base_info(j)}
+            agent: {"sim_step": 0, "trait_mu": driver.trait_mu, **self._base_info(self._bases, j)}
             for j, (agent, driver) in enumerate(zip(self.agents, self._drivers, strict=True))
         }
         return self._per_agent(obs), infos
@@ -128,8 +127,7 @@ class RingParallelEnv(ParallelEnv):
                 "collided": collided,
                 "colliding_ids": colliding,
             }
-            if self.options.base_policy is not None:
-                infos[agent]["base_speed"] = float(bases[j])
+            infos[agent] |= self._base_info(bases, j)
         if collided or truncated:
             ego = infos[self.agents[0]]
             ego |= self._ring.episode_metrics(
@@ -183,8 +181,6 @@ class RingParallelEnv(ParallelEnv):
     def _per_agent(self, obs: np.ndarray, agents: list[str] | None = None) -> dict:
         return {agent: obs[j] for j, agent in enumerate(agents or self.agents)}
 
-    def _base_info(self, j: int) -> dict[str, Any]:
-        if self.options.base_policy is None:
-            return {}
-        base = float(self._bases[j])
-        return {} if math.isnan(base) else {"base_speed": base}
+    def _base_info(self, bases: np.ndarray, j: int) -> dict[str, Any]:
+        """Car j's base advice for its info, when there is a base policy (RingEnv's key)."""
+        return {} if self.options.base_policy is None else {"base_speed": float(bases[j])}

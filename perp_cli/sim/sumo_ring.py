@@ -109,22 +109,27 @@ class SumoRing:
         set_speed, get_speed, colliding = self._set_speed, self._get_speed, self._colliding
         advance, cars, windows = self._advance, self.advised_ids, self.windows
         per_step_state = windows is not None or states is not None
-        # The fleet recorder reads every speed anyway: the ego's is its return value.
-        recorded_ego = recorder is not None and len(cars) == 1
         speeds: list[list[float]] = [[] for _ in cars]
+        # One advised car (every training of the paper's ring) steps a flat list of speeds,
+        # with no per-car loop inside the sim step.
+        single = len(cars) == 1
+        ego, ego_speeds = cars[0], speeds[0]
         collided = False
         steps = 0
         try:
-            for step_commands in commands.T.tolist():
-                for vid, speed in zip(cars, step_commands, strict=True):
-                    set_speed(vid, speed)
+            for row in commands[0].tolist() if single else commands.T.tolist():
+                if single:
+                    set_speed(ego, row)
+                else:
+                    for vid, speed in zip(cars, row, strict=True):
+                        set_speed(vid, speed)
                 advance()
                 steps += 1
-                if recorder is not None:
-                    ego_speed = recorder.record()
+                # The fleet recorder reads every speed anyway: the ego's is its return value.
+                ego_speed = recorder.record() if recorder is not None else None
                 if track_speed:
-                    if recorded_ego:
-                        speeds[0].append(ego_speed)
+                    if single:
+                        ego_speeds.append(get_speed(ego) if ego_speed is None else ego_speed)
                     else:
                         for car, vid in zip(speeds, cars, strict=True):
                             car.append(get_speed(vid))

@@ -138,3 +138,18 @@ def first_difference(a: dict, b: dict, path: str = "") -> str:
                 return first_difference(left, right, where)
             return f"{where}: {left!r} vs {right!r}"
     return ""
+
+
+def advised_of(config: dict) -> int:
+    """The advised cars an artifact's config ran (``scenario.advised``, in it only away
+    from 1)."""
+    return int((config.get("scenario") or {}).get("advised", 1))
+
+
+def without_advised(config: dict) -> dict:
+    """``config`` less ``scenario.advised``: evals of several counts make one penetration
+    report, all else must agree."""
+    if "advised" not in (config.get("scenario") or {}):
+        return config
+    scenario = {k: v for k, v in config["scenario"].items() if k != "advised"}
+    return {**config, "scenario": scenario}

@@ -20,7 +20,12 @@ from perp_cli.runtime import Run
 from perp_cli.stages import evaluate
 from perp_cli.stages.common import build
 from perp_cli.stages.evaluate import ROLLOUTS_FILE, TRAJECTORIES_FILE
-from perp_cli.stages.latest import first_difference, no_latest_reason
+from perp_cli.stages.latest import (
+    advised_of,
+    first_difference,
+    no_latest_reason,
+    without_advised,
+)
 from perp_cli.store import Artifact, artifact_id
 
 if TYPE_CHECKING:
@@ -71,8 +76,6 @@ def select_evals(run: Run, eval_ids: list[str], latest: bool, mixed: bool) -> li
 def _provenance(run: Run, evaluation: Artifact) -> dict:
     """What must agree between the evals of one table: the eval's config less its hold length
     and policies, and the configs of the policies it evaluated less their hold length."""
-    from perp_cli.report.penetration import without_advised
-
     config = without_advised(
         {k: v for k, v in evaluation.config.items() if k not in ("delta", "policies")}
     )
@@ -86,8 +89,6 @@ def _provenance(run: Run, evaluation: Artifact) -> dict:
 
 
 def _refuse_mixed(run: Run, evals: list[Artifact]) -> None:
-    from perp_cli.report.penetration import advised_of
-
     cells = [(int(a.config["delta"]), advised_of(a.config)) for a in evals]
     repeated = sorted({cell for cell in cells if cells.count(cell) > 1})
     if repeated:
@@ -130,7 +131,6 @@ def run(
 ) -> Artifact:
     """Render (or find) the report over ``evals`` and print its tables in ``fmt``; with
     ``out``, also copy its tables and figures there (``perp_cli.report.export``)."""
-
     if not evals:
         raise UserError(f"no eval artifact in {run.store.root}: run `perp eval` first.")
     if out is not None and out.exists() and not out.is_dir():
@@ -222,7 +222,6 @@ def _render(
     from perp_cli.policies.osl import equilibrium_speed
     from perp_cli.report import figures
     from perp_cli.report.html import Provenance, html_document
-    from perp_cli.report.penetration import advised_of
     from perp_cli.report.render import quick_scale
 
     per_eval = {a.id: _load_table(a, ROLLOUTS_FILE) for a in evals}
@@ -309,11 +308,7 @@ def _penetration(
 ) -> tuple[list[Table], pd.DataFrame]:
     """The penetration table over evals of several advised-car counts at one δ, and its
     summary (a column ``advised``)."""
-    from perp_cli.report.penetration import (
-        advised_of,
-        penetration_summary,
-        penetration_table,
-    )
+    from perp_cli.report.penetration import penetration_summary, penetration_table
     from perp_cli.report.render import QUICK_SCALE_BANNER
 
     e = run.cfg.eval
@@ -343,7 +338,6 @@ def _time_space(
 ) -> None:
     """The eval's time–space diagram, if it recorded trajectories."""
     from perp_cli.report import figures
-    from perp_cli.report.penetration import advised_of
 
     if not any(r.path == TRAJECTORIES_FILE for r in artifact.manifest.files):
         return
