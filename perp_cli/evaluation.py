@@ -128,7 +128,12 @@ def _several_advised(spec: PolicySpec, kwargs: dict[str, Any], seed: int) -> dic
             obs, _, _, _, infos = env.step(actions)
     finally:
         env.close()
-    return infos[env.possible_agents[0]]
+    info = infos[env.possible_agents[0]]
+    # Which cars crashed: SUMO's ids of both sides (``advised_<i>`` for an advised car,
+    # ``ego`` for the first, ``human_<i>`` for an IDM car), "" when none crashed. Only a
+    # rollout with several advised cars has the column, so a one-car eval's bytes stay.
+    info["metrics"] = info["metrics"] | {"collided_vehicles": " ".join(info["colliding_ids"])}
+    return info
 
 
 def run_rollouts(

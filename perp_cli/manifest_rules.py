@@ -185,6 +185,8 @@ class EvalArtifactConfig(_Computed):
     eval: EvalConfig
     fs: FollowerStopperConfig | None = None
     pi: PISaturationConfig | None = None
+    #: Present only with several advised cars (``pipeline.eval_config``).
+    advised_eval_code: int | None = None
 
 
 class ReportArtifactConfig(_Strict):

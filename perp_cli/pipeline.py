@@ -25,6 +25,7 @@ from perp_cli.names import POLICIES, VARIANTS
 from perp_cli.policies.residual import OBSERVE
 from perp_cli.policies.trpo import training_code
 from perp_cli.runtime import Run
+from perp_cli.versions import component_version
 
 if TYPE_CHECKING:
     from perp_cli.store import Artifact
@@ -132,6 +133,8 @@ def eval_config(run: Run, delta: int, policies: Sequence[str]) -> dict:
         # its input's id: an eval of the baselines is one artifact for every training seed.
         del config["seed"]
     config |= portable.tag(run.cfg)
+    if run.cfg.scenario.advised != 1:
+        config["advised_eval_code"] = component_version("advised_eval")
     # A wave damper's settings change its rollouts: hashed only when it is evaluated.
     for name in ("fs", "pi"):
         if name in policies:

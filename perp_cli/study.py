@@ -333,28 +333,34 @@ def penetration_report(run: Run, study: Study, jobs: Sequence[Job], fmt: str) ->
     from perp_cli.policies.osl import equilibrium_speed
     from perp_cli.report.builders import QUICK_SCALE_BANNER, quick_scale
     from perp_cli.report.formats import render
-    from perp_cli.report.penetration import penetration_summary, penetration_table
+    from perp_cli.report.penetration import crash_table, penetration_summary, penetration_table
 
     e = run.cfg.eval
     stats = {"confidence": e.confidence, "resamples": e.bootstrap_resamples, "seed": run.cfg.seed}
     tables = []
     for ego, d in ((ego, d) for ego in study.egos for d in study.deltas):
-        by_k, sources, configs = {}, [], []
+        by_k, found, configs = {}, [], []
         for k in study.advised:
             mine = [
                 run.store.open("eval", j.artifact_id)
                 for j in jobs
                 if j.kind == "eval" and j.delta == d and j.key.startswith(f"{prefix(ego, k)}/")
             ]
-            by_k[k] = pd.concat([_rollouts(a) for a in mine], ignore_index=True)
-            sources += [a.id for a in mine]
+            rollouts = [_rollouts(a) for a in mine]
+            by_k[k] = pd.concat(rollouts, ignore_index=True)
+            found += [(a.id, k, r) for a, r in zip(mine, rollouts, strict=True)]
             configs += [a.config for a in mine]
+        sources = tuple(eval_id for eval_id, _, _ in found)
         summary, diffs = penetration_summary(by_k, **stats)
         optimal = equilibrium_speed(ego_run(run, study, ego).cfg.scenario)
         banner = QUICK_SCALE_BANNER if quick_scale(configs) is not None else ""
-        table = penetration_table(summary, diffs, optimal, d, tuple(sources), banner)
+        table = penetration_table(summary, diffs, optimal, d, sources, banner)
         title = f"{table.title}, ego {ego.name} (training seeds pooled)"
         tables.append(replace(table, key=f"penetration-{ego.name}-d{d}", title=title))
+        crashes = crash_table(found, banner)
+        if crashes is not None:
+            title = f"{crashes.title}, ego {ego.name}"
+            tables.append(replace(crashes, key=f"crashes-{ego.name}-d{d}", title=title))
     return render(tables, fmt)
 
 

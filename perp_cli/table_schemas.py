@@ -76,6 +76,8 @@ ROLLOUTS = TableSchema(
         Column("co2_g", "float"),
         Column("co2_paper", "float"),
         Column("fuel", "float"),
+        # Only with several advised cars: the SUMO ids in the rollout's collision, "" if none.
+        Column("collided_vehicles", "string", required=False),
     ),
 )
 #: ``trajectories.parquet`` of an eval: what the time–space diagram draws.

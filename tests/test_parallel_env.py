@@ -3,6 +3,8 @@ SUMO through libsumo on short horizons."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -103,6 +105,24 @@ def test_a_collision_of_an_advised_car_ends_the_episode_and_names_it():
         env.close()
 
 
+def test_an_evals_rollout_with_several_advised_cars_names_the_cars_in_its_crash():
+    # The eval's row of a rollout that crashed: one row, its collision flag and the cars.
+    from perp_cli.evaluation import PolicySpec, RolloutTask, run_rollout
+
+    scenario = ScenarioConfig(advised=2, ego_safety="off")
+    spec = PolicySpec("osl", "constant", env_kwargs={"scenario": scenario}, advice=30.0)
+    task = RolloutTask(spec, 10, 0, seed=0, trait_mu=0.0, warmup_steps=200, horizon=400,
+                       trajectory=False)  # fmt: skip
+    row, _ = run_rollout(task)
+    assert row["collided"] and row["collision_step"] >= 0
+    cars = row["collided_vehicles"].split()
+    assert cars == sorted(set(cars)) and set(cars) & {"ego", "advised_20"}
+    # A rollout that ends without one says so with an empty name, not a missing value.
+    no_advice = PolicySpec("human", "none", env_kwargs={"scenario": ScenarioConfig(advised=2)})
+    row, _ = run_rollout(dataclasses.replace(task, policy=no_advice, horizon=50))
+    assert not row["collided"] and row["collided_vehicles"] == ""
+
+
 def test_ringenv_says_where_several_cars_go():
     from perp_cli.sim import RingEnv
 
@@ -165,6 +185,13 @@ def test_quick_eval_with_four_advised_cars(tmp_path, quick_eval):
     # One row a rollout and policy: a crash is counted once, whichever car had it.
     assert table.groupby("policy").size().eq(5).all()
     assert table["collided"].dtype == bool
+    # Each row names the cars in its crash ("" without one).
+    assert (table["collided_vehicles"] == "").eq(~table["collided"]).all()
+    # Figures of a k > 1 eval are named by their k, so a penetration report keeps each k's.
+    (report,) = root.glob("report/*")
+    assert {"time_space_d20_k4.png", "training_curves_d20_k4.png"} <= {
+        p.name for p in report.glob("*.png")
+    }
     # Another ring than the one-car quick eval: other ids, other numbers.
     (one_car,) = quick_eval[0].glob("eval/*/rollouts.parquet")
     assert rollouts.parent.name != one_car.parent.name
@@ -172,6 +199,28 @@ def test_quick_eval_with_four_advised_cars(tmp_path, quick_eval):
     for policy in ("osl", "fs"):
         four, single = (t.query(f"policy == '{policy}'")["avg_speed"] for t in (table, one))
         assert not np.allclose(four, single)
+
+
+def test_an_eval_with_several_advised_cars_prints_the_cars_in_each_crash(tmp_path):
+    # No safety check and no gap: eight cars told a constant speed crash into their leaders.
+    from typer.testing import CliRunner
+
+    from perp_cli.cli import app
+
+    argv = ["eval", "--quick", "--no-progress", "--no-shipped", "--artifacts", str(tmp_path)]
+    sets = ["scenario.advised=8", "scenario.ego_safety=off", "scenario.ego_min_gap=0"]
+    argv += ["--policy", "osl", "--baselines", "human", *(f"--set={s}" for s in sets)]
+    result = CliRunner().invoke(app, argv)
+    assert result.exit_code == 0, result.output
+    assert "Collisions: the cars in each" in result.output
+    # Every OSL rollout crashed here, and each row names an advised car and the IDM car it
+    # hit; no advice (every car on IDM) never does.
+    rows = [line for line in result.output.splitlines() if line.startswith("│ OSL ")]
+    crashes = [row for row in rows if "human_" in row]
+    assert len(crashes) == 5
+    assert all("advised_" in row or "ego" in row for row in crashes)
+    assert not any(line.startswith("│ No advice ") and "human_" in line
+                   for line in result.output.splitlines())  # fmt: skip
 
 
 def test_a_report_over_several_advised_counts_is_the_penetration_table(tmp_path):

@@ -10,7 +10,7 @@ rollouts it is handed, never the store.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 
 import pandas as pd
 
@@ -99,3 +99,46 @@ def _difference_cell(diff: dict | None) -> Cell:
         return Cell(MISSING)
     mean, low, high = diff["mean_diff"], diff["ci_low"], diff["ci_high"]
     return Cell(ci_text(mean, low, high, 3, signed=True), mean, low, high)
+
+
+
+CRASH_COLUMNS = (
+    "Policy", "δ", "k", "rollout", "episode seed", "sim step", "cars in the collision", "eval"
+)  # fmt: skip
+
+
+def crash_table(evals: Iterable[tuple[str, int, pd.DataFrame]], banner: str = "") -> Table | None:
+    """One row per rollout that ended in a collision, naming the cars in it, over ``evals``
+    (each its id, its count k and its rollouts). Only an eval with several advised cars
+    records the cars (the rollouts table's ``collided_vehicles``); None when none of those
+    crashed."""
+    crashed = [
+        rollouts.loc[rollouts["collided"]].assign(advised=k, eval=eval_id)
+        for eval_id, k, rollouts in evals
+        if "collided_vehicles" in rollouts.columns
+    ]
+    crashed = [frame for frame in crashed if not frame.empty]
+    if not crashed:
+        return None
+    frame = pd.concat(crashed, ignore_index=True)
+    frame = frame.assign(rank=frame["policy"].map(policy_rank))
+    order = ["rank", "delta", "advised", "eval", "rollout"]
+    rows = tuple(
+        Row(
+            display_name(r["policy"]),
+            (
+                *(Cell(str(r[c]), r[c]) for c in ("delta", "advised", "rollout", "seed")),
+                Cell(str(r["collision_step"]), r["collision_step"]),
+                Cell(", ".join(str(r["collided_vehicles"]).split()) or MISSING),
+                Cell(r["eval"]),
+            ),
+        )
+        for r in frame.sort_values(order).to_dict("records")
+    )
+    footnote = (
+        "Every rollout that ended in a collision, with the sim step after the warm-up and "
+        "SUMO's ids of the cars in it: ego and advised_<i> are advised cars, human_<i> drive "
+        "IDM. Only evals with several advised cars record the cars."
+    )
+    title = "Collisions: the cars in each"
+    return Table("crashes", title, CRASH_COLUMNS, rows, footnote, banner=banner)

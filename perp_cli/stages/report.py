@@ -279,6 +279,7 @@ def _tables(
     with the quick-scale banner where the evals are ``quick``; and the summary behind them."""
     import pandas as pd
 
+    from perp_cli.report.penetration import crash_table
     from perp_cli.report.render import QUICK_SCALE_BANNER, build_tables
     from perp_cli.report.tables import by_trait, paired_comparisons, summarize
 
@@ -296,7 +297,10 @@ def _tables(
         sources=[a.id for a in evals],
         banner=QUICK_SCALE_BANNER if quick is not None else None,
     )
-    return tables, summary
+    # Which cars crashed, where the evals had several advised cars (None at k = 1).
+    found = [(a.id, advised_of(a.config), per_eval[a.id]) for a in evals]
+    crashes = crash_table(found, QUICK_SCALE_BANNER if quick is not None else "")
+    return tables + ([crashes] if crashes is not None else []), summary
 
 
 def _penetration(
@@ -308,7 +312,7 @@ def _penetration(
 ) -> tuple[list[Table], pd.DataFrame]:
     """The penetration table over evals of several advised-car counts at one δ, and its
     summary (a column ``advised``)."""
-    from perp_cli.report.penetration import penetration_summary, penetration_table
+    from perp_cli.report.penetration import crash_table, penetration_summary, penetration_table
     from perp_cli.report.render import QUICK_SCALE_BANNER
 
     e = run.cfg.eval
@@ -318,7 +322,11 @@ def _penetration(
     banner = QUICK_SCALE_BANNER if quick is not None else ""
     delta = int(evals[0].config["delta"])
     sources = tuple(a.id for a in evals)
-    return [penetration_table(summary, diffs, optimal_speed, delta, sources, banner)], summary
+    tables = [
+        penetration_table(summary, diffs, optimal_speed, delta, sources, banner),
+        crash_table([(a.id, advised_of(a.config), per_eval[a.id]) for a in evals], banner),
+    ]
+    return [table for table in tables if table is not None], summary
 
 
 def _write_tables(directory: Path, tables: list[Table], summary: pd.DataFrame) -> None:
@@ -388,7 +396,8 @@ def _training_curves(run: Run, artifact: Artifact, directory: Path) -> list[str]
     if not curves:
         return []
     delta = int(artifact.config["delta"])
-    name = f"training_curves_d{delta}.png"
+    k = advised_of(artifact.config)  # a penetration report draws one figure per count
+    name = f"training_curves_d{delta}.png" if k == 1 else f"training_curves_d{delta}_k{k}.png"
     figures.training_curves(curves, directory / name, delta, kept_trials)
     return [name]
 
