@@ -10,6 +10,10 @@ Prints, for each k of ``--advised`` (default 1,2,4,8):
 3. **SUMO eval**: sim steps per second of one eval rollout's loop (``record="all"``, every
    advised car held at the OSL speed): ``RingEnv`` at k = 1, ``RingParallelEnv`` beyond.
 
+Then what the ``fleet`` reward costs a SUMO training env (``record="ego"``, so only the
+reward reads the fleet): sim steps per second with each car's own speed as the reward and
+with the fleet's mean speed, at the smallest and the largest k, and their ratio.
+
 Usage:
 
     python bench/advised_throughput.py [--advised 1,2,4,8] [--iterations 5] [--rings 16]
@@ -68,13 +72,13 @@ def twin_env(k: int, args) -> float:
     return steps * env.num_envs / (time.perf_counter() - started)
 
 
-def sumo_eval(k: int, args) -> float:
+def sumo_eval(k: int, args, record: str = "all", reward: str = "paper") -> float:
     from perp_cli.sim import RingEnv, RingParallelEnv
 
     scenario = ScenarioConfig(advised=k)
     speed = np.array([equilibrium_speed(scenario)], dtype=np.float32)
     kwargs = dict(hold_length=args.delta, warmup_steps=600, horizon=args.horizon,
-                  action="speed", record="all", scenario=scenario)  # fmt: skip
+                  action="speed", record=record, reward=reward, scenario=scenario)  # fmt: skip
     env = RingEnv(**kwargs) if k == 1 else RingParallelEnv(**kwargs)
     try:
         env.reset(seed=0)
@@ -112,6 +116,10 @@ def main() -> None:
     for k, (train, env, sumo) in rows.items():
         print(f"  {k:<3} {train:>14,.0f} ({train / base[0]:4.2f})   {env:>14,.0f} "
               f"({env / base[1]:4.2f})   {sumo:>16,.0f} ({sumo / base[2]:4.2f})")  # fmt: skip
+    print("SUMO training env (record='ego'), sim steps/s: own-speed reward, fleet reward, ratio")
+    for k in sorted({counts[0], counts[-1]}):
+        own, fleet = (sumo_eval(k, args, "ego", reward) for reward in ("speed", "fleet"))
+        print(f"  k = {k:<3} {own:>10,.0f}   {fleet:>10,.0f}   ({fleet / own:4.2f})")
 
 
 if __name__ == "__main__":

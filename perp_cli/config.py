@@ -212,6 +212,15 @@ class PCPConfig(TRPOConfig):
             "with `perp import-pcp` (the other pcp settings then do not apply)"
         ),
     )
+    # Unmarked: hashed only away from "speed", so every PCP id made before it stays.
+    reward: Literal["speed", "fleet"] = Field(
+        "speed",
+        description=(
+            "'speed': each advised car's own speed over the hold (the paper's); 'fleet': the "
+            "mean speed of every vehicle on the ring, the same for every advised car (trials "
+            "are then scored by it too)"
+        ),
+    )
 
 
 class CollectConfig(_Model):
@@ -274,8 +283,13 @@ class ResidualConfig(TRPOConfig):
     warmup_steps: WarmupSteps = EPISODE_WARMUP_STEPS
     horizon: Horizon = EPISODE_HORIZON
     residual_bound: Hashed[float] = Field(6.0, gt=0, description="residual action in [-b, b] m/s")
-    reward: Hashed[Literal["paper", "speed"]] = Field(
-        "paper", description="'paper': a_driver-|a_driver-a_PCP|; 'speed': the reference code's"
+    reward: Hashed[Literal["paper", "speed", "fleet"]] = Field(
+        "paper",
+        description=(
+            "'paper': a_driver-|a_driver-a_PCP|; 'speed': the car's own speed, the reference "
+            "code's; 'fleet': the mean speed of every vehicle on the ring, the same for every "
+            "advised car"
+        ),
     )
     pcp_action: PCPAction = "argmax"
 

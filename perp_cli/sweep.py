@@ -217,7 +217,6 @@ def execute(
         if not run.force and existing(run, job.kind, job.artifact_id) is not None:
             done.add(job.key)
             progress.cached += 1
-    say(progress.line(lanes))
     failed: set[str] = set()
     futures: dict[cf.Future[int], tuple[Job, float]] = {}
     while True:
@@ -236,6 +235,8 @@ def execute(
             progress.running.add(job.key)
         if not futures:
             break
+        # Said once the free lanes are filled again, so "running" counts what runs.
+        say(progress.line(lanes))
         finished, _ = cf.wait(futures, return_when=cf.FIRST_COMPLETED)
         for future in finished:
             job, began = futures.pop(future)
@@ -254,7 +255,7 @@ def execute(
             else:
                 failed.add(job.key)
                 progress.failed.append(f"{job.key} ({why}; see {logs / (job.key + '.log')})")
-        say(progress.line(lanes))
+    say(progress.line(lanes))
     return progress
 
 

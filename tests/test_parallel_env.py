@@ -123,6 +123,38 @@ def test_an_evals_rollout_with_several_advised_cars_names_the_cars_in_its_crash(
     assert not row["collided"] and row["collided_vehicles"] == ""
 
 
+@pytest.mark.parametrize("advised", [1, 2])
+def test_the_fleet_reward_is_every_vehicles_mean_speed_for_every_car(advised):
+    # Holds of 10 steps over a horizon of 100: the mean reward × v_max is the mean over
+    # every step and vehicle, which is the rollout's avg_speed (read vehicle by vehicle).
+    from perp_cli.sim import RingEnv
+
+    kwargs = SHORT | {"action": "speed", "reward": "fleet", "record": "all"}
+    if advised == 1:
+        env = RingEnv(**kwargs)
+        env.reset(seed=3)
+        rewards, done = [], False
+        while not done:
+            _, reward, terminated, truncated, info = env.step(np.array([9.0]))
+            rewards.append([reward])
+            done = terminated or truncated
+    else:
+        env = _env(advised, **kwargs)
+        env.reset(seed=3)
+        rewards = []
+        while env.agents:
+            _, reward, _, _, infos = env.step({a: np.array([9.0]) for a in env.agents})
+            rewards.append(list(reward.values()))
+        info = infos["ego"]
+    env.close()
+    rewards = np.array(rewards)
+    assert rewards.shape == (10, advised)
+    # One objective: every car of the ring gets the same reward.
+    assert (rewards == rewards[:, :1]).all()
+    v_max = ScenarioConfig().max_speed
+    assert rewards.mean() * v_max == pytest.approx(info["metrics"]["avg_speed"], abs=1e-9)
+
+
 def test_ringenv_says_where_several_cars_go():
     from perp_cli.sim import RingEnv
 
@@ -132,13 +164,15 @@ def test_ringenv_says_where_several_cars_go():
         ScenarioConfig(advised=41)
 
 
-@pytest.mark.parametrize("advised", [2, 4])
-def test_the_twin_plays_the_parallel_envs_episode_car_by_car(advised):
+@pytest.mark.parametrize(("advised", "reward"), [(2, "paper"), (4, "paper"), (2, "fleet")])
+def test_the_twin_plays_the_parallel_envs_episode_car_by_car(advised, reward):
     # Without speed factors (SUMO draws its own) the twin is SUMO's physics: k cars a ring
-    # are k envs of the twin's VecEnv, each car's observation, reward and command equal.
+    # are k envs of the twin's VecEnv, each car's observation, reward and command equal
+    # (the car's own speed for a PCP level; with "fleet", every vehicle's mean speed).
     from perp_cli.twin import TwinVecEnv
 
-    kwargs = SHORT | {"action": "pcp", "scenario": ScenarioConfig(advised=advised, speed_dev=0.0)}
+    scenario = ScenarioConfig(advised=advised, speed_dev=0.0)
+    kwargs = SHORT | {"action": "pcp", "scenario": scenario, "reward": reward}
     twin = TwinVecEnv(2, **kwargs)
     assert twin.num_envs == 2 * advised
     twin.seed(21)

@@ -84,6 +84,20 @@ def test_trials_keep_the_best_and_record_all(make_run):
     assert metrics["best_trial"] == int(np.argmax(scores))
 
 
+def test_the_fleet_reward_trains_another_pcp_scored_by_the_fleets_speed(make_run):
+    # Two advised cars on the twin, rewarded with the ring's mean speed: its own id, trials
+    # scored by the fleet's speed, the curve's ego speed read from the observation.
+    sets = ("pcp.iterations=1", "pcp.trials=2", "pcp.trial_rollouts=1", "scenario.advised=2")
+    twin = ("pcp.backend=twin", "pcp.update=fast")
+    own = train_pcp.train_pcp(make_run(*sets, *twin), 20)
+    fleet = train_pcp.train_pcp(make_run(*sets, *twin, "pcp.reward=fleet"), 20)
+    assert fleet.id != own.id and fleet.config["pcp"]["reward"] == "fleet"
+    assert "reward" not in own.config["pcp"]  # the default leaves every id as it was
+    scores = [t["score_mean_fleet_speed"] for t in fleet.manifest.metrics["trials"]]
+    assert all(0 < score < 35 for score in scores)
+    assert 0 < fleet.manifest.metrics["final_mean_ego_speed"] < 35
+
+
 def test_corrupted_zip_fails_naming_the_file(make_run, store_root):
     run = make_run(root=store_root)
     artifact = train_pcp.train_pcp(run, 20)

@@ -4,16 +4,16 @@
 
 ``--from STORE`` first copies the study's artifacts from the store that ran it (every PCP,
 DTI, residual and eval of the plan that no other shipped store holds; never datasets or
-reports) and its job logs into ``penetration/``; ``--log`` is the output of ``perp study``
-(copied to ``penetration/logs/study.log``).
+reports) and its job logs into ``penetration/``, and removes what the plan no longer names;
+``--log`` is the output of ``perp study`` (copied to ``penetration/logs/study.log``).
 
 The penetration tables are ``perp report --claims experiments/penetration.toml --format
 markdown``, run as a user would (the shipped stores as read-only layers), so the README's
 tables and the command's output are the same bytes. Then, per ego, what grows with the
 number of advised cars k and what does not (each learned policy's and baseline's paired
 difference to no advice at every k, with its verdict, and its collisions), the speed
-against k, a time–space diagram at the largest k, the study's wall time per job kind, the
-store's size, and the hand-written account in ``penetration/NOTES.md``.
+against k, a time–space diagram at the largest k, the store's size, and the hand-written
+account in ``penetration/NOTES.md``.
 """
 
 from __future__ import annotations
@@ -145,6 +145,19 @@ def copy_study(source: Path, jobs: list, log: Path | None) -> None:
         shutil.copyfile(log, STORE / "logs" / "study.log")
 
 
+def prune_unplanned(jobs: list) -> list[str]:
+    """Remove what the study's plan no longer names (an eval whose code version moved on):
+    the shipped store holds exactly the plan's artifacts. The ids removed."""
+    wanted = {(j.kind, j.artifact_id) for j in jobs}
+    removed = []
+    for kind in SHIPPED_KINDS:
+        for path in sorted((STORE / kind).glob("*")):
+            if (kind, path.name) not in wanted:
+                shutil.rmtree(path)
+                removed.append(path.name)
+    return removed
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--from", dest="source", type=Path, help="the store that ran the study")
@@ -157,6 +170,9 @@ def main() -> None:
     jobs = study.plan(run, spec)
     if args.source is not None:
         copy_study(args.source, jobs, args.log)
+        if not args.quick:  # a quick plan names few of the full store's artifacts
+            for name in prune_unplanned(jobs):
+                print(f"removed {name}: the plan no longer names it", file=sys.stderr)
     (STORE / "figures").mkdir(exist_ok=True)
     notes = STORE / "NOTES.md"
     per_ego = []

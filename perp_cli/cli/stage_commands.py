@@ -145,7 +145,9 @@ def train_perp(
     iterations: Annotated[
         int | None, typer.Option(min=1, help="TRPO iterations [residual.iterations].")
     ] = None,
-    reward: Annotated[str | None, typer.Option(help="paper | speed [residual.reward].")] = None,
+    reward: Annotated[
+        str | None, typer.Option(help="paper | speed | fleet [residual.reward].")
+    ] = None,
     n_envs: Annotated[
         int | None, typer.Option("--n-envs", min=1, help="SUMO processes [residual.n_envs].")
     ] = None,

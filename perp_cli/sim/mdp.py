@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from typing import Any, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 from gymnasium import spaces
@@ -225,44 +225,56 @@ def base_advice(options: EnvOptions, observation: Observation, states: np.ndarra
 class Reward:
     """A decision's reward: the mean over its sim steps of a per-step reward ÷ v_max."""
 
-    #: Whether the env must read the ego's speed after every sim step for it.
-    reads_ego_speed: bool
+    #: The speeds the env must read after every sim step for it: each advised car's own
+    #: ("car"), the mean over every vehicle of the ring ("fleet"), or none.
+    reads: Literal["car", "fleet"] | None
 
     def __init__(self, v_max: float) -> None:
         self.v_max = v_max
 
-    def per_step(self, ego_speeds: Any, commands: np.ndarray, bases: np.ndarray) -> np.ndarray:
+    def per_step(self, speeds: Any, commands: np.ndarray, bases: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
     def __call__(
-        self, ego_speeds: Any, commands: np.ndarray, steps: np.ndarray, bases: np.ndarray
+        self, speeds: Any, commands: np.ndarray, steps: np.ndarray, bases: np.ndarray
     ) -> np.ndarray:
-        """Each row's reward, (B,): ``ego_speeds`` and ``commands`` are (B, H), of which row
-        i's first ``steps[i]`` were driven; ``bases`` the decision's base advice (B,)."""
+        """Each row's reward, (B,): ``speeds`` (what ``reads`` names) and ``commands`` are
+        (B, H), of which row i's first ``steps[i]`` were driven; ``bases`` the decision's
+        base advice (B,)."""
         taken = np.arange(commands.shape[1]) < steps[:, None]
-        per_step = self.per_step(ego_speeds, commands, np.asarray(bases)[:, None])
+        per_step = self.per_step(speeds, commands, np.asarray(bases)[:, None])
         return np.where(taken, per_step, 0.0).sum(axis=1) / steps / self.v_max
 
 
 class SpeedReward(Reward):
-    """``v_ego``: the PCP's reward, and the residual's with ``reward="speed"``."""
+    """``v_car``, the advised car's own speed: the PCP's reward, and the residual's with
+    ``reward="speed"``."""
 
-    reads_ego_speed = True
+    reads = "car"
 
-    def per_step(self, ego_speeds, commands, bases):
-        return ego_speeds
+    def per_step(self, speeds, commands, bases):
+        return speeds
+
+
+class FleetReward(SpeedReward):
+    """The mean speed of every vehicle of the ring (``reward="fleet"``): each advised car is
+    rewarded for the whole ring, not for itself."""
+
+    reads = "fleet"
 
 
 class PaperReward(Reward):
     """``a_driver − |a_driver − a_base|``: the paper's residual reward (design §4)."""
 
-    reads_ego_speed = False
+    reads = None
 
-    def per_step(self, ego_speeds, commands, bases):
+    def per_step(self, speeds, commands, bases):
         return commands - np.abs(commands - bases)
 
 
 def reward_for(options: EnvOptions) -> Reward:
+    if options.reward == "fleet":
+        return FleetReward(options.v_max)
     if options.action == "residual" and options.reward == "paper":
         return PaperReward(options.v_max)
     return SpeedReward(options.v_max)

@@ -74,8 +74,13 @@ class EnvOptions(BaseModel):
     )
     latent_dim: int = Field(2, ge=1, description="size of trait_encoder's z")
     window_length: int = Field(20, ge=1, description="sim-step states in a window")
-    reward: Literal["speed", "paper"] = Field(
-        "paper", description="residual reward: the ego's speed, or the paper's a − |a − a_base|"
+    reward: Literal["speed", "paper", "fleet"] = Field(
+        "paper",
+        description=(
+            "'fleet': the mean speed of every vehicle, whatever the action; else the residual's "
+            "reward: the car's own speed ('speed') or the paper's a − |a − a_base| ('paper'); "
+            "a PCP level or a speed is rewarded with the car's own speed"
+        ),
     )
     residual_bound: float = Field(RESIDUAL_BOUND, gt=0, description="residual action bound (m/s)")
     record: Literal["ego", "all"] = Field(

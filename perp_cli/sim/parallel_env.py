@@ -105,7 +105,7 @@ class RingParallelEnv(ParallelEnv):
         n = min(self.options.hold_length, self.options.horizon - self._t)
         commands = drive(self._drivers, advised, np.full(k, n), self._decision_states, n)
         speeds, steps, collided = self._ring.hold(
-            commands, self._t, self._reward.reads_ego_speed, self._states, self._recorder
+            commands, self._t, self._reward.reads, self._states, self._recorder
         )
         colliding = self._ring.colliding_ids() if collided else []
         collision_step = self._t + steps - 1 if collided else -1
@@ -113,7 +113,7 @@ class RingParallelEnv(ParallelEnv):
         if collided:
             rewards = np.full(k, float(self.scenario.collision_penalty))
         else:
-            ego = np.asarray(speeds) if self._reward.reads_ego_speed else None
+            ego = np.asarray(speeds) if self._reward.reads else None
             rewards = self._reward(ego, commands[:, :steps], np.full(k, steps), bases)
         truncated = not collided and self._t >= self.options.horizon
         obs = self._decide()

@@ -280,7 +280,7 @@ class RingEnv(gymnasium.Env):
             speeds, steps, collided = self._ring.hold(
                 driver_speeds[None],
                 self._t,
-                self._reward.reads_ego_speed,
+                self._reward.reads,
                 self._states,
                 self._recorder,
             )
@@ -293,7 +293,7 @@ class RingEnv(gymnasium.Env):
         if collided:
             reward = float(self.scenario.collision_penalty)
         else:
-            ego = np.asarray(speeds) if self._reward.reads_ego_speed else None
+            ego = np.asarray(speeds) if self._reward.reads else None
             bases = np.array([math.nan if base is None else base])
             drove = driver_speeds[None, :steps]
             reward = float(self._reward(ego, drove, np.array([steps]), bases)[0])

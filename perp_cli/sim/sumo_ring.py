@@ -98,18 +98,22 @@ class SumoRing:
         self,
         commands: np.ndarray,
         t: int,
-        track_speed: bool,
+        track: str | None,
         states: list[State] | None,
         recorder: FleetRecorder | None,
     ) -> tuple[list[list[float]], int, bool]:
         """Drive one hold from sim step ``t``, ``commands`` (k, n) the advised cars' speeds
-        per sim step: each car's speeds (``track_speed``), the sim steps done and whether a
+        per sim step: per car the speeds a reward reads (``track``: "car", its own; "fleet",
+        the mean over every vehicle, one list for all), the sim steps done and whether a
         collision ended it; every vehicle must still be there. Each step's states go into the
         windows, and the ego's into ``states``, when they are kept."""
         set_speed, get_speed, colliding = self._set_speed, self._get_speed, self._colliding
         advance, cars, windows = self._advance, self.advised_ids, self.windows
         per_step_state = windows is not None or states is not None
-        speeds: list[list[float]] = [[] for _ in cars]
+        fleet = track == "fleet"
+        track_speed = track == "car"
+        fleet_speeds: list[float] = []
+        speeds: list[list[float]] = [fleet_speeds] * len(cars) if fleet else [[] for _ in cars]
         # One advised car (every training of the paper's ring) steps a flat list of speeds,
         # with no per-car loop inside the sim step.
         single = len(cars) == 1
@@ -133,6 +137,8 @@ class SumoRing:
                     else:
                         for car, vid in zip(speeds, cars, strict=True):
                             car.append(get_speed(vid))
+                elif fleet:
+                    fleet_speeds.append(self._fleet_speed())
                 if per_step_state:
                     self._keep_states(windows, states)
                 if colliding():
@@ -215,6 +221,12 @@ class SumoRing:
         self._set_speed = lookup("vehicle", "setSpeed") if advised else _no_advice
         self._get_speed = lookup("vehicle", "getSpeed")
         self._colliding = lookup("simulation", "getCollidingVehiclesNumber")
+        # The fleet's mean speed from the arcs' means (every vehicle is on one arc): 8 calls
+        # a step, not 40.
+        mean_speed = lookup("edge", "getLastStepMeanSpeed")
+        on_arc = lookup("edge", "getLastStepVehicleNumber")
+        edges, n = tuple(self.files.edges), self.scenario.num_vehicles
+        self._fleet_speed = lambda: sum(mean_speed(e) * on_arc(e) for e in edges) / n
         # libsumo.simulationStep adds two Python frames and a pass over traci's step
         # listeners, which perp never registers: about 1 µs of a 70 µs step.
         self._advance = lookup("simulation", "step")

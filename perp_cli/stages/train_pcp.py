@@ -67,7 +67,11 @@ def _train(run: Run, delta: int, aid: str, directory: Path) -> dict:
         "action": "pcp",
         "record": "ego",
         "scenario": run.cfg.scenario,
+        "reward": pcp.reward,
     }
+    # The reward is v/35 averaged over the hold, v the car's own speed or the fleet's: a
+    # decision's or rollout's mean reward is that mean speed.
+    of_reward = "fleet" if pcp.reward == "fleet" else "ego"
     best = trials.train_best(
         run,
         trials.Trials(
@@ -79,9 +83,12 @@ def _train(run: Run, delta: int, aid: str, directory: Path) -> dict:
                 run, "pcp", aid, file, f"pcp {aid}{of_trials}", pcp.checkpoint_every
             ),
             score=lambda model: _score(run, delta, env_kwargs, model),
-            score_key="score_mean_ego_speed",
-            # The PCP's reward is v_ego/35 averaged over the hold: its mean ego speed.
-            speed_of_reward=lambda rewards: np.asarray(rewards) * run.cfg.scenario.max_speed,
+            score_key=f"score_mean_{of_reward}_speed",
+            # The curve's ego speed: from the reward where it is the ego's, else from the
+            # observation (the ego's speed at the end of each hold).
+            speed_of_reward=(lambda rewards: np.asarray(rewards) * run.cfg.scenario.max_speed)
+            if of_reward == "ego"
+            else None,
         ),
         directory,
     )
@@ -101,7 +108,8 @@ def _train(run: Run, delta: int, aid: str, directory: Path) -> dict:
 
 
 def _score(run: Run, delta: int, env_kwargs: dict, model) -> float:
-    """Mean ego speed of ``pcp.trial_rollouts`` seeded rollouts with the five traits."""
+    """Mean speed of ``pcp.trial_rollouts`` seeded rollouts with the five traits: the ego's,
+    or the fleet's with ``pcp.reward = "fleet"`` (the speed the reward is)."""
     from perp_cli.policies.pcp import advisor_from_model
 
     v_max = run.cfg.scenario.max_speed
@@ -111,6 +119,5 @@ def _score(run: Run, delta: int, env_kwargs: dict, model) -> float:
         {**env_kwargs, "driver": "trait"},
         (run.cfg.seed, f"pcp-trial-score-{delta}"),
         act=advisor.action,
-        # The PCP's reward is v_ego/35: a rollout's mean reward is its mean ego speed.
         measure=lambda rewards, info: float(np.mean(rewards)) * v_max,
     )

@@ -111,6 +111,9 @@ class TwinVecEnv(VecEnv):
         by_ring = commands.reshape(n, k, hold)
         speeds = np.zeros((n * k, hold))
         speeds_by_ring = speeds.reshape(n, k, hold)
+        # The fleet reward reads every vehicle's mean speed, the same for a ring's cars.
+        fleet = self._reward.reads == "fleet"
+        fleet_speeds = np.zeros((n, hold))
         steps = np.zeros(n, dtype=np.int64)
         collided = np.zeros(n, dtype=bool)
         for t in range(int(ring_lengths.max())):
@@ -119,14 +122,20 @@ class TwinVecEnv(VecEnv):
                 hit = ring.step(by_ring[:, :, t])
                 steps += 1
                 speeds_by_ring[:, :, t] = ring.v[:, self._advised]
+                if fleet:
+                    fleet_speeds[:, t] = ring.v.mean(axis=1)
                 collided |= hit
             else:
                 hit = ring.step(by_ring[live, :, t], np.flatnonzero(live))
                 steps[live] += 1
                 speeds_by_ring[live, :, t] = ring.v[live][:, self._advised]
+                if fleet:
+                    fleet_speeds[live, t] = ring.v[live].mean(axis=1)
                 collided[live] |= hit
             if self._needs_window:
                 self._keep_windows(np.flatnonzero(live))
+        if fleet:
+            speeds = np.repeat(fleet_speeds, k, axis=0)
 
         row_steps, row_collided = np.repeat(steps, k), np.repeat(collided, k)
         rewards = self._reward(speeds, commands, row_steps, bases).astype(np.float32)
