@@ -31,8 +31,8 @@ def test_the_shipped_penetration_store_verifies():
 
 def test_it_holds_every_trained_policy_and_eval_of_the_study(tmp_path):
     spec = study.load(STUDY)
-    # Two training seeds shipped (the issue asks three: seed 2 is still to be built).
-    assert spec.advised == (1, 2, 4, 8) and len(spec.seeds) >= 2 and len(spec.egos) == 2
+    # The grid of the issue: three training seeds, two egos, four counts.
+    assert spec.advised == (1, 2, 4, 8) and len(spec.seeds) >= 3 and len(spec.egos) == 2
     run = Run(cfg=resolve_config(), store=open_store(tmp_path))  # the shipped layers only
     jobs = study.plan(run, spec)
     missing = [
@@ -40,6 +40,11 @@ def test_it_holds_every_trained_policy_and_eval_of_the_study(tmp_path):
         and not run.store.exists(j.kind, j.artifact_id)
     ]  # fmt: skip
     assert not missing
+    # And nothing else: no artifact an older plan named (an eval of older code).
+    planned = {(j.kind, j.artifact_id) for j in jobs}
+    kinds = ("eval", "dti", "pcp", "residual")
+    extra = [p.name for k in kinds for p in (STORE / k).glob("*") if (k, p.name) not in planned]
+    assert not extra
 
 
 def test_report_reproduces_the_readme_tables(tmp_path):

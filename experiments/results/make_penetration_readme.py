@@ -33,7 +33,7 @@ from perp_cli.config import resolve_config
 from perp_cli.policies.osl import equilibrium_speed
 from perp_cli.report.figures import speed_vs_advised, time_space, time_space_title
 from perp_cli.report.penetration import penetration_summary
-from perp_cli.report.tables import display_name, policy_rank
+from perp_cli.report.tables import display_name, paired_differences, policy_rank
 from perp_cli.runtime import Run, open_store
 from perp_cli.stages.evaluate import ROLLOUTS_FILE, TRAJECTORIES_FILE
 
@@ -96,6 +96,32 @@ def growth(run: Run, spec: study.Study, jobs: list, ego, delta: int) -> tuple[st
                 cells.append(f"{d.mean_diff:+.3f} ({d.verdict}), {crashes}")
         lines.append(f"| {display_name(policy)} | " + " | ".join(cells) + " |")
     return "\n".join(lines), summary
+
+
+def per_seed(run: Run, spec: study.Study, jobs: list, ego, delta: int) -> str:
+    """Per learned policy and k, each training seed's paired difference to no advice (its
+    50 pairs alone, with its verdict): whether the pooled verdict holds seed by seed."""
+    e = run.cfg.eval
+    stats = {"confidence": e.confidence, "resamples": e.bootstrap_resamples, "seed": run.cfg.seed}
+    cells: dict[tuple[str, int], list[str]] = {}
+    for k in spec.advised:
+        mine = [j for j in jobs if j.kind == "eval" and j.delta == delta
+                and j.key.startswith(f"{study.prefix(ego, k)}/")]  # fmt: skip
+        rollouts = {j.key: pd.read_parquet(run.store.open("eval", j.artifact_id).file(
+            ROLLOUTS_FILE)) for j in mine}  # fmt: skip
+        human = pd.concat(r.loc[r.policy == "human"] for r in rollouts.values())
+        for j in sorted((j for j in mine if "/baselines-" not in j.key), key=lambda j: j.seed):
+            pairs = pd.concat([human, rollouts[j.key]], ignore_index=True)
+            for d in paired_differences(pairs, baseline="human", **stats).to_dict("records"):
+                cells.setdefault((d["policy"], k), []).append(
+                    f"s{j.seed} {d['mean_diff']:+.3f} ({d['verdict']})"
+                )
+    lines = ["| policy | " + " | ".join(f"k = {k}" for k in spec.advised) + " |",
+             "|---|" + "---|" * len(spec.advised)]  # fmt: skip
+    for policy in sorted({p for p, _ in cells}, key=policy_rank):
+        row = ("<br>".join(cells.get((policy, k), ["–"])) for k in spec.advised)
+        lines.append(f"| {display_name(policy)} | " + " | ".join(row) + " |")
+    return "\n".join(lines)
 
 
 def diagram(run: Run, spec: study.Study, jobs: list, ego, delta: int) -> str | None:
@@ -190,6 +216,11 @@ def main() -> None:
                 "rollouts with a crash; no advice's own row is its speed.",
                 "",
                 table,
+                "",
+                "Each training seed alone (s0, s1, …: its 50 pairs with the same no-advice "
+                "rollouts, m/s, with its verdict):",
+                "",
+                per_seed(run, spec, jobs, ego, delta),
                 "",
                 f"![speed against k, {ego.name}](figures/{figure})",
                 "",
