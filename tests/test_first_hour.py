@@ -115,13 +115,14 @@ def test_report_out_through_a_file_is_one_sentence(tmp_path):
 
 
 def test_rollout_workers_ignore_ctrl_c():
+    parent = signal.getsignal(signal.SIGINT)  # SIG_IGN already where pytest runs in a job
     code = (
         "import signal\nfrom perp_cli.evaluation import _ignore_interrupts\n"
         "_ignore_interrupts()\nprint(signal.getsignal(signal.SIGINT) == signal.SIG_IGN)\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "True"
-    assert signal.getsignal(signal.SIGINT) != signal.SIG_IGN  # the parent is still interrupted
+    assert signal.getsignal(signal.SIGINT) == parent  # the parent is interrupted as before
 
 
 def test_interrupt_message_does_not_claim_nothing_was_written(capsys):
