@@ -76,3 +76,20 @@ def test_a_manifest_config_names_its_node_again(make_run, node):
     config = pipeline.STAGES[node.kind].config(run, node)
     again = pipeline.node_of(node.kind, config)
     assert pipeline.artifact_id(run, again) == pipeline.artifact_id(run, node)
+
+
+def test_the_one_car_quick_eval_keeps_todays_ids():
+    # One advised car is the paper's ring: `perp eval --quick` (the CI's main job) builds
+    # the same eval and report as before several advised cars existed. A change that means
+    # to move them bumps a code version, says so in the CHANGELOG and updates these.
+    from perp_cli.config import resolve_config
+    from perp_cli.manifest import artifact_id
+    from perp_cli.runtime import EXPERIMENTS_DIR, Run
+    from perp_cli.stages.report import report_config
+
+    run = Run(cfg=resolve_config([EXPERIMENTS_DIR / "quick.toml"], []), store=None)
+    policies = ["perp", "osl", "pcp", "vrp", "tarp"]  # `perp eval`'s default policy and baselines
+    eval_id = pipeline.artifact_id(run, pipeline.evaluation(20, policies))
+    assert eval_id == "eval-d20-e0f1388d45e6"
+    config = report_config(run, [eval_id], compare_paper=True)
+    assert artifact_id("report", config, [eval_id], "report") == "report-447bc98ec1a2"

@@ -121,6 +121,13 @@ def _refuse_mixed(run: Run, evals: list[Artifact]) -> None:
             )
 
 
+def report_config(run: Run, eval_ids: list[str], compare_paper: bool) -> dict:
+    """What a report's id hashes (with the eval ids as its inputs)."""
+    e = run.cfg.eval
+    return {"evals": sorted(eval_ids), "compare_paper": compare_paper, "seed": run.cfg.seed,
+            "bootstrap_resamples": e.bootstrap_resamples, "confidence": e.confidence}  # fmt: skip
+
+
 def run(
     run: Run,
     evals: list[Artifact],
@@ -135,13 +142,7 @@ def run(
         raise UserError(f"no eval artifact in {run.store.root}: run `perp eval` first.")
     if out is not None and out.exists() and not out.is_dir():
         raise UserError(f"--out {out} is a file: give a directory for the tables and figures.")
-    config = {
-        "evals": sorted(a.id for a in evals),
-        "compare_paper": compare_paper,
-        "bootstrap_resamples": run.cfg.eval.bootstrap_resamples,
-        "confidence": run.cfg.eval.confidence,
-        "seed": run.cfg.seed,
-    }
+    config = report_config(run, [a.id for a in evals], compare_paper)
     aid = artifact_id("report", config, evals, "report")
 
     def make(directory: Path) -> dict:
