@@ -286,13 +286,20 @@ def replace_advised(spec, advised):
 
 @pytest.mark.slow
 @pytest.mark.sumo
-def test_the_quick_penetration_study_prints_a_penetration_table(tmp_path):
+def test_the_quick_penetration_study_prints_a_penetration_table(quick_study):
     # experiments/penetration.toml --quick: one ego at k = 1 and 2, two seeds; PCP and PeRP
-    # trained on the twin with a row per car, every eval in SUMO with each car advised.
+    # trained on the twin with a row per car, every eval in SUMO with each car advised. Run
+    # on the quick claims study's store: its one-car PCPs, datasets, DTIs and PeRPs are the
+    # same artifacts (the same ids), so only the evals at k = 1 and everything at k = 2 are
+    # built.
+    root, _ = quick_study
     argv = ["study", str(EXPERIMENTS_DIR / "penetration.toml"), "--quick", "--format", "markdown"]
-    result = runner.invoke(app, [*argv, "--artifacts", str(tmp_path)])
+    result = runner.invoke(app, [*argv, "--artifacts", str(root)])
     assert result.exit_code == 0, result.output
-    assert "22/22 done (0 cached)" in result.stderr
+    assert "22/22 done (8 cached)" in result.stderr
+    built = {line.split(":")[0] for line in result.stderr.splitlines() if ": built " in line}
+    assert all(key.startswith("human-gap-k2/") or "/eval-" in key or "/baselines-" in key
+               for key in built)  # fmt: skip
     assert "Penetration: several advised cars, ego human-gap" in result.stdout
     rows = [line.split("|") for line in result.stdout.splitlines() if line.startswith("| ")]
     counts = {(r[1].strip(), r[2].strip()) for r in rows if r[2].strip().isdigit()}
