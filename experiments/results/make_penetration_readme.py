@@ -19,6 +19,7 @@ account in ``penetration/NOTES.md``.
 from __future__ import annotations
 
 import argparse
+import functools
 import shutil
 import subprocess
 import sys
@@ -53,6 +54,13 @@ def tables_markdown(quick: bool) -> str:
     return done.stdout
 
 
+@functools.cache
+def _read(path: Path) -> pd.DataFrame:
+    """A Parquet table of the store, read once however many sections use it (never
+    modified by them)."""
+    return pd.read_parquet(path)
+
+
 def _evals(run: Run, spec: study.Study, jobs: list, ego, k: int, delta: int) -> list:
     prefix = f"{study.prefix(ego, k)}/"
     return [
@@ -68,7 +76,7 @@ def growth(run: Run, spec: study.Study, jobs: list, ego, delta: int) -> tuple[st
     by_k = {
         k: pd.concat(
             [
-                pd.read_parquet(a.file(ROLLOUTS_FILE))
+                _read(a.file(ROLLOUTS_FILE))
                 for a in _evals(run, spec, jobs, ego, k, delta)
             ],
             ignore_index=True,
@@ -107,8 +115,8 @@ def per_seed(run: Run, spec: study.Study, jobs: list, ego, delta: int) -> str:
     for k in spec.advised:
         mine = [j for j in jobs if j.kind == "eval" and j.delta == delta
                 and j.key.startswith(f"{study.prefix(ego, k)}/")]  # fmt: skip
-        rollouts = {j.key: pd.read_parquet(run.store.open("eval", j.artifact_id).file(
-            ROLLOUTS_FILE)) for j in mine}  # fmt: skip
+        rollouts = {j.key: _read(run.store.open("eval", j.artifact_id).file(ROLLOUTS_FILE))
+                    for j in mine}  # fmt: skip
         human = pd.concat(r.loc[r.policy == "human"] for r in rollouts.values())
         for j in sorted((j for j in mine if "/baselines-" not in j.key), key=lambda j: j.seed):
             pairs = pd.concat([human, rollouts[j.key]], ignore_index=True)
@@ -136,7 +144,7 @@ def diagram(run: Run, spec: study.Study, jobs: list, ego, delta: int) -> str | N
             continue
         trajectories = pd.read_parquet(artifact.file(TRAJECTORIES_FILE))
         frames.append(trajectories.loc[trajectories.policy.isin(("human", "pcp", "perp"))])
-        rollouts.append(pd.read_parquet(artifact.file(ROLLOUTS_FILE)))
+        rollouts.append(_read(artifact.file(ROLLOUTS_FILE)))
     if not frames:
         return None
     cfg = study.ego_run(run, spec, ego, k).cfg

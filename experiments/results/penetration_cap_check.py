@@ -20,24 +20,19 @@ import numpy as np
 import pandas as pd
 
 from perp_cli import study
-from perp_cli.config import TRAITS, resolve_config
-from perp_cli.evaluation import PolicySpec, RolloutTask, run_rollouts
+from perp_cli.config import resolve_config
+from perp_cli.evaluation import PolicySpec, run_rollouts
 from perp_cli.runtime import EXPERIMENTS_DIR, Run, open_store
-from perp_cli.seeding import episode_seeds
-from perp_cli.stages.evaluate import ROLLOUTS_FILE, episode_root
+from perp_cli.stages.evaluate import ROLLOUTS_FILE, rollout_tasks
 
 STUDY_FILE = EXPERIMENTS_DIR / "penetration.toml"
 
 
 def top_speed_rollouts(run: Run, delta: int, jobs: int) -> pd.DataFrame:
     """The eval's episodes with every advised car told the scenario's top speed."""
-    e, scenario = run.cfg.eval, run.cfg.scenario
+    scenario = run.cfg.scenario
     spec = PolicySpec("top", "constant", {"scenario": scenario}, advice=scenario.max_speed)
-    seeds = episode_seeds(episode_root(run), f"eval-d{delta}", e.rollouts)
-    tasks = [
-        RolloutTask(spec, delta, i, seed, TRAITS[i % len(TRAITS)], e.warmup_steps, e.horizon, False)
-        for i, seed in enumerate(seeds)
-    ]
+    _, tasks = rollout_tasks(run, delta, [spec])
     return pd.DataFrame([row for row, _ in run_rollouts(tasks, jobs)])
 
 

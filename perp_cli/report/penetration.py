@@ -101,7 +101,6 @@ def _difference_cell(diff: dict | None) -> Cell:
     return Cell(ci_text(mean, low, high, 3, signed=True), mean, low, high)
 
 
-
 CRASH_COLUMNS = (
     "Policy", "δ", "k", "rollout", "episode seed", "sim step", "cars in the collision", "eval"
 )  # fmt: skip

@@ -113,8 +113,8 @@ class RingParallelEnv(ParallelEnv):
         if collided:
             rewards = np.full(k, float(self.scenario.collision_penalty))
         else:
-            ego = np.asarray(speeds) if self._reward.reads else None
-            rewards = self._reward(ego, commands[:, :steps], np.full(k, steps), bases)
+            read = np.asarray(speeds) if self._reward.reads else None
+            rewards = self._reward(read, commands[:, :steps], np.full(k, steps), bases)
         truncated = not collided and self._t >= self.options.horizon
         obs = self._decide()
         infos = {}

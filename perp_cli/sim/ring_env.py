@@ -293,10 +293,10 @@ class RingEnv(gymnasium.Env):
         if collided:
             reward = float(self.scenario.collision_penalty)
         else:
-            ego = np.asarray(speeds) if self._reward.reads else None
+            read = np.asarray(speeds) if self._reward.reads else None
             bases = np.array([math.nan if base is None else base])
             drove = driver_speeds[None, :steps]
-            reward = float(self._reward(ego, drove, np.array([steps]), bases)[0])
+            reward = float(self._reward(read, drove, np.array([steps]), bases)[0])
 
         terminated = collided
         truncated = not collided and self._t >= self.options.horizon

@@ -149,12 +149,9 @@ def evaluate_delta(run: Run, delta: int, policies: Sequence[str], need: Need) ->
     return artifact
 
 
-def _evaluate(run: Run, delta: int, specs: list[PolicySpec], directory: Path, aid: str) -> dict:
-    import time
-
-    import numpy as np
-    import pandas as pd
-
+def rollout_tasks(run: Run, delta: int, specs: list[PolicySpec]) -> tuple[list[int], list]:
+    """An eval's episode seeds at ``delta`` and its rollouts: every spec on every episode
+    (the same seeds, so the policies pair), the traits in turn."""
     e = run.cfg.eval
     seeds = episode_seeds(episode_root(run), f"eval-d{delta}", e.rollouts)
     tasks = [
@@ -171,6 +168,17 @@ def _evaluate(run: Run, delta: int, specs: list[PolicySpec], directory: Path, ai
         for spec in specs
         for i, seed in enumerate(seeds)
     ]
+    return seeds, tasks
+
+
+def _evaluate(run: Run, delta: int, specs: list[PolicySpec], directory: Path, aid: str) -> dict:
+    import time
+
+    import numpy as np
+    import pandas as pd
+
+    e = run.cfg.eval
+    seeds, tasks = rollout_tasks(run, delta, specs)
     started = time.perf_counter()
     with progress_bar(run.progress, f"eval δ={delta}", len(tasks)) as advance:
         results = run_rollouts(tasks, e.jobs, on_done=advance)

@@ -223,7 +223,8 @@ def _render(
     from perp_cli.policies.osl import equilibrium_speed
     from perp_cli.report import figures
     from perp_cli.report.html import Provenance, html_document
-    from perp_cli.report.render import quick_scale
+    from perp_cli.report.penetration import crash_table
+    from perp_cli.report.render import QUICK_SCALE_BANNER, quick_scale
 
     per_eval = {a.id: _load_table(a, ROLLOUTS_FILE) for a in evals}
     scenario = ScenarioConfig.model_validate(evals[0].config["scenario"])
@@ -235,14 +236,17 @@ def _render(
         run.log(f"these evals are at a quick scale ({quick}): the report's tables say so")
     if len({advised_of(a.config) for a in evals}) > 1:
         tables, summary = _penetration(run, evals, per_eval, optimal, quick)
-        _write_tables(directory, tables, summary)
         figures.speed_vs_advised(summary, directory / "speed_vs_advised.png", optimal)
     else:
         tables, summary = _tables(run, evals, per_eval, compare_paper, optimal, scenario, quick)
-        _write_tables(directory, tables, summary)
         figures.speed_vs_delta(
             summary, directory / "speed_vs_delta.png", optimal, step_length=scenario.step_length
         )
+    # Which cars crashed, where the evals had several advised cars (no table at k = 1).
+    found = [(a.id, advised_of(a.config), per_eval[a.id]) for a in evals]
+    crashes = crash_table(found, QUICK_SCALE_BANNER if quick is not None else "")
+    tables += [crashes] if crashes is not None else []
+    _write_tables(directory, tables, summary)
     curve_figures = []
     for artifact in evals:
         _time_space(artifact, per_eval[artifact.id], directory, scenario)
@@ -280,7 +284,6 @@ def _tables(
     with the quick-scale banner where the evals are ``quick``; and the summary behind them."""
     import pandas as pd
 
-    from perp_cli.report.penetration import crash_table
     from perp_cli.report.render import QUICK_SCALE_BANNER, build_tables
     from perp_cli.report.tables import by_trait, paired_comparisons, summarize
 
@@ -298,10 +301,7 @@ def _tables(
         sources=[a.id for a in evals],
         banner=QUICK_SCALE_BANNER if quick is not None else None,
     )
-    # Which cars crashed, where the evals had several advised cars (None at k = 1).
-    found = [(a.id, advised_of(a.config), per_eval[a.id]) for a in evals]
-    crashes = crash_table(found, QUICK_SCALE_BANNER if quick is not None else "")
-    return tables + ([crashes] if crashes is not None else []), summary
+    return tables, summary
 
 
 def _penetration(
@@ -313,7 +313,7 @@ def _penetration(
 ) -> tuple[list[Table], pd.DataFrame]:
     """The penetration table over evals of several advised-car counts at one δ, and its
     summary (a column ``advised``)."""
-    from perp_cli.report.penetration import crash_table, penetration_summary, penetration_table
+    from perp_cli.report.penetration import penetration_summary, penetration_table
     from perp_cli.report.render import QUICK_SCALE_BANNER
 
     e = run.cfg.eval
@@ -323,11 +323,7 @@ def _penetration(
     banner = QUICK_SCALE_BANNER if quick is not None else ""
     delta = int(evals[0].config["delta"])
     sources = tuple(a.id for a in evals)
-    tables = [
-        penetration_table(summary, diffs, optimal_speed, delta, sources, banner),
-        crash_table([(a.id, advised_of(a.config), per_eval[a.id]) for a in evals], banner),
-    ]
-    return [table for table in tables if table is not None], summary
+    return [penetration_table(summary, diffs, optimal_speed, delta, sources, banner)], summary
 
 
 def _write_tables(directory: Path, tables: list[Table], summary: pd.DataFrame) -> None:

@@ -71,7 +71,7 @@ def _train(run: Run, delta: int, aid: str, directory: Path) -> dict:
     }
     # The reward is v/35 averaged over the hold, v the car's own speed or the fleet's: a
     # decision's or rollout's mean reward is that mean speed.
-    of_reward = "fleet" if pcp.reward == "fleet" else "ego"
+    own_speed = pcp.reward == "speed"
     best = trials.train_best(
         run,
         trials.Trials(
@@ -83,11 +83,11 @@ def _train(run: Run, delta: int, aid: str, directory: Path) -> dict:
                 run, "pcp", aid, file, f"pcp {aid}{of_trials}", pcp.checkpoint_every
             ),
             score=lambda model: _score(run, delta, env_kwargs, model),
-            score_key=f"score_mean_{of_reward}_speed",
+            score_key="score_mean_ego_speed" if own_speed else "score_mean_fleet_speed",
             # The curve's ego speed: from the reward where it is the ego's, else from the
             # observation (the ego's speed at the end of each hold).
-            speed_of_reward=(lambda rewards: np.asarray(rewards) * run.cfg.scenario.max_speed)
-            if of_reward == "ego"
+            speed_of_reward=(lambda r: np.asarray(r) * run.cfg.scenario.max_speed)
+            if own_speed
             else None,
         ),
         directory,

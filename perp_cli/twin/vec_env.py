@@ -113,7 +113,7 @@ class TwinVecEnv(VecEnv):
         speeds_by_ring = speeds.reshape(n, k, hold)
         # The fleet reward reads every vehicle's mean speed, the same for a ring's cars.
         fleet = self._reward.reads == "fleet"
-        fleet_speeds = np.zeros((n, hold))
+        fleet_speeds = np.zeros((n, hold)) if fleet else None
         steps = np.zeros(n, dtype=np.int64)
         collided = np.zeros(n, dtype=bool)
         for t in range(int(ring_lengths.max())):
