@@ -16,6 +16,10 @@ Prints, measured in one run:
 3. **Throughput.** Sim steps per second: RingEnv's training path, and the twin's kernel at
    batch 1, 16 and 64 (ring steps/s), with the ratios to SUMO.
 
+With ``--driver NAME`` (a model of ``perp_cli.sim.driver.DRIVERS``), part 1 feeds both
+simulators the commands that model gives for the advice (trait 0, one seeded stream, hold by
+hold: a distracted driver's IDM steps included) and part 2 drives every rollout with it.
+
 Parts 1 and 2 run once per ``--ego`` (a config file of ``experiments/egos/``: its scenario,
 speed mode and ego minGap; the default is perp's own defaults, the authors-code ego) and
 per ``--advised`` count of advised cars (every one taking the same advice in part 1, each
@@ -26,6 +30,7 @@ and the noisy fleet speed (within 1%) hold.
     python bench/twin_fidelity.py [--rollouts 100] [--horizon 4000] [--pcp DIR]
     python bench/twin_fidelity.py --ego experiments/egos/human-gap.toml --ego ...
     python bench/twin_fidelity.py --advised 1,2,4,8 --rollouts 20 --horizon 2000
+    python bench/twin_fidelity.py --driver distracted --rollouts 20 --skip-throughput
 """
 
 from __future__ import annotations
@@ -41,6 +46,7 @@ from perp_cli.config import TRAITS, ScenarioConfig, resolve_config
 from perp_cli.names import pcp_speed
 from perp_cli.policies.osl import equilibrium_speed
 from perp_cli.sim import RingEnv, RingParallelEnv, network
+from perp_cli.sim.driver import driver_for
 from perp_cli.sim.options import SPEED_MODES
 from perp_cli.sim.sumo import libsumo
 from perp_cli.twin import TwinRing, TwinVecEnv
@@ -63,6 +69,8 @@ def deterministic(
     if constant is not None:
         commands = np.full(steps + 1, constant)
     advise_at = args.warmup + 1
+    if args.driver is not None:
+        commands = driven(args, commands, advise_at, scenario.max_speed)
     sumo, factors, positions, sumo_hits = sumo_trace(
         scenario, steps, args.seed, commands, advise_at, mode
     )
@@ -90,6 +98,20 @@ def deterministic(
     return float(error[: min(end, advise_at + 600) + 1].max())
 
 
+def driven(args, advice: np.ndarray, advise_at: int, v_max: float) -> np.ndarray:
+    """What ``--driver`` (trait 0, a seeded stream) commands for ``advice`` from
+    ``advise_at`` on, asked hold by hold as the envs ask it; the same array goes to both
+    simulators."""
+    driver = driver_for(args.driver, 0.0, np.random.default_rng(args.seed + 1), v_max)
+    commands = advice.copy()
+    for start in range(advise_at, len(advice), args.hold):
+        n = min(args.hold, len(advice) - start)
+        commands[start : start + n] = driver.speeds(
+            float(advice[start]), n, (advice[start - 1], 0.0, 0.0)
+        )
+    return commands
+
+
 def _osl_action(obs, speed):
     return np.full((len(obs), 1), speed, dtype=np.float32)
 
@@ -99,7 +121,7 @@ def noisy(args, scenario, name, action_kind, policy) -> float:
     fleet speed's relative difference, twin/SUMO − 1."""
     kwargs = dict(
         hold_length=args.delta, warmup_steps=args.warmup, horizon=args.horizon,
-        action=action_kind, scenario=scenario,
+        action=action_kind, scenario=scenario, driver=args.driver or "trait",
     )  # fmt: skip
     traits = [TRAITS[i % len(TRAITS)] for i in range(args.rollouts)]
     seeds = [10_000 + i for i in range(args.rollouts)]
@@ -223,6 +245,7 @@ def main() -> None:
     parser.add_argument("--ego", type=Path, action="append", help="an ego config file (repeatable)")
     parser.add_argument("--skip-throughput", action="store_true")
     parser.add_argument("--advised", default="1", help="advised cars a ring, e.g. 1,2,4,8")
+    parser.add_argument("--driver", help="a driver model for parts 1 and 2 (default: none, trait)")
     args = parser.parse_args()
 
     for ego, advised in itertools.product(args.ego or [None], map(int, args.advised.split(","))):
@@ -231,7 +254,7 @@ def main() -> None:
         name = (ego.stem if ego else "perp's defaults (authors-code)") + f", {advised} advised"
         mode = SPEED_MODES[scenario.ego_safety]
         print(f"== ego: {name} (ego_safety {scenario.ego_safety}, mode {mode}, "
-              f"ego minGap {scenario.ego_min_gap} m)")  # fmt: skip
+              f"ego minGap {scenario.ego_min_gap} m), driver {args.driver or 'trait'}")  # fmt: skip
         errors, speeds = [], []
         print("1. deterministic (authors' start, advice from step", args.warmup, "on):")
         osl = equilibrium_speed(scenario)

@@ -21,6 +21,7 @@ from perp_cli.hashing import Hashed, HashedUnlessDefault, HashedWith, NotHashed
 from perp_cli.hashing import canonical_json as canonical_json  # re-exported: where callers
 from perp_cli.hashing import sha256_of as sha256_of  # have always found them
 from perp_cli.hashing import stage_config as stage_config
+from perp_cli.names import DRIVER_MODELS
 
 #: The five driver traits of the paper (§III-A): the mean offset from the advised speed.
 TRAITS: tuple[float, ...] = (-5.0, -2.5, 0.0, 2.5, 5.0)
@@ -56,6 +57,12 @@ PCPAction = Hashed[
 
 class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+
+#: A driver model's name (``names.DRIVER_MODELS``; design §2.2): what the ``driver`` keys of
+#: the PCP's and the residuals' training and of the eval take.
+DriverName = Literal["trait", "perfect", "reaction", "correlated", "distracted", "drifting"]
+assert DRIVER_MODELS == DriverName.__args__, "names.DRIVER_MODELS and DriverName must agree"
 
 
 class ScenarioConfig(_Model):
@@ -140,6 +147,62 @@ class ScenarioConfig(_Model):
         return self
 
 
+class DriverConfig(_Model):
+    """The driver models' parameters (design §2.2), one section for every stage that drives:
+    each model reads only its own keys, and an artifact's id holds a key only where its
+    driver reads it and it is away from its default (``driver_parameters``)."""
+
+    offset_std: float = Field(
+        1.0,
+        ge=0,
+        description="std of the offset around the trait (m/s) for 'trait', 'reaction', "
+        "'correlated', 'distracted' and 'drifting' (the paper's 1)",
+    )
+    reaction_time: float = Field(
+        1.0, ge=0, description="'reaction': seconds before a new advice is acted on"
+    )
+    correlation_time: float = Field(
+        2.0,
+        ge=0,
+        description="'correlated': the offset's Ornstein–Uhlenbeck correlation time (s); 0 is "
+        "the paper's white noise",
+    )
+    distraction_rate: float = Field(
+        2.0, ge=0, description="'distracted': distractions per minute (a Poisson rate)"
+    )
+    distraction_duration: float = Field(
+        3.0, gt=0, description="'distracted': seconds a distraction lasts (IDM drives meanwhile)"
+    )
+    drift_within: float = Field(
+        400.0,
+        gt=0,
+        description="'drifting': the trait switches once, at a time drawn uniformly from the "
+        "first this many seconds of advice (400: an eval's horizon)",
+    )
+
+
+#: The ``[driver]`` keys each model reads (``perp_cli.sim.driver``'s classes say the same).
+DRIVER_PARAMETERS: dict[str, tuple[str, ...]] = {
+    "trait": ("offset_std",),
+    "perfect": (),
+    "reaction": ("offset_std", "reaction_time"),
+    "correlated": ("offset_std", "correlation_time"),
+    "distracted": ("offset_std", "distraction_rate", "distraction_duration"),
+    "drifting": ("offset_std", "drift_within"),
+}
+
+
+def driver_parameters(cfg: PerpConfig, driver: str) -> dict[str, float]:
+    """What of ``[driver]`` an artifact driven by ``driver`` hashes: the keys that model reads,
+    each only away from its default (so the paper's driver adds nothing to any id)."""
+    defaults = DriverConfig()
+    return {
+        key: getattr(cfg.driver, key)
+        for key in DRIVER_PARAMETERS[driver]
+        if getattr(cfg.driver, key) != getattr(defaults, key)
+    }
+
+
 class TRPOConfig(_Model):
     """What one TRPO training run takes: shared by the PCP and the residuals, which differ
     in their defaults (the paper's per policy), not in their settings."""
@@ -196,8 +259,10 @@ class TRPOConfig(_Model):
 class PCPConfig(TRPOConfig):
     """Piecewise-constant policy training (design §4.2): 1000 iterations, W = 1000, H = 2000."""
 
-    driver: Hashed[Literal["perfect", "trait"]] = Field(
-        "perfect", description="'perfect' is the PC assumption; 'trait' trains with the 5 traits"
+    driver: Hashed[DriverName] = Field(
+        "perfect",
+        description="the driver model trained with: 'perfect' is the PC assumption, 'trait' the "
+        "paper's five traits, the others design §2.2's (parameters in [driver])",
     )
     trials: Hashed[int] = Field(
         1, ge=1, description="seeds trained; the best by mean ego speed is kept"
@@ -221,6 +286,20 @@ class PCPConfig(TRPOConfig):
             "are then scored by it too)"
         ),
     )
+    # The action set (unmarked: the paper's 18 levels over [0, 35] keep every PCP id). The
+    # 18 levels are 2.06 m/s apart, so none says the ring's equilibrium speed (8.69 m/s).
+    levels: int = Field(18, ge=2, description="the PCP's discrete advice levels")
+    speed_range: tuple[float, float] | None = Field(
+        None,
+        description="[low, high] (m/s) the levels span evenly (None: [0, scenario.max_speed])",
+    )
+
+    @field_validator("speed_range")
+    @classmethod
+    def _ordered_range(cls, value):
+        if value is not None and not 0 <= value[0] < value[1]:
+            raise ValueError("speed_range must be [low, high] with 0 <= low < high")
+        return value
 
 
 class CollectConfig(_Model):
@@ -292,6 +371,10 @@ class ResidualConfig(TRPOConfig):
         ),
     )
     pcp_action: PCPAction = "argmax"
+    # Unmarked: hashed only away from the paper's five traits.
+    driver: DriverName = Field(
+        "trait", description="the driver model trained with (design §2.2; [driver] parameters)"
+    )
 
 
 class EvalConfig(_Model):
@@ -329,6 +412,12 @@ class EvalConfig(_Model):
     )
     trajectory_stride: Hashed[int] = Field(
         10, ge=1, description="sim steps between kept trajectory samples (10 = every 1 s)"
+    )
+    # Unmarked: every eval made before it judged with the paper's driver and keeps its id.
+    driver: DriverName = Field(
+        "trait",
+        description="the driver model every policy is judged under (design §2.2; its "
+        "parameters in [driver]); 'perfect' follows the advice exactly",
     )
 
 
@@ -389,6 +478,7 @@ class PerpConfig(_Model):
         0, ge=0, description="root seed; every stage derives its seeds from it (below 2**31)"
     )
     scenario: ScenarioConfig = ScenarioConfig()
+    driver: DriverConfig = DriverConfig()
     pcp: PCPConfig = PCPConfig()
     collect: CollectConfig = CollectConfig()
     dti: DTIConfig = DTIConfig()

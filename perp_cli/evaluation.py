@@ -19,24 +19,30 @@ import numpy as np
 class PolicySpec:
     """``act``: "none" (no advice: the ego drives IDM), "constant" (``advice`` m/s every
     decision), "controller" (``advisor(obs)`` m/s, a wave damper), "pcp" (``advisor.action``)
-    or "residual" (``advisor.residual``)."""
+    or "residual" (``advisor.residual``). An ``oracle`` spec knows the driver: its constant
+    or controller advice less the car's trait now (design §6.6), which no deployed advice can
+    know, so that it says what advice could do."""
 
     name: str
     act: str
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     advisor: Any = None
     advice: float | None = None
+    oracle: bool = False
 
-    def action(self, obs: np.ndarray):
+    def action(self, obs: np.ndarray, trait_mu: float = 0.0):
+        """The env's action for ``obs``; ``trait_mu`` is the car's trait now (an oracle's
+        only use of it)."""
         if self.act == "none":
             return 0
-        if self.act == "constant":
-            return np.array([self.advice], dtype=np.float32)
-        if self.act == "controller":
-            return np.array([self.advisor(obs)], dtype=np.float32)
         if self.act == "pcp":
             return self.advisor.action(obs)
-        return np.array([self.advisor.residual(obs)], dtype=np.float32)
+        if self.act == "residual":
+            return np.array([self.advisor.residual(obs)], dtype=np.float32)
+        speed = self.advice if self.act == "constant" else self.advisor(obs)
+        if self.oracle:
+            speed = speed - trait_mu
+        return np.array([speed], dtype=np.float32)
 
     @property
     def env_action(self) -> str:
@@ -59,12 +65,16 @@ class RolloutTask:
     warmup_steps: int
     horizon: int
     trajectory: bool
+    #: The driver model (``perp_cli.sim.driver.DRIVERS``) and its ``[driver]`` parameters.
+    driver: str = "trait"
+    driver_params: Any = None
 
 
 def run_rollout(task: RolloutTask) -> tuple[dict[str, Any], dict[str, np.ndarray] | None]:
     """One rollout: its design §6.2 metrics and, if asked, every vehicle's trajectory."""
     from perp_cli.seeding import derive_seed
     from perp_cli.sim import RingEnv
+    from perp_cli.sim.driver import DRIVERS
 
     spec = task.policy
     for advisor in (spec.advisor, spec.env_kwargs.get("base_policy")):
@@ -74,13 +84,16 @@ def run_rollout(task: RolloutTask) -> tuple[dict[str, Any], dict[str, np.ndarray
             advisor.reset()
         if hasattr(advisor, "reseed"):
             advisor.reseed(derive_seed(task.seed, "advice"))
+    has_trait = DRIVERS[task.driver].uses_trait
     kwargs = {
         **spec.env_kwargs,
         "hold_length": task.delta,
         "warmup_steps": task.warmup_steps,
         "horizon": task.horizon,
-        "driver": "trait",
-        "trait_mu": task.trait_mu,
+        "driver": task.driver,
+        "driver_params": task.driver_params,
+        # A driver without a trait (perfect) takes none; the rollout's row then says 0.
+        "trait_mu": task.trait_mu if has_trait else None,
         "action": spec.env_action,
         "record": "all",
         "trajectory": task.trajectory,
@@ -91,10 +104,11 @@ def run_rollout(task: RolloutTask) -> tuple[dict[str, Any], dict[str, np.ndarray
     else:
         env = RingEnv(**kwargs)
         try:
-            obs, _ = env.reset(seed=task.seed)
+            obs, info = env.reset(seed=task.seed)
             done = False
             while not done:
-                obs, _, terminated, truncated, info = env.step(spec.action(obs))
+                action = spec.action(obs, info["trait_mu"])
+                obs, _, terminated, truncated, info = env.step(action)
                 done = terminated or truncated
         finally:
             env.close()
@@ -103,7 +117,7 @@ def run_rollout(task: RolloutTask) -> tuple[dict[str, Any], dict[str, np.ndarray
         "delta": task.delta,
         "rollout": task.rollout,
         "seed": task.seed,
-        "trait_mu": task.trait_mu,
+        "trait_mu": task.trait_mu if has_trait else 0.0,
         **info["metrics"],
     }
     return row, info.get("trajectory") if task.trajectory else None
@@ -122,9 +136,12 @@ def _several_advised(spec: PolicySpec, kwargs: dict[str, Any], seed: int) -> dic
     specs = {agent: copy.deepcopy(spec) for agent in env.possible_agents}
     chosen = [trait_mu] + [None] * (len(specs) - 1)
     try:
-        obs, _ = env.reset(seed=seed, options={"trait_mu": chosen})
+        obs, infos = env.reset(seed=seed, options={"trait_mu": chosen})
         while env.agents:
-            actions = {agent: specs[agent].action(obs[agent]) for agent in env.agents}
+            actions = {
+                agent: specs[agent].action(obs[agent], infos[agent]["trait_mu"])
+                for agent in env.agents
+            }
             obs, _, _, _, infos = env.step(actions)
     finally:
         env.close()

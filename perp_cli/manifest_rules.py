@@ -26,6 +26,7 @@ from pydantic import BaseModel, ConfigDict, Field, StringConstraints, Validation
 
 from perp_cli.config import (
     CollectConfig,
+    DriverConfig,
     DTIConfig,
     EvalConfig,
     FollowerStopperConfig,
@@ -133,10 +134,13 @@ EvalId = Annotated[str, StringConstraints(pattern=f"^{ID_PATTERNS['eval'].patter
 
 class _Computed(_Strict):
     """What every computed artifact's config may also hold: portable mode's tag
-    (``perp_cli.portable.tag``), present only when the artifact was computed pinned."""
+    (``perp_cli.portable.tag``), present only when the artifact was computed pinned, and the
+    ``[driver]`` keys its driver model reads, present only away from their defaults
+    (``config.driver_parameters``)."""
 
     runtime: RuntimeConfig | None = None
     portable_level: str | None = None
+    driver: DriverConfig | None = None
 
 
 class TrainedPCPConfig(_Computed):

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from perp_cli import portable
-from perp_cli.config import stage_config
+from perp_cli.config import driver_parameters, stage_config
 from perp_cli.manifest import artifact_id as hashed_id
 from perp_cli.names import POLICIES, VARIANTS
 from perp_cli.policies.residual import OBSERVE
@@ -89,7 +89,20 @@ def pcp_config(run: Run, delta: int) -> dict:
     if run.cfg.pcp.source == "authors":
         return {"delta": delta, "source": "authors"}
     config = {"delta": delta, "seed": run.cfg.seed, **stage_config(run.cfg, "scenario", "pcp")}
-    return config | training_code(run.cfg.pcp) | portable.tag(run.cfg)
+    return (
+        config
+        | training_code(run.cfg.pcp)
+        | driver_tag(run, run.cfg.pcp.driver)
+        | portable.tag(run.cfg)
+    )
+
+
+def driver_tag(run: Run, driver: str) -> dict:
+    """The ``[driver]`` keys a stage driven by ``driver`` depends on, only where any is away
+    from its default: the paper's driver, and every id made before the driver models, add
+    nothing."""
+    params = driver_parameters(run.cfg, driver)
+    return {"driver": params} if params else {}
 
 
 def dataset_config(run: Run, delta: int) -> dict:
@@ -110,6 +123,7 @@ def residual_config(run: Run, delta: int, variant: str) -> dict:
             **stage_config(run.cfg, "scenario", "residual"),
         }
         | training_code(run.cfg.residual)
+        | driver_tag(run, run.cfg.residual.driver)
         | portable.tag(run.cfg)
     )
 
@@ -132,12 +146,12 @@ def eval_config(run: Run, delta: int, policies: Sequence[str]) -> dict:
         # The episodes then follow eval.seed alone, and a trained policy's root seed is in
         # its input's id: an eval of the baselines is one artifact for every training seed.
         del config["seed"]
-    config |= portable.tag(run.cfg)
+    config |= driver_tag(run, run.cfg.eval.driver) | portable.tag(run.cfg)
     if run.cfg.scenario.advised != 1:
         config["advised_eval_code"] = component_version("advised_eval")
     # A wave damper's settings change its rollouts: hashed only when it is evaluated.
     for name in ("fs", "pi"):
-        if name in policies:
+        if name in policies or f"{name}-oracle" in policies:
             config[name] = stage_config(run.cfg, name)[name]
     return config
 

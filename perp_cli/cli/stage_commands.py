@@ -27,7 +27,7 @@ from perp_cli.cli import (
     stage_command,
 )
 from perp_cli.errors import UserError
-from perp_cli.names import FORMATS, POLICIES, VARIANTS
+from perp_cli.names import DRIVER_MODELS, FORMATS, POLICIES, VARIANTS
 
 
 @stage_command("train-pcp")
@@ -194,6 +194,13 @@ def evaluate(
     jobs: Annotated[
         int | None, typer.Option(min=1, help="Processes running rollouts [eval.jobs].")
     ] = None,
+    driver: Annotated[
+        str | None,
+        typer.Option(
+            help=f"The driver model judging every policy: {' | '.join(DRIVER_MODELS)} "
+            "[eval.driver; its parameters are the [driver] keys]."
+        ),
+    ] = None,
     force: ForceOpt = False,
     build_missing: BuildMissingOpt = False,
 ) -> None:
@@ -206,10 +213,12 @@ def evaluate(
         deltas = _parse_int_list(delta, "--delta") if delta else None
         names = _parse_names(policy, "--policy", POLICIES)
         names += [b for b in _parse_names(baselines, "--baselines", POLICIES) if b not in names]
+        if driver is not None:
+            driver = _one_of(driver, "--driver", DRIVER_MODELS)
         run = _make_run(
             ctx,
             common,
-            _flag_sets(("eval.rollouts", rollouts), ("eval.jobs", jobs)),
+            _flag_sets(("eval.rollouts", rollouts), ("eval.jobs", jobs), ("eval.driver", driver)),
             force=force,
             build_missing=build_missing or common.quick,
         )

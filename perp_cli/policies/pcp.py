@@ -1,4 +1,5 @@
-"""The piecewise-constant policy (PCP) as a frozen advisor: state s → one of 18 speeds.
+"""The piecewise-constant policy (PCP) as a frozen advisor: state s → one of its levels'
+speeds (the paper's 18 over [0, 35] m/s; ``pcp.levels`` and ``pcp.speed_range``).
 
 Loaded from a ``pcp`` artifact: perp's own (an SB3 zip whose weights are read without
 unpickling and checked against the artifact's config, ``perp_cli.policies.weights``; the
@@ -27,11 +28,19 @@ class PCPAdvisor:
     """``advisor(s) -> advised speed``. Deterministic argmax unless ``sample=True``."""
 
     def __init__(
-        self, actor: MLPActor, v_max: float, sample: bool = False, seed: int | None = None
+        self,
+        actor: MLPActor,
+        v_max: float,
+        sample: bool = False,
+        seed: int | None = None,
+        levels: int = PCP_LEVELS,
+        speed_range: tuple[float, float] | None = None,
     ) -> None:
         self.actor = actor
         self.v_max = float(v_max)
         self.sample = sample
+        self.levels = levels
+        self.speed_range = speed_range
         self._rng = np.random.default_rng(seed)
 
     def reseed(self, seed: int) -> None:
@@ -47,18 +56,36 @@ class PCPAdvisor:
         return int(self._rng.choice(len(p), p=p / p.sum()))
 
     def __call__(self, state: np.ndarray) -> float:
-        return pcp_speed(self.action(state), self.v_max)
+        return min(pcp_speed(self.action(state), self.v_max, *self._levels()), self.v_max)
+
+    def _levels(self) -> tuple[int, float, float]:
+        low, high = self.speed_range or (0.0, self.v_max)
+        return self.levels, low, high
+
+    @property
+    def env_kwargs(self) -> dict:
+        """The env's settings for this PCP's levels (a RingEnv with ``action="pcp"``)."""
+        return {"pcp_levels": self.levels, "pcp_speed_range": self.speed_range}
 
 
-def speeds(v_max: float) -> np.ndarray:
+def speeds(
+    v_max: float, levels: int = PCP_LEVELS, speed_range: tuple[float, float] | None = None
+) -> np.ndarray:
     """Every speed a PCP can advise, level by level."""
-    return np.array([pcp_speed(i, v_max) for i in range(PCP_LEVELS)])
+    low, high = speed_range or (0.0, v_max)
+    return np.array([pcp_speed(i, v_max, levels, low, high) for i in range(levels)])
 
 
 def advisor_from_model(
-    model, v_max: float, sample: bool = False, seed: int | None = None
+    model,
+    v_max: float,
+    sample: bool = False,
+    seed: int | None = None,
+    levels: int = PCP_LEVELS,
+    speed_range: tuple[float, float] | None = None,
 ) -> PCPAdvisor:
-    return PCPAdvisor(MLPActor.from_sb3(model), v_max, sample=sample, seed=seed)
+    actor = MLPActor.from_sb3(model)
+    return PCPAdvisor(actor, v_max, sample, seed, levels, speed_range)
 
 
 def architecture(artifact: Artifact) -> weights.Architecture:
@@ -70,7 +97,7 @@ def architecture(artifact: Artifact) -> weights.Architecture:
         hidden=config.pcp.net_arch,
         activation=config.pcp.activation,
         observation_dim=weights.STATE_DIM,
-        actions=PCP_LEVELS,
+        actions=config.pcp.levels,
         continuous=False,
     )
 
@@ -101,4 +128,5 @@ def load(
         return authors.load(artifact, scenario, seed=seed)
     shape = architecture(artifact)
     actor = weights.actor(weights.read_weights(artifact, shape), shape)
-    return PCPAdvisor(actor, scenario.max_speed, sample=sample, seed=seed)
+    pcp = artifact.settings.pcp
+    return PCPAdvisor(actor, scenario.max_speed, sample, seed, pcp.levels, pcp.speed_range)

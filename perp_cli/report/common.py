@@ -150,3 +150,14 @@ def policy_rows(
             if row := paper_row(policy, deltas, reference, paper_cells):
                 rows.append(row)
     return rows
+
+
+def driver_label(eval_config: dict) -> str | None:
+    """How a table names the driver model an eval judged with ("'perfect'", "'trait'
+    (offset_std 0.5)"), or None for the paper's driver with its defaults."""
+    driver = (eval_config.get("eval") or {}).get("driver", "trait")
+    params = eval_config.get("driver") or {}
+    if driver == "trait" and not params:
+        return None
+    settings = ", ".join(f"{key} {value:g}" for key, value in sorted(params.items()))
+    return f"'{driver}'" + (f" ({settings})" if settings else "")

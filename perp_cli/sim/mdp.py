@@ -19,7 +19,7 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.error import InvalidAction
 
-from perp_cli.names import PCP_LEVELS
+from perp_cli.names import pcp_speed
 from perp_cli.sim import network
 from perp_cli.sim.driver import DriverModel, driver_for, episode_trait
 from perp_cli.sim.options import EnvOptions
@@ -59,21 +59,27 @@ class Advice:
 
 
 class PCPLevelAdvice(Advice):
-    """``Discrete(18)``: level i advises ``i · v_max / 17`` (the PCP's action)."""
+    """``Discrete(levels)``: level i advises ``low + i · (high − low) / (levels − 1)`` (the
+    PCP's action; the paper's 18 levels over [0, v_max] by default)."""
 
-    def __init__(self, v_max: float) -> None:
+    def __init__(
+        self, v_max: float, levels: int = 18, speed_range: tuple[float, float] | None = None
+    ) -> None:
         self.v_max = v_max
-        self.space = spaces.Discrete(PCP_LEVELS)
+        self.levels = levels
+        self.low, self.high = speed_range if speed_range is not None else (0.0, v_max)
+        self.space = spaces.Discrete(levels)
 
     def check(self, action: Any) -> np.ndarray:
         return np.array([int(np.asarray(action).reshape(()))])
 
     def speeds(self, actions: Any, bases: np.ndarray) -> np.ndarray:
         levels = np.asarray(actions).reshape(len(bases)).astype(np.int64)
-        if levels.min() < 0 or levels.max() >= PCP_LEVELS:
+        if levels.min() < 0 or levels.max() >= self.levels:
             shown = levels[0] if len(levels) == 1 else levels
-            raise BadAction(f"pcp action must be in 0..{PCP_LEVELS - 1}, got {shown}")
-        return levels * self.v_max / (PCP_LEVELS - 1)
+            raise BadAction(f"pcp action must be in 0..{self.levels - 1}, got {shown}")
+        speeds = pcp_speed(levels, self.v_max, self.levels, self.low, self.high)
+        return np.minimum(speeds, self.v_max)
 
 
 class SpeedAdvice(Advice):
@@ -122,7 +128,7 @@ class NoAdvice(Advice):
 
 def advice_for(options: EnvOptions) -> Advice:
     if options.action == "pcp":
-        return PCPLevelAdvice(options.v_max)
+        return PCPLevelAdvice(options.v_max, options.pcp_levels, options.pcp_speed_range)
     if options.action == "speed":
         return SpeedAdvice(options.v_max)
     if options.action == "residual":
@@ -269,7 +275,10 @@ class PaperReward(Reward):
     reads = None
 
     def per_step(self, speeds, commands, bases):
-        return commands - np.abs(commands - bases)
+        # A step IDM drove (a distracted driver's FOLLOW_IDM) counts as tracking the base:
+        # the driver did not act on the advice, so the step neither rewards nor blames it.
+        drove = np.where(commands < 0, bases, commands)
+        return drove - np.abs(drove - bases)
 
 
 def reward_for(options: EnvOptions) -> Reward:
@@ -325,7 +334,17 @@ def draw_episode(
             options.driver, options.traits, np.random.default_rng(car_trait_seq), chosen
         )
         rng = np.random.default_rng(car_driver_seq)
-        drivers.append(driver_for(options.driver, trait_mu, rng, options.v_max))
+        drivers.append(
+            driver_for(
+                options.driver,
+                trait_mu,
+                rng,
+                options.v_max,
+                options.driver_params,
+                options.scenario.step_length,
+                options.traits,
+            )
+        )
     gaps_rng = np.random.default_rng(gaps_seq)
     positions = network.initial_positions(options.scenario, gaps_rng)
     perturbed = int(gaps_rng.integers(1, options.scenario.num_vehicles))

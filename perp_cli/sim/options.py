@@ -19,6 +19,7 @@ from perp_cli.config import (
     EPISODE_HORIZON,
     EPISODE_WARMUP_STEPS,
     TRAITS,
+    DriverConfig,
     Horizon,
     ScenarioConfig,
     WarmupSteps,
@@ -53,7 +54,10 @@ class EnvOptions(BaseModel):
     driver: str = Field(
         "trait",
         description="a model of perp_cli.sim.driver.DRIVERS: 'trait' (advice + N(trait_mu, 1)), "
-        "'perfect' (the advice exactly)",
+        "'perfect' (the advice exactly), 'reaction', 'correlated', 'distracted', 'drifting'",
+    )
+    driver_params: DriverConfig = Field(
+        default_factory=DriverConfig, description="the driver models' parameters ([driver])"
     )
     trait_mu: float | None = Field(
         None, allow_inf_nan=False, description="every episode's trait; None draws from traits"
@@ -64,6 +68,10 @@ class EnvOptions(BaseModel):
     )
     action: Literal["pcp", "speed", "residual", "none"] = Field(
         "pcp", description="what an action is: a PCP level, a speed, a residual, or no advice"
+    )
+    pcp_levels: int = Field(18, ge=2, description="the PCP's advice levels (action 'pcp')")
+    pcp_speed_range: tuple[float, float] | None = Field(
+        None, description="[low, high] m/s the PCP's levels span (None: [0, max_speed])"
     )
     base_policy: Callable[[np.ndarray], float] | None = Field(
         None, description="s ↦ base advice (m/s), for action='residual' and observe base_speed"
@@ -112,6 +120,11 @@ class EnvOptions(BaseModel):
     @classmethod
     def _default_scenario(cls, value: Any) -> Any:
         return ScenarioConfig() if value is None else value
+
+    @field_validator("driver_params", mode="before")
+    @classmethod
+    def _default_driver_params(cls, value: Any) -> Any:
+        return DriverConfig() if value is None else value
 
     @field_validator("driver")
     @classmethod

@@ -126,7 +126,9 @@ class RingEnv(gymnasium.Env):
     ``metrics`` (``perp_cli.sim.metrics.rollout_metrics``) and, with ``trajectory``,
     ``trajectory`` = {"position": (H, N) float32 metres along the ring in
     [0, circumference), "speed": (H, N) float32, "ego_index": 0}; with ``record_states``,
-    ``states``, every sim step's state after warm-up, (H, 3) float32.
+    ``states``, every sim step's state after warm-up, (H, 3) float32, and ``commands``,
+    the speed the driver commanded at each of those steps, (H,) (``FOLLOW_IDM``, −1, where
+    a distracted driver left the car to IDM).
 
     ## Seeding
     ``reset(seed=s)`` expands ``s`` with ``numpy.random.SeedSequence`` into SUMO's
@@ -243,6 +245,8 @@ class RingEnv(gymnasium.Env):
         self._start = draw.positions
         self._t = 0
         self._states: list[State] | None = [] if self.options.record_states else None
+        # The driver's every command beside the states (FOLLOW_IDM where IDM drove).
+        self._commands: list[np.ndarray] = []
         self._recorder, self._fuel_per_co2 = None, 0.0
         if self.options.record == "all":
             self._recorder, self._fuel_per_co2 = ring.recorder()
@@ -287,6 +291,8 @@ class RingEnv(gymnasium.Env):
         except SimulationError:
             self._running = False
             raise
+        if self._states is not None:
+            self._commands.append(driver_speeds[:steps])
         collision_step = self._t + steps - 1 if collided else -1
         self._t += steps
 
@@ -318,6 +324,7 @@ class RingEnv(gymnasium.Env):
             self._running = False
             if self._states is not None:
                 info["states"] = self._observation.normalise_rows(self._states)
+                info["commands"] = np.concatenate(self._commands)
             info |= self._ring.episode_metrics(
                 self._recorder, self._fuel_per_co2, collided, collision_step
             )

@@ -63,6 +63,7 @@ def rollout_states(
         record="ego",
         record_states=True,
         scenario=run.cfg.scenario,
+        **getattr(advisor, "env_kwargs", {}),  # the PCP's levels (an authors' PCP: the 18)
     )
     if run.cfg.scenario.advised > 1:
         return _ego_states_among_several(kwargs, advisor, seed)

@@ -89,15 +89,19 @@ def policy_specs(
             specs.append(
                 PolicySpec("osl", "constant", scenario, advice=equilibrium_speed(run.cfg.scenario))
             )
-        elif name in ("fs", "pi"):
-            specs.append(
-                PolicySpec(name, "controller", scenario, advisor=wave_damper(run, delta, name))
-            )
+        elif name == "osl-oracle":
+            v_eq = equilibrium_speed(run.cfg.scenario)
+            specs.append(PolicySpec(name, "constant", scenario, advice=v_eq, oracle=True))
+        elif name in ("fs", "pi", "fs-oracle"):
+            advisor = wave_damper(run, delta, name.removesuffix("-oracle"))
+            oracle = name.endswith("-oracle")
+            specs.append(PolicySpec(name, "controller", scenario, advisor=advisor, oracle=oracle))
         elif name == "pcp":
             pcp = need(pipeline.pcp(delta))
             inputs.append(pcp)
             advisor = pcp_policy.load(pcp, scenario=run.cfg.scenario)
-            specs.append(PolicySpec("pcp", "pcp", scenario, advisor=advisor))
+            levels = getattr(advisor, "env_kwargs", {})  # an authors' PCP has the paper's 18
+            specs.append(PolicySpec("pcp", "pcp", scenario | levels, advisor=advisor))
         else:
             node = pipeline.residual(delta, name)
             residual = need(node)
@@ -164,6 +168,8 @@ def rollout_tasks(run: Run, delta: int, specs: list[PolicySpec]) -> tuple[list[i
             warmup_steps=e.warmup_steps,
             horizon=e.horizon,
             trajectory=i == e.trajectory_rollout,
+            driver=e.driver,
+            driver_params=run.cfg.driver,
         )
         for spec in specs
         for i, seed in enumerate(seeds)

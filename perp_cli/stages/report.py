@@ -301,7 +301,22 @@ def _tables(
         sources=[a.id for a in evals],
         banner=QUICK_SCALE_BANNER if quick is not None else None,
     )
-    return tables, summary
+    return judged_by([a.config for a in evals], tables), summary
+
+
+def judged_by(configs: list[dict], tables: list[Table]) -> list[Table]:
+    """``tables`` with a footnote naming the driver model that judged the evals, where it is
+    not the paper's (``eval.driver``; a report of the paper's driver keeps every byte)."""
+    from perp_cli.report.common import driver_label
+
+    labels = sorted({driver_label(config) for config in configs} - {None})
+    if not labels:
+        return tables
+    note = f"Judged under the driver model {' and '.join(labels)} (eval.driver)."
+    return [
+        dataclasses.replace(t, footnote=f"{t.footnote} {note}" if t.footnote else note)
+        for t in tables
+    ]
 
 
 def _penetration(
@@ -323,7 +338,8 @@ def _penetration(
     banner = QUICK_SCALE_BANNER if quick is not None else ""
     delta = int(evals[0].config["delta"])
     sources = tuple(a.id for a in evals)
-    return [penetration_table(summary, diffs, optimal_speed, delta, sources, banner)], summary
+    table = penetration_table(summary, diffs, optimal_speed, delta, sources, banner)
+    return judged_by([a.config for a in evals], [table]), summary
 
 
 def _write_tables(directory: Path, tables: list[Table], summary: pd.DataFrame) -> None:

@@ -64,7 +64,10 @@ def _train(run: Run, delta: int, aid: str, directory: Path) -> dict:
     env_kwargs = {
         "hold_length": delta,
         "driver": pcp.driver,
+        "driver_params": run.cfg.driver,
         "action": "pcp",
+        "pcp_levels": pcp.levels,
+        "pcp_speed_range": pcp.speed_range,
         "record": "ego",
         "scenario": run.cfg.scenario,
         "reward": pcp.reward,

@@ -65,7 +65,8 @@ def env_kwargs(run: Run, delta: int, variant: str, inputs: list[Artifact]) -> di
     by_kind = {a.kind: a for a in inputs}
     kwargs = {
         "hold_length": delta,
-        "driver": "trait",
+        "driver": r.driver,
+        "driver_params": run.cfg.driver,
         "action": "residual",
         "base_policy": pcp_policy.load(
             by_kind["pcp"],

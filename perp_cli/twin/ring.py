@@ -23,6 +23,8 @@ speed modes 27 and 31):
   ``max(decel, min(emergencyDecel, 1.5))`` per second unless its IDM speed asks for more,
   and then at most ``emergencyDecel`` (9 m/s², SUMO's passenger default); a speed under
   1e-5 m/s is 0.
+* A command of −1 (a distracted driver's ``FOLLOW_IDM``) is SUMO's ``setSpeed(-1)``: the
+  car drives IDM that step like a human, with its own minGap, under any speed mode.
 * The advised ego (``MSVehicle::Influencer::influenceSpeed``): the commanded speed, capped
   by its IDM speed (bit 0), by ``v + accel·dt`` and its lane speed (bit 1); mode 31 also
   floors it at
@@ -284,6 +286,11 @@ def _step(x, v, v0, min_gap, mode, ring_arc, ring_back_arc, rings, command, slot
                 planned = _idm(FREE_ROAD_GAP, vb[i], v0[b, i], v0[b, i], 0.0, tau,
                                two_sqrt_ab, accel, delta, dt)  # fmt: skip
             car_mode = mode[b, i]
+            # A command below 0 (the driver's FOLLOW_IDM, SUMO's setSpeed(-1)) gives the car
+            # back to IDM for this step, whatever its speed mode: measured in SUMO 1.28,
+            # modes 31 and 32 then drive alike, with a human's braking bounds.
+            if car_mode != 0 and command[r, slot[i]] < 0.0:
+                car_mode = 0
             if car_mode == 0:
                 # A human's braking bounds; IDM never asks more than accel·dt.
                 floor = min(max(vb[i] - comfort_brake, 0.0), max(planned, vb[i] - emergency_brake))
