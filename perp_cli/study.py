@@ -39,6 +39,7 @@ class _Grid(BaseModel):
     deltas: tuple[int, ...] | None = Field(None, description="hold lengths")
     seeds: str | None = Field(None, description="training seeds, e.g. '0-4'")
     advised: tuple[int, ...] | None = Field(None, description="advised cars a ring, e.g. [1, 4]")
+    drivers: tuple[str, ...] | None = Field(None, description="driver cells (names) to run")
 
 
 class StudyFile(_Grid):
@@ -53,6 +54,9 @@ class StudyFile(_Grid):
     baselines: tuple[str, ...] = UNTRAINED
     # Several counts make a penetration study (its report: perp_cli.penetration_study).
     advised: tuple[int, ...] = Field((1,), min_length=1)
+    # Driver cells make a headroom study (design §6.6): name → the --set items of the driver
+    # model that judges the baselines; only baselines are evaluated, nothing is trained.
+    drivers: dict[str, tuple[str, ...]] = {}
     quick: _Grid = _Grid()
 
 
@@ -77,6 +81,8 @@ class Study:
     quick: bool = False
     #: The counts of advised cars (``scenario.advised``) every ego is run at.
     advised: tuple[int, ...] = (1,)
+    #: A headroom study's driver cells: (name, the --set items of its driver model).
+    drivers: tuple[tuple[str, tuple[str, ...]], ...] = ()
 
     def config_files(self, ego: Ego) -> list[Path]:
         """The config files of every job of ``ego``, in order: the ego, the shared ones,
@@ -105,6 +111,7 @@ def load(path: Path, quick: bool = False) -> Study:
     if len({e.name for e in egos}) != len(egos):
         raise UserError(f"study file {path}: two egos share a file name; rename one.")
     deltas, seeds, advised = spec.deltas, spec.seeds, spec.advised
+    drivers = tuple(spec.drivers)
     if quick:
         wanted = spec.quick.egos or tuple(e.name for e in egos)
         unknown = sorted(set(wanted) - {e.name for e in egos})
@@ -114,6 +121,15 @@ def load(path: Path, quick: bool = False) -> Study:
         deltas = spec.quick.deltas or deltas
         seeds = spec.quick.seeds or seeds
         advised = spec.quick.advised or advised
+        drivers = spec.quick.drivers or drivers
+    unknown = sorted(set(drivers) - set(spec.drivers))
+    if unknown:
+        raise UserError(f"study file {path}: study.quick.drivers names no driver cell: {unknown}.")
+    if spec.drivers and spec.variants:
+        raise UserError(
+            f"study file {path}: a study over driver cells evaluates its baselines only: "
+            "set study.variants = [] (train the policies in a study of their own)."
+        )
     for name in spec.variants:
         if name not in VARIANTS:
             raise UserError(f"study file {path}: unknown variant {name!r} ({', '.join(VARIANTS)}).")
@@ -138,6 +154,7 @@ def load(path: Path, quick: bool = False) -> Study:
         baselines=spec.baselines,
         quick=quick,
         advised=tuple(sorted(advised)),
+        drivers=tuple((name, tuple(spec.drivers[name])) for name in drivers),
     )
 
 
@@ -147,12 +164,12 @@ def _existing(path: Path, study: Path, what: str) -> Path:
     return path.resolve()
 
 
-def ego_run(run: Run, study: Study, ego: Ego, advised: int = 1) -> Run:
+def ego_run(run: Run, study: Study, ego: Ego, advised: int = 1, sets: Sequence[str] = ()) -> Run:
     """``run`` (the study's store and flags) with the config of ``ego``'s jobs at
-    ``advised`` advised cars."""
+    ``advised`` advised cars (and a driver cell's ``sets``)."""
     from perp_cli.config import resolve_config
 
-    cfg = resolve_config(study.config_files(ego), list(advised_sets(advised)))
+    cfg = resolve_config(study.config_files(ego), [*advised_sets(advised), *sets])
     if cfg.eval.seed is None:
         raise UserError(
             f"study {study.name}: its configs leave eval.seed unset, so each training seed "
@@ -162,11 +179,13 @@ def ego_run(run: Run, study: Study, ego: Ego, advised: int = 1) -> Run:
     return replace(run, cfg=cfg)
 
 
-def config_args(study: Study, ego: Ego, advised: int = 1) -> tuple[str, ...]:
+def config_args(
+    study: Study, ego: Ego, advised: int = 1, sets: Sequence[str] = ()
+) -> tuple[str, ...]:
     args: list[str] = []
     for path in study.config_files(ego):
         args += ["--config", str(path)]
-    for item in advised_sets(advised):
+    for item in (*advised_sets(advised), *sets):
         args += ["--set", item]
     return tuple(args)
 
@@ -185,6 +204,8 @@ def plan(run: Run, study: Study) -> list[Job]:
     """Every job of the study, each after the jobs it needs (keys prefixed by the ego)."""
     from perp_cli import pipeline, sweep
 
+    if study.drivers:
+        raise UserError(f"study {study.name} is a headroom study: perp_cli.headroom plans it.")
     jobs: list[Job] = []
     trained = [v for v in study.variants if v in RESIDUAL_POLICIES]
     for ego, advised in ((e, k) for e in study.egos for k in study.advised):

@@ -324,6 +324,22 @@ def _one_of(raw: str, option: str, valid: tuple[str, ...]) -> str:
     return value
 
 
+def _study_plan(run, spec):
+    """The jobs of a study: a headroom study's (driver cells) or any other's."""
+    from perp_cli import headroom, study
+
+    return headroom.plan(run, spec) if spec.drivers else study.plan(run, spec)
+
+
+def _study_report(run, spec, jobs, fmt: str) -> str:
+    """What a built study prints: its headroom, penetration or claims tables."""
+    from perp_cli import headroom, study
+
+    if spec.drivers:
+        return headroom.report(run, spec, jobs, fmt)
+    return study.claims_report(run, spec, jobs, fmt)
+
+
 def _flag_sets(*pairs: tuple[str, object]) -> list[str]:
     """Dedicated flags are shorthands for ``--set``; they win over files and earlier --set."""
     return [f"{key}={value}" for key, value in pairs if value is not None]

@@ -23,6 +23,8 @@ from perp_cli.cli import (
     _one_of,
     _parse_int_list,
     _parse_names,
+    _study_plan,
+    _study_report,
     _user_errors,
     stage_command,
 )
@@ -279,7 +281,7 @@ def report(
                 )
             spec = study.load(claims, quick=common.quick)
             run = _make_run(ctx, dataclasses.replace(common, quick=False))
-            typer.echo(study.claims_report(run, spec, study.plan(run, spec), fmt), nl=False)
+            typer.echo(_study_report(run, spec, _study_plan(run, spec), fmt), nl=False)
             return
         run = _make_run(ctx, common, force=force)
         evals = stage.select_evals(run, eval_ids or [], latest=latest, mixed=mixed)

@@ -18,6 +18,8 @@ from perp_cli.cli import (
     _parse_int_list,
     _parse_names,
     _store_root,
+    _study_plan,
+    _study_report,
     _user_errors,
     stage_command,
 )
@@ -132,7 +134,7 @@ def study(
         root = _store_root(ctx, common.artifacts).resolve()
         shared = ["--artifacts", str(root), "--no-progress"]
         shared += ["--no-shipped"] * common.no_shipped + ["-v"] * common.verbose
-        plan = studies.plan(run, spec)
+        plan = _study_plan(run, spec)
         submit, close = _executor(executor, ray_address, jobs)
         logs = root / "logs" / "study" / spec.name
         began = time.monotonic()
@@ -151,4 +153,4 @@ def study(
                 f"{'; '.join(progress.failed[:3])}; fix the cause and rerun the same study, "
                 "which builds only what is missing."
             )
-        typer.echo(studies.claims_report(run, spec, plan, fmt), nl=False)
+        typer.echo(_study_report(run, spec, plan, fmt), nl=False)
