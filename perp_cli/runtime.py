@@ -22,6 +22,8 @@ SHIPPED_STORE = EXPERIMENTS_DIR / "results" / "paper"
 SHIPPED_CLAIMS_STORE = EXPERIMENTS_DIR / "results" / "claims"
 #: The penetration study's (``perp study experiments/penetration.toml``): several advised cars.
 SHIPPED_PENETRATION_STORE = EXPERIMENTS_DIR / "results" / "penetration"
+#: The headroom study's (``perp study experiments/headroom.toml``): what advice could do.
+SHIPPED_HEADROOM_STORE = EXPERIMENTS_DIR / "results" / "headroom"
 
 
 def shipped_stores() -> list[Path]:
@@ -30,7 +32,12 @@ def shipped_stores() -> list[Path]:
     override = os.environ.get("PERP_SHIPPED_STORE")
     if override is not None:
         return [Path(p) for p in override.split(os.pathsep) if p]
-    return [SHIPPED_STORE, SHIPPED_CLAIMS_STORE, SHIPPED_PENETRATION_STORE]
+    return [
+        SHIPPED_STORE,
+        SHIPPED_CLAIMS_STORE,
+        SHIPPED_PENETRATION_STORE,
+        SHIPPED_HEADROOM_STORE,
+    ]
 
 
 def open_store(root: Path, shipped: bool = True) -> ArtifactStore:

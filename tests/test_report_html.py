@@ -101,7 +101,7 @@ def test_the_quick_reports_page_embeds_its_figures_and_names_its_evals(quick_eva
         assert base64.b64encode(png.read_bytes()).decode() in page, png.name
     (eval_dir,) = (root / "eval").iterdir()
     assert f'id="{eval_dir.name}"' in page and QUICK_SCALE_BANNER in page
-    assert '&quot;rollouts&quot;: 5' in page  # the eval's config, as the tables used it
+    assert "&quot;rollouts&quot;: 5" in page  # the eval's config, as the tables used it
 
 
 @pytest.mark.sumo
