@@ -101,6 +101,25 @@ def test_the_quick_headroom_study_builds_and_reports(tmp_path):
     assert report.stdout == result.stdout
 
 
+def test_the_heatmap_has_a_panel_per_advice_and_a_cell_per_driver_and_k(tmp_path):
+    from perp_cli.report.figures import headroom_heatmap
+
+    # Stand-in gains (pure figure logic): two cells, two counts, two advices.
+    gains = pd.DataFrame.from_records([
+        {"driver": d, "advised": k, "policy": p, "mean_diff": g, "ci_low": g - 0.1,
+         "ci_high": g + 0.1, "n_pairs": 5, "collisions": 0, "n_rollouts": 5}
+        for d, k, p, g in [("perfect", 1, "osl", 0.2), ("perfect", 4, "osl", 0.4),
+                           ("trait", 1, "osl", -1.5), ("trait", 4, "osl-oracle", 0.05)]
+    ])  # fmt: skip
+    path = tmp_path / "heat.png"
+    figure = headroom_heatmap(gains, path, ["perfect", "trait"], "stand-in")
+    panels = [a for a in figure.axes if a.get_title()]
+    assert [a.get_title() for a in panels] == ["OSL", "OSL oracle"]
+    assert sorted(t.get_text() for t in panels[0].texts) == ["+0.20*", "+0.40*", "-1.50*"]
+    assert [t.get_text() for t in panels[1].texts] == ["+0.05"]  # its CI spans 0
+    assert path.stat().st_size > 0
+
+
 shipped = pytest.mark.skipif(
     not (STORE / "README.md").is_file(),
     reason="the headroom study has not been shipped (perp study experiments/headroom.toml)",

@@ -1,0 +1,202 @@
+"""Write ``headroom/README.md`` from the shipped headroom store: no number in it is typed.
+
+    python experiments/results/make_headroom_readme.py [--log FILE] [--quick]
+
+The study is built in place (``perp study experiments/headroom.toml --jobs 2 --artifacts
+experiments/results/headroom``); this script first keeps only what ships (the plan's evals
+and the job logs: never the per-eval reports or the locks a build leaves) and copies
+``--log``, the output of ``perp study``, to ``headroom/logs/study.log``.
+
+The headroom tables are ``perp report --claims experiments/headroom.toml --format markdown``,
+run as a user would (the shipped stores as read-only layers), so the README's tables and the
+command's output are the same bytes. Then, per ego, a heatmap of each advice's gain over no
+advice (driver cell × k), and where advice could help and where it could not, read off the
+same gains; how the store was built (portable mode, the recorded SIMD level) and its size.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import pandas as pd
+from make_claims_readme import size_of  # this folder's: the same measure of a store
+
+from perp_cli import headroom, study
+from perp_cli.config import resolve_config
+from perp_cli.report.figures import headroom_heatmap
+from perp_cli.report.tables import display_name, policy_rank
+from perp_cli.runtime import Run, open_store
+
+RESULTS = Path(__file__).resolve().parent
+STORE = RESULTS / "headroom"
+STUDY_FILE = RESULTS.parent / "headroom.toml"
+#: What the store ships besides this script's own README and figures.
+SHIPPED = ("eval", "logs", "figures", "README.md")
+
+
+def tables_markdown(quick: bool, store: Path) -> str:
+    """The report as a user gets it: the shipped store as a read-only layer (a try's store,
+    not shipped, as the user's)."""
+    with tempfile.TemporaryDirectory() as empty:
+        user = empty if store == RESULTS / "headroom" else str(store)
+        done = subprocess.run(
+            ["perp", "report", "--claims", str(STUDY_FILE), "--format", "markdown",
+             "--artifacts", user, *(["--quick"] if quick else [])],
+            check=True, capture_output=True, text=True,
+        )  # fmt: skip
+    return done.stdout
+
+
+def keep_shipped(jobs: list, log: Path | None) -> list[str]:
+    """Remove what does not ship (reports, locks, evals the plan no longer names) and copy
+    the study's log; the names removed."""
+    removed = []
+    for path in sorted(STORE.iterdir()):
+        if path.name not in SHIPPED:
+            shutil.rmtree(path) if path.is_dir() else path.unlink()
+            removed.append(path.name)
+    wanted = {j.artifact_id for j in jobs}
+    for path in sorted((STORE / "eval").glob("*")):
+        if path.name not in wanted:
+            shutil.rmtree(path)
+            removed.append(path.name)
+    if log is not None:
+        (STORE / "logs").mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(log, STORE / "logs" / "study.log")
+    return removed
+
+
+def _cells(rows: pd.DataFrame) -> str:
+    """'perfect at k = 1 (+0.16), …' for the gains in ``rows``."""
+    return "; ".join(
+        f"{r.driver} at k = {r.advised} ({r.mean_diff:+.2f} [{r.ci_low:+.2f}, {r.ci_high:+.2f}])"
+        for r in rows.itertuples()
+    )
+
+
+def where_it_helps(ego: str, gains: pd.DataFrame, bound: dict[int, float]) -> list[str]:
+    """Per advice: the cells whose gain's CI lies above 0, those below, and those where no
+    advice of the study gains at all."""
+    lines = [
+        f"On **{ego}** the uniform-flow bound (v_eq − no advice) is "
+        + ", ".join(f"{b:+.2f} m/s at k = {k}" for k, b in sorted(bound.items()))
+        + ": no advice at all can add more.",
+        "",
+    ]
+    cells = len(set(zip(gains.driver, gains.advised, strict=True)))
+    for policy in sorted(set(gains.policy), key=policy_rank):
+        mine = gains.loc[gains.policy == policy]
+        helps = mine.loc[mine.ci_low > 0]
+        hurts = mine.loc[mine.ci_high < 0]
+        text = f"- {display_name(policy)} gains in {len(helps)} of {cells} cells"
+        text += f": {_cells(helps)}" if len(helps) else ""
+        text += f". It costs speed in {len(hurts)}" + (f": {_cells(hurts)}" if len(hurts) else "")
+        lines.append(text + ".")
+    best = gains.groupby(["driver", "advised"], sort=False)["ci_low"].max()
+    none = best.loc[~(best > 0)]
+    lines += [""]
+    if len(none):
+        where = "; ".join(f"{d} at k = {k}" for d, k in none.index)
+        lines.append(
+            f"Where no advice here gains (no CI above 0): {where}. There not even an advice "
+            "that knows each driver's trait beats no advice, so a learned policy that fails "
+            "there says nothing about learning: the driver, not the advisor, is the limit."
+        )
+    else:
+        lines.append("In every cell some advice here gains over no advice.")
+    return lines
+
+
+def build_mode(run: Run, jobs: list) -> str:
+    """How the evals were built, from their manifests: portable or native, and the CPU and
+    numpy SIMD level recorded."""
+    portable, levels = set(), set()
+    for job in jobs:
+        artifact = run.store.open("eval", job.artifact_id, verify=False)
+        portable.add(bool((artifact.config.get("runtime") or {}).get("portable")))
+        levels.add(artifact.manifest.environment.cpu or "unrecorded")
+    mode = "portable mode (`runtime.portable = true`)" if portable == {True} else "native mode"
+    return f"Built in {mode} on {' and '.join(f'`{c}`' for c in sorted(levels))}: " + (
+        "another x86-64 host rebuilds every eval bit for bit (`perp artifacts reproduce ID`)."
+        if portable == {True}
+        else "it reproduces bit for bit only at that level."
+    )
+
+
+def rollouts(run: Run, jobs: list) -> str:
+    """The evals' episode count, from their configs (one number, or each one seen)."""
+    counts = {run.store.open("eval", j.artifact_id, verify=False).config["eval"]["rollouts"]
+              for j in jobs}  # fmt: skip
+    return " or ".join(map(str, sorted(counts)))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--log", type=Path, help="the output of `perp study` to ship")
+    parser.add_argument("--quick", action="store_true", help="the study's --quick grid (a try)")
+    parser.add_argument("--store", type=Path, help="write into another store (a try)")
+    args = parser.parse_args()
+    global STORE
+    STORE = args.store or STORE
+    spec = study.load(STUDY_FILE, quick=args.quick)
+    run = Run(cfg=resolve_config(), store=open_store(STORE, shipped=True))
+    jobs = headroom.plan(run, spec)
+    if args.store is None:  # a try's store is the user's; the shipped one ships its plan
+        for name in keep_shipped(jobs, args.log):
+            print(f"removed {name}: it does not ship", file=sys.stderr)
+    drivers = [name for name, _ in spec.drivers]
+    per_ego = []
+    for ego in spec.egos:
+        for delta in spec.deltas:
+            gains, bound, _, _ = headroom.gains(run, spec, jobs, ego, delta)
+            figure = f"headroom_{ego.name}_d{delta}.png"
+            title = f"{ego.name}, δ = {delta}: gain over no advice (m/s; * CI excludes 0)"
+            headroom_heatmap(gains, STORE / "figures" / figure, drivers, title)
+            per_ego += [
+                f"### {ego.name}, δ = {delta}",
+                "",
+                f"![gain over no advice, {ego.name}](figures/{figure})",
+                "",
+                *where_it_helps(ego.name, gains, bound),
+                "",
+            ]
+    parts = [
+        f"# Headroom: what advice could do, {len(spec.egos)} egos × k ∈ "
+        f"{{{', '.join(map(str, spec.advised))}}} × {len(spec.drivers)} driver models",
+        "",
+        "Generated by `python experiments/results/make_headroom_readme.py` from this store. "
+        "Made by",
+        "",
+        "```bash",
+        "perp study experiments/headroom.toml --jobs 2 --artifacts experiments/results/headroom",
+        "```",
+        "",
+        f"{len(jobs)} SUMO evals and nothing trained: per ego (`experiments/egos/`) and count k "
+        "of advised cars one eval of no advice and, per driver cell, one eval of OSL and the "
+        "two oracles (OSL and FollowerStopper minus each car's trait: advice that knows the "
+        "driver, which no deployed advice can) judged under that driver model (design §2.2), "
+        f"all on the same {rollouts(run, jobs)} episodes "
+        "(`experiments/headroom-config.toml`). "
+        + build_mode(run, jobs)
+        + f" The store is {size_of(STORE)}.",
+        "",
+        "## The headroom tables",
+        "",
+        "`perp report --claims experiments/headroom.toml --format markdown` prints exactly this:",
+        "",
+        tables_markdown(args.quick, STORE),
+        "## Where advice could help",
+        "",
+        *per_ego,
+    ]
+    (STORE / "README.md").write_text("\n".join(parts))
+    print(f"wrote {STORE / 'README.md'}", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()
