@@ -198,18 +198,62 @@ def artifacts_reproduce(
     keep: Annotated[
         Path | None, typer.Option("--keep", metavar="DIR", help="Keep the rebuilt store here.")
     ] = None,
+    behaviour: Annotated[
+        bool,
+        typer.Option(
+            "--behaviour",
+            help="Also judge whether the rebuild behaves as the stored artifact: a policy on "
+            "the same SUMO episodes, an eval per policy, a DTI by its k-NN trait accuracy.",
+        ),
+    ] = False,
+    rollouts: Annotated[
+        int | None,
+        typer.Option(
+            "--rollouts",
+            min=2,
+            help="Episodes a policy is judged on (default: the protocol's eval.rollouts).",
+        ),
+    ] = None,
+    quick: Annotated[
+        bool,
+        typer.Option("--quick", help="Judge a policy on experiments/quick.toml's episodes."),
+    ] = False,
+    set_: SetOpt = None,
     artifacts: ArtifactsOpt = None,
     no_shipped: NoShippedOpt = False,
 ) -> None:
     """Rebuild an artifact from its manifest in a scratch store and compare every data file:
-    identical (exit 0), within float tolerance (exit 3) or diverged (exit 4)."""
+    identical (exit 0), within float tolerance (exit 3) or diverged (exit 4), and why it
+    differs. With --behaviour, "behaves differently" exits 5. The episodes of a policy are
+    an eval's protocol: --quick and --set eval.KEY=VALUE choose it."""
     from perp_cli import reproduce
 
     with _user_errors():
+        episodes = _episodes(quick, set_ or [], rollouts) if behaviour else None
         store = _open_store(ctx, artifacts, no_shipped)
         outcome = reproduce.reproduce(
             store, artifact_id, inputs_too=inputs_too, keep=keep,
             log=lambda line: typer.echo(line, err=True),
+            behaviour=behaviour, episodes=episodes,
         )  # fmt: skip
         typer.echo(outcome.report())
-        raise typer.Exit(reproduce.EXIT_CODES[outcome.verdict])
+        raise typer.Exit(outcome.exit_code)
+
+
+def _episodes(quick: bool, sets: list[str], rollouts: int | None):
+    """The eval protocol a policy's behaviour is judged on: only its ``eval`` section is read
+    (the policy's own scenario and config come from its manifest)."""
+    from perp_cli.config import resolve_config
+    from perp_cli.runtime import EXPERIMENTS_DIR
+
+    others = [item for item in sets if not item.startswith("eval.")]
+    if others:
+        raise UserError(
+            f"--set {others[0]}: with reproduce, --set chooses the episodes a policy is "
+            "judged on (eval.KEY=VALUE); the artifact's own config comes from its manifest."
+        )
+    files = [EXPERIMENTS_DIR / "quick.toml"] if quick else []
+    protocol = resolve_config(files, sets).eval
+    if rollouts is not None:
+        protocol = protocol.model_copy(update={"rollouts": rollouts})
+    return protocol

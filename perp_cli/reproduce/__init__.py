@@ -19,7 +19,9 @@ rebuilds the artifact in a scratch store and compares every data file with the o
    rollouts. Wall-clock fields and TensorBoard logs are not data and are skipped.
 
 The verdict is ``identical``, ``within float tolerance`` (every difference ≤ ``RTOL``
-relative) or ``diverged``; the exit codes are ``EXIT_CODES``.
+relative) or ``diverged``; the exit codes are ``EXIT_CODES``. A rebuild that differs is
+followed by why (``why``: the recorded environment against the rebuild's), and, asked,
+by a verdict on behaviour (``behaviour``: the two artifacts on the same episodes or windows).
 """
 
 from __future__ import annotations
@@ -35,12 +37,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from perp_cli.config import PerpConfig, resolve_config
+from perp_cli.config import EvalConfig, PerpConfig, resolve_config
 from perp_cli.errors import UserError
-from perp_cli.store import Artifact, ArtifactStore
+from perp_cli.store import MANIFEST, Artifact, ArtifactStore, Manifest
 
 IDENTICAL, WITHIN, DIVERGED = "identical", "within float tolerance", "diverged"
-EXIT_CODES = {IDENTICAL: 0, WITHIN: 3, DIVERGED: 4}
+BEHAVES_SAME, BEHAVES_DIFFERENTLY = "behaves the same", "behaves differently"
+EXIT_CODES = {IDENTICAL: 0, WITHIN: 3, DIVERGED: 4, BEHAVES_DIFFERENTLY: 5}
 #: Relative difference below which a float is taken as the same number computed another way.
 RTOL = 1e-6
 #: Columns that measure the machine, not the result.
@@ -61,14 +64,35 @@ class Outcome:
     verdict: str
     files: list[FileDiff]
     rebuilt_in: Path | None = None
+    #: Why the rebuild differs (``why.explain``); empty when it is identical.
+    reasons: list[str] = field(default_factory=list)
+    #: The lines of the verdict on behaviour, when asked (``behaviour``).
+    behaviour: list[str] = field(default_factory=list)
+    behaviour_verdict: str | None = None
 
     def report(self) -> str:
         out = [f"{self.kind} {self.artifact_id}:"]
         for diff in self.files:
             out.append(f"  {diff.name}: {diff.verdict}")
             out += [f"    {line}" for line in diff.lines]
-        out.append(f"{self.artifact_id}: {self.verdict}")
+        if self.reasons:
+            out.append("  why it differs:")
+            out += [f"    {line}" for line in self.reasons]
+        if self.behaviour:
+            out.append("  behaviour:")
+            out += [f"    {line}" for line in self.behaviour]
+        verdict = self.verdict
+        if self.behaviour_verdict is not None:
+            verdict += f"; {self.behaviour_verdict}"
+        out.append(f"{self.artifact_id}: {verdict}")
         return "\n".join(out)
+
+    @property
+    def exit_code(self) -> int:
+        """The bytes' verdict's code, or ``BEHAVES_DIFFERENTLY``'s when behaviour was judged so."""
+        if self.behaviour_verdict is not None and self.behaviour_verdict != BEHAVES_SAME:
+            return EXIT_CODES[BEHAVES_DIFFERENTLY]
+        return EXIT_CODES[self.verdict]
 
 
 # --------------------------------------------------------------------------- the config
@@ -376,12 +400,32 @@ def reproduce(
     keep: Path | None = None,
     env: dict[str, str] | None = None,
     log: Callable[[str], None] = lambda line: None,
+    behaviour: bool = False,
+    episodes: EvalConfig | None = None,
 ) -> Outcome:
-    """Rebuild ``artifact_id`` and compare it with the store's (see the module)."""
+    """Rebuild ``artifact_id`` and compare it with the store's (see the module); with
+    ``behaviour``, judge it on ``episodes`` too (a policy's: an eval's protocol, None: the
+    config's)."""
+    from perp_cli.reproduce import why
+
     artifact = store.get(artifact_id)
+    if behaviour:
+        from perp_cli.reproduce import behaviour as judging
+
+        judging.check_kind(artifact)  # before minutes of rebuilding
     with tempfile.TemporaryDirectory(prefix="perp-reproduce-") as scratch:
         root = keep if keep is not None else Path(scratch)
         rebuilt = rebuild(store, artifact, root, inputs_too, env, log)
         files = compare(artifact, rebuilt)
-    verdict = _worst([f.verdict for f in files])
-    return Outcome(artifact.id, artifact.kind, verdict, files, keep)
+        verdict = _worst([f.verdict for f in files])
+        outcome = Outcome(artifact.id, artifact.kind, verdict, files, keep)
+        if outcome.verdict != IDENTICAL:
+            # The rebuild's manifest was written by the process that computed it: it
+            # records the environment its floats came from (pinned, in portable mode).
+            made = Manifest.model_validate_json((rebuilt / MANIFEST).read_text(encoding="utf-8"))
+            outcome.reasons = why.explain(artifact.manifest, made.environment)
+        if behaviour:
+            log(f"judging the behaviour of {artifact.id} against its rebuild")
+            verdict, lines = judging.judge(store, artifact, root, episodes)
+            outcome.behaviour_verdict, outcome.behaviour = verdict, lines
+    return outcome
