@@ -107,7 +107,7 @@ def judge_rollouts(
         r = diffs.iloc[0]
         text = (
             f"stored {r.baseline_mean:.4f}, rebuilt {r.policy_mean:.4f} {declared.unit}, "
-            f"Δ {r.mean_diff:+.4g} over {int(r.n_pairs)} pairs"
+            f"Δ {r.mean_diff:+.4g} over {int(r.n_pairs)} collision-free pairs"
         )
         judged.append(Judged(metric, text, float(r.ci_low), float(r.ci_high), tol))
     pairs = rows.loc[rows.policy == STORED, [*_KEYS, "collided"]].merge(
