@@ -18,7 +18,9 @@ rebuilt artifact does the same thing. Judged, per kind:
 The verdict is ``behaves the same`` when every interval includes 0 within the metric's
 tolerance (``tolerance``: half the last digit its tables print, so that a difference no
 table shows, or a degenerate interval of identical tiny shifts, is not called a
-difference), else ``behaves differently``. Nothing here builds an artifact.
+difference), else ``behaves differently``. Both sides run in this one process, natively
+(a portable artifact too): a difference found is the artifacts', not the hosts'. Nothing
+here builds an artifact.
 """
 
 from __future__ import annotations
