@@ -1,12 +1,16 @@
 """`perp artifacts reproduce`'s two judgements as pure logic: why a rebuild differs (the
 recorded environment against the rebuild's) and the verdict on behaviour from paired
-rollouts (every interval includes 0 within its tolerance). No SUMO, no training."""
+rollouts (every interval includes 0 within its tolerance); which mode built an artifact, as
+`perp artifacts show` and the shipped stores' READMEs say it. No SUMO, no training."""
 
 from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+import pytest
+from typer.testing import CliRunner
 
+from perp_cli.cli import app
 from perp_cli.manifest import Environment, GitInfo, Manifest
 from perp_cli.reproduce import BEHAVES_DIFFERENTLY, BEHAVES_SAME, behaviour, why
 
@@ -20,11 +24,11 @@ _HOST = dict(
 )
 
 
-def _manifest(portable: bool = False, **environment: str) -> Manifest:
+def _manifest(portable: bool = False, aid: str = "pcp-d20-000000000000", **environment) -> Manifest:
     config = {"delta": 20, **({"runtime": {"portable": True}} if portable else {})}
     return Manifest(
         kind="pcp",
-        id="pcp-d20-000000000000",
+        id=aid,
         created_utc="2026-12-23T00:00:00Z",
         perp_version="0",
         command=["perp", "train-pcp"],
@@ -43,9 +47,56 @@ def test_another_simd_level_is_named_with_both_levels_and_the_remedy():
     built = _manifest(cpu="AMD EPYC; numpy SIMD X86_V3")
     here = Environment(**{**_HOST, "cpu": "AMD EPYC; numpy SIMD X86_V3 X86_V4 AVX512_ICL"})
     (reason,) = why.explain(built, here)
-    assert reason.startswith("built natively at X86_V3, this host is AVX512_ICL:")
+    assert reason.startswith("built natively at X86_V3, this host is X86_V4 (AVX512_ICL):")
     assert "native floats differ across instruction sets" in reason
     assert "runtime.portable = true rebuilds bit for bit" in reason
+
+
+@pytest.mark.parametrize(
+    ("cpu", "level"),
+    [
+        ("AMD EPYC; numpy SIMD X86_V3", "X86_V3"),
+        ("AMD EPYC; numpy SIMD X86_V3 X86_V4 AVX512_ICL", "X86_V4 (AVX512_ICL)"),
+        ("Neoverse; numpy SIMD ASIMD ASIMDHP", "ASIMDHP"),  # no x86-64 level: the top target
+        ("AMD EPYC", None),
+        (None, None),
+    ],
+)
+def test_the_simd_level_is_the_x86_64_level_and_the_targets_above_it(cpu, level):
+    assert why.simd_level(cpu) == level
+
+
+def test_the_mode_says_native_at_which_level_or_portable():
+    assert why.mode(_manifest()).startswith(
+        "native, at numpy SIMD X86_V3: rebuilds bit for bit on an x86-64 host at X86_V3"
+    )
+    assert "does not record" in why.mode(_manifest(cpu=None))
+    assert why.mode(_manifest(portable=True)).startswith(
+        "portable (runtime.portable = true, x86-64-v2, 1 thread): rebuilds bit for bit on any "
+        "x86-64 host"
+    )
+
+
+def test_a_store_says_which_mode_built_its_artifacts():
+    native = [_manifest(aid=f"pcp-d20-00000000000{i}") for i in range(4)]
+    old = _manifest(aid="pcp-d20-0000000000aa", cpu=None)
+    text = why.store_mode([*native, old])
+    assert text.startswith("4 of the 5 artifacts were built natively at numpy SIMD X86_V3 (AMD")
+    assert "One of the 5 artifacts (`pcp-d20-0000000000aa`) was built natively before" in text
+    assert "`--behaviour` judges" in text
+    portable = why.store_mode([_manifest(portable=True)])
+    assert (
+        portable.startswith("The artifact was built in portable mode")
+        and "--behaviour" not in portable
+    )
+
+
+def test_artifacts_show_says_which_mode_built_it():
+    shown = CliRunner().invoke(app, ["artifacts", "show", "pcp-d20-05c25f7b5d57"])
+    assert shown.exit_code == 0, shown.output
+    assert "built: native, at numpy SIMD X86_V3: rebuilds bit for bit" in shown.output
+    plain = CliRunner().invoke(app, ["artifacts", "show", "pcp-d20-05c25f7b5d57", "--json"])
+    assert plain.output.rstrip().endswith("}")  # --json stays the manifest alone
 
 
 def test_a_portable_artifact_is_not_explained_by_the_cpu():

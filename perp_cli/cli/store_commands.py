@@ -139,9 +139,12 @@ def artifacts_show(
     artifacts: ArtifactsOpt = None,
     no_shipped: NoShippedOpt = False,
 ) -> None:
-    """The manifest of one artifact, pretty-printed."""
+    """The manifest of one artifact, pretty-printed, then which mode built it (native, at
+    which SIMD level, or portable) and where it rebuilds bit for bit."""
     from rich.console import Console
     from rich.json import JSON
+
+    from perp_cli.reproduce import why
 
     with _user_errors():
         artifact = _open_store(ctx, artifacts, no_shipped).get(artifact_id, verify=False)
@@ -150,6 +153,8 @@ def artifacts_show(
             typer.echo(text)
         else:
             Console().print(JSON(text))
+            if artifact.kind != "report":  # a rendering: `reproduce` does not rebuild it
+                typer.echo(f"built: {why.mode(artifact.manifest)}")
 
 
 @artifacts_app.command("verify")

@@ -7,7 +7,9 @@ manifests record, each difference that can explain it, or says that none does.
 
 The rebuild's manifest, not this process, speaks for the host: it was written by the
 process that rebuilt the artifact, so it records the environment the floats were computed
-in (in portable mode, with the wider instructions hidden). Pure: it reads two manifests.
+in (in portable mode, with the wider instructions hidden). It also says, for ``perp
+artifacts show`` and the shipped stores' READMEs, which mode built an artifact (``mode``,
+``store_mode``). Pure: it reads manifests.
 """
 
 from __future__ import annotations
@@ -36,12 +38,18 @@ def portable(manifest: Manifest) -> bool:
 
 
 def simd_level(cpu: str | None) -> str | None:
-    """numpy's highest SIMD dispatch target in a recorded ``cpu`` ("…; numpy SIMD X86_V3
-    X86_V4" → "X86_V4"): the targets are listed lowest first."""
+    """numpy's SIMD level in a recorded ``cpu``: its highest x86-64 level, with the
+    targets above it ("…; numpy SIMD X86_V3 X86_V4 AVX512_ICL" → "X86_V4 (AVX512_ICL)"),
+    or elsewhere its highest target. The targets are listed lowest first, so two hosts
+    with one name dispatch the same loops."""
     if not cpu or "numpy SIMD " not in cpu:
         return None
     targets = cpu.split("numpy SIMD ", 1)[1].split()
-    return targets[-1] if targets else None
+    levels = [i for i, target in enumerate(targets) if target.startswith("X86_V")]
+    if not levels:
+        return targets[-1] if targets else None
+    above = targets[levels[-1] + 1 :]
+    return targets[levels[-1]] + (f" ({' '.join(above)})" if above else "")
 
 
 def cpu_model(cpu: str | None) -> str | None:
@@ -49,6 +57,77 @@ def cpu_model(cpu: str | None) -> str | None:
         return None
     model = cpu.split(";", 1)[0].strip()
     return None if model.startswith("numpy SIMD") else model or None
+
+
+def mode(manifest: Manifest) -> str:
+    """Which mode built an artifact and where it rebuilds bit for bit, in a sentence
+    (``perp artifacts show`` prints it)."""
+    from perp_cli.portable import LEVEL
+
+    if portable(manifest):
+        return (
+            f"portable (runtime.portable = true, {LEVEL}): rebuilds bit for bit on any "
+            "x86-64 host with the glibc and wheels its manifest records"
+        )
+    level = simd_level(manifest.environment.cpu)
+    if level is None:
+        return (
+            "native, at a SIMD level its manifest does not record (it predates the field): "
+            "rebuilds bit for bit on the host that built it, elsewhere up to the last bits"
+        )
+    return (
+        f"native, at numpy SIMD {level}: rebuilds bit for bit on an x86-64 host at {level} "
+        "with the glibc and wheels its manifest records; at another level its floats "
+        "differ in the last bits (`perp artifacts reproduce ID --behaviour` judges what "
+        "that changes)"
+    )
+
+
+def store_mode(manifests: list[Manifest]) -> str:
+    """The stores' READMEs' paragraph: which mode built the artifacts that a rebuild
+    compares (reports are renderings) and on which SIMD level they reproduce bit for bit.
+    Read from the manifests, so a README that prints it cannot say another mode."""
+    built = [m for m in manifests if m.kind != "report"]
+    groups: dict[str, list[Manifest]] = {}
+    for m in built:
+        key = "portable" if portable(m) else simd_level(m.environment.cpu) or "unrecorded"
+        groups.setdefault(key, []).append(m)
+    out = []
+    for key, members in sorted(groups.items(), key=lambda item: -len(item[1])):
+        one = len(members) == 1
+        if len(members) == len(built):
+            share = "the artifact" if one else "all artifacts"
+        else:
+            share = f"{'one' if one else len(members)} of the {len(built)} artifacts"
+        if len(members) <= 3 < len(built):
+            share += f" ({', '.join(f'`{m.id}`' for m in members)})"
+        were, they, rebuild = ("was", "it", "rebuilds") if one else ("were", "they", "rebuild")
+        their = "its manifest records" if one else "their manifests record"
+        if key == "portable":
+            out.append(
+                f"{share} {were} built in portable mode (`runtime.portable = true`): {they} "
+                f"{rebuild} bit for bit on any x86-64 host with the glibc and wheels {their}."
+            )
+        elif key == "unrecorded":
+            out.append(
+                f"{share} {were} built natively before manifests recorded the CPU: the SIMD "
+                f"level is unknown, and {they} {rebuild} bit for bit on the host that built "
+                f"{'it' if one else 'them'}."
+            )
+        else:
+            cpus = sorted({cpu_model(m.environment.cpu) or "an unnamed CPU" for m in members})
+            out.append(
+                f"{share} {were} built natively at numpy SIMD {key} ({', '.join(cpus)}): "
+                f"{they} {rebuild} bit for bit on an x86-64 host at {key} with the glibc and "
+                f"wheels {their}."
+            )
+    if any(key != "portable" for key in groups):
+        out.append(
+            "On another level a native artifact's floats differ in the last bits and "
+            "training can grow them into other weights: `perp artifacts reproduce ID` says "
+            "so, and `--behaviour` judges whether the rebuild behaves the same (design §8.1)."
+        )
+    return " ".join(line[0].upper() + line[1:] for line in out) or "No artifact here was built."
 
 
 def _glibc(platform: str) -> str | None:
