@@ -5,6 +5,8 @@ rollouts (every interval includes 0 within its tolerance); which mode built an a
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -13,6 +15,9 @@ from typer.testing import CliRunner
 from perp_cli.cli import app
 from perp_cli.manifest import Environment, GitInfo, Manifest
 from perp_cli.reproduce import BEHAVES_DIFFERENTLY, BEHAVES_SAME, behaviour, why
+from perp_cli.store import ArtifactStore
+
+RESULTS = Path(__file__).resolve().parent.parent / "experiments" / "results"
 
 _HOST = dict(
     python="3.11.7",
@@ -89,6 +94,13 @@ def test_a_store_says_which_mode_built_its_artifacts():
         portable.startswith("The artifact was built in portable mode")
         and "--behaviour" not in portable
     )
+
+
+@pytest.mark.parametrize("name", ["paper", "twin", "claims", "penetration"])
+def test_each_shipped_store_readme_says_which_mode_built_it(name):
+    store = RESULTS / name
+    expected = why.store_mode(ArtifactStore(store).manifests())
+    assert expected in (store / "README.md").read_text()
 
 
 def test_artifacts_show_says_which_mode_built_it():

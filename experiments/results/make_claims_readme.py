@@ -12,7 +12,8 @@ run as a user would (the shipped stores as read-only layers), so the README's ta
 command's output are the same bytes. Then per ego the tables over training seeds
 (``perp_cli.study.ego_tables``), time–space diagrams of no advice, the PCP and PeRP on
 seed 0's δ = 20 rollout 0 (the same episode in all three), the study's wall time per job
-kind from its log, the store's size, and the hand-written account in ``claims/NOTES.md``.
+kind from its log, the store's size, which mode built it (``reproduce.why.store_mode``) and the
+hand-written account in ``claims/NOTES.md``.
 """
 
 from __future__ import annotations
@@ -31,8 +32,10 @@ import pandas as pd
 from perp_cli import study
 from perp_cli.config import resolve_config
 from perp_cli.report.figures import time_space, time_space_title
+from perp_cli.reproduce.why import store_mode
 from perp_cli.runtime import Run, open_store
 from perp_cli.stages.evaluate import ROLLOUTS_FILE, TRAJECTORIES_FILE
+from perp_cli.store import ArtifactStore
 
 RESULTS = Path(__file__).resolve().parent
 CLAIMS = RESULTS / "claims"
@@ -163,6 +166,10 @@ def main() -> None:
         "FollowerStopper, PI-Sat) on the same 50 episodes. The datasets and per-eval reports "
         f"are not shipped; the store is {size_of(CLAIMS)}. `perp artifacts show ID` gives each "
         "artifact's config, seeds, code versions and commit.",
+        "",
+        "## How it reproduces",
+        "",
+        store_mode(ArtifactStore(CLAIMS).manifests()),
         "",
         notes.read_text() if notes.is_file() else "",
         "",

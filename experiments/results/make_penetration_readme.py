@@ -12,8 +12,8 @@ markdown``, run as a user would (the shipped stores as read-only layers), so the
 tables and the command's output are the same bytes. Then, per ego, what grows with the
 number of advised cars k and what does not (each learned policy's and baseline's paired
 difference to no advice at every k, with its verdict, and its collisions), the speed
-against k, a time–space diagram at the largest k, the store's size, and the hand-written
-account in ``penetration/NOTES.md``.
+against k, a time–space diagram at the largest k, the store's size, which mode built it
+(``reproduce.why.store_mode``) and the hand-written account in ``penetration/NOTES.md``.
 """
 
 from __future__ import annotations
@@ -35,8 +35,10 @@ from perp_cli.policies.osl import equilibrium_speed
 from perp_cli.report.figures import speed_vs_advised, time_space, time_space_title
 from perp_cli.report.penetration import penetration_summary
 from perp_cli.report.tables import display_name, paired_differences, policy_rank
+from perp_cli.reproduce.why import store_mode
 from perp_cli.runtime import Run, open_store
 from perp_cli.stages.evaluate import ROLLOUTS_FILE, TRAJECTORIES_FILE
+from perp_cli.store import ArtifactStore
 
 RESULTS = Path(__file__).resolve().parent
 STORE = RESULTS / "penetration"
@@ -255,6 +257,10 @@ def main() -> None:
         "same 50 episodes. k = 1's PCPs and datasets are the claims study's "
         "(`experiments/results/claims/`, the same ids). Datasets and per-eval reports are "
         f"not shipped; the store is {size_of(STORE)}.",
+        "",
+        "## How it reproduces",
+        "",
+        store_mode(ArtifactStore(STORE).manifests()),
         "",
         notes.read_text() if notes.is_file() else "",
         "",
