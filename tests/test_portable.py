@@ -3,8 +3,9 @@
 The pair that shows it runs on one machine: the same trainings once as they come and once
 with the host's wider instructions hidden from every library (numpy, torch, MKL, oneDNN,
 OpenBLAS, numba, libm: ``HIDDEN``), as on an older x86-64 CPU. In native mode the two give
-different weights; in portable mode the same bytes. Real processes, real SUMO and the twin,
-at the quick scale.
+different weights; in portable mode the same bytes, and `perp artifacts reproduce` of a
+portable artifact is identical both ways. Real processes, real SUMO and the twin, at the
+quick scale.
 """
 
 from __future__ import annotations
@@ -107,3 +108,25 @@ def test_portable_mode_refuses_to_run_inside_another_program(tmp_path):
     argv = ["train-pcp", "--delta", "20", "--quick", "--artifacts", str(tmp_path)]
     result = CliRunner().invoke(app, [*argv, "--set", "runtime.portable=true"])
     assert result.exit_code == 2 and "fresh process" in result.output
+
+
+@pytest.mark.slow
+@pytest.mark.sumo
+def test_a_portable_artifact_reproduces_identically_hidden_and_as_built(tmp_path):
+    # `perp artifacts reproduce` rebuilds a portable artifact in portable mode: the same
+    # bytes on this host as it comes and with its wider instructions hidden.
+    root = tmp_path / "built"
+    argv = ["train-pcp", "--delta", "20", "--quick", "--no-shipped", "--no-progress",
+            "--set", "runtime.portable=true", *TWIN]  # fmt: skip
+    out, _ = (job := _perp(argv, root, {})).communicate()
+    assert job.returncode == 0, out.decode()[-2000:]
+    (directory,) = (root / "pcp").iterdir()
+    aid = directory.name
+    for extra in ({}, HIDDEN):
+        done = subprocess.run(
+            [sys.executable, "-m", "perp_cli", "artifacts", "reproduce", aid,
+             "--artifacts", str(root), "--no-shipped"],
+            env=dict(os.environ, **extra), capture_output=True, text=True,
+        )  # fmt: skip
+        assert done.returncode == 0, done.stdout + done.stderr
+        assert done.stdout.strip().endswith(f"{aid}: identical")
