@@ -269,9 +269,12 @@ def argv(run: Run, node: Node) -> tuple[str, ...]:
 
 
 def command(run: Run, node: Node) -> str:
-    """The command that makes ``node``, as a plan line or a refusal names it."""
+    """The command that makes ``node``, as a plan line or a refusal names it: the stage's own
+    arguments, then the options that made this run's config and store (``run.flags``), so
+    that, pasted, it builds this very artifact and not the default config's."""
     stage = STAGES[node.kind]
-    return stage.command(run, node) if stage.command else " ".join(("perp", *argv(run, node)))
+    typed = stage.command(run, node) if stage.command else " ".join(("perp", *argv(run, node)))
+    return " ".join((typed, *run.flags))
 
 
 def closure(run: Run, targets: Sequence[Node]) -> list[Node]:

@@ -66,6 +66,12 @@ class Run:
     force: bool = False
     build_missing: bool = False
     command: list[str] = field(default_factory=lambda: ["perp", *sys.argv[1:]])
+    #: The options that made this config and store, as the user gave them (``--config``,
+    #: ``--set``, ``--seed``, ``--quick``, ``--artifacts``, ``--no-shipped``), shell-quoted:
+    #: a hint naming another command adds them, so that the command pasted builds the
+    #: artifact of *this* config (``pipeline.command``). A command's own flags (``--rollouts``)
+    #: are not among them: each sets its command's own section, which no input's id reads.
+    flags: tuple[str, ...] = ()
 
     def log(self, message: str) -> None:
         """A line for the user on stderr (stdout is for tables and ids)."""

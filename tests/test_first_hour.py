@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shlex
 import signal
 import subprocess
 import sys
@@ -151,6 +152,34 @@ def test_a_build_missing_chain_says_its_plan(tmp_path):
         app, ["eval", "--quick", "--no-progress", "--artifacts", str(tmp_path), "--no-shipped"]
     )
     assert "plan:" not in again.stderr and "cached: eval" in again.stderr
+
+
+@pytest.mark.sumo
+@pytest.mark.slow
+def test_a_refusals_command_run_as_printed_builds_the_missing_artifact_of_this_config(tmp_path):
+    """Once, the hint dropped the user's flags: pasted, it trained the default config's PCP
+    and the command refused again. Every option that shapes the config or the store is kept,
+    those given before the command name too."""
+    settings = tmp_path / "my ring.toml"  # a space: the hint quotes what the shell would split
+    settings.write_text("[pcp]\nhorizon = 200\n")
+    store = tmp_path / "store"
+    argv = ["--set", "pcp.iterations=1", "collect", "--delta", "20", "--quick", "--config",
+            str(settings), "--seed", "5", "--artifacts", str(store), "--no-shipped",
+            "--no-progress"]  # fmt: skip
+    refused = runner.invoke(app, argv)
+    assert refused.exit_code == 2, refused.output
+    missing = re.search(r"\(id (pcp-d20-[0-9a-f]+)\): run `([^`]+)` \(or pass", refused.stderr)
+    assert missing, refused.stderr
+    pcp_id, command = missing.groups()
+    words = shlex.split(command)
+    assert words[:2] == ["perp", "train-pcp"] and str(settings) in words
+    built = runner.invoke(app, [*words[1:], "--no-progress"])
+    assert built.exit_code == 0, built.output
+    assert built.stdout.split()[0] == pcp_id
+    assert (store / "pcp" / pcp_id / "manifest.json").is_file()
+    # The default config's PCP is another artifact: the hint did name this config's.
+    default = runner.invoke(app, ["collect", "--artifacts", str(store), "--no-shipped"])
+    assert pcp_id not in default.stderr
 
 
 @pytest.mark.parametrize("command", ["eval", "train-pcp", "train-dti", "report", "collect"])

@@ -3,6 +3,7 @@ guard that a stage stands on what the graph says. Pure logic over ids: nothing i
 
 from __future__ import annotations
 
+import dataclasses
 from types import SimpleNamespace
 
 import pytest
@@ -50,6 +51,18 @@ def test_a_refused_dti_names_the_collects_still_to_run_first(make_run):
     assert "run `perp collect --delta 10 && perp collect --delta 20 && perp train-dti`" in str(
         refused.value
     )
+
+
+def test_every_command_of_a_refusal_and_a_plan_line_keeps_the_users_flags(make_run, capsys):
+    flags = ("--config", "'my ring.toml'", "--set", "'dti.deltas=[10,20]'", "--seed", "3")
+    run = dataclasses.replace(make_run("dti.deltas=[10,20]"), flags=flags)
+    with pytest.raises(UserError) as refused:
+        plan.require(run, pipeline.dti())
+    typed = " ".join(flags)
+    chain = [f"perp collect --delta 10 {typed}", f"perp collect --delta 20 {typed}"]
+    assert f"run `{' && '.join([*chain, f'perp train-dti {typed}'])}`" in str(refused.value)
+    plan.announce(run, plan.steps(run, pipeline.evaluation(20, ["pcp"])))
+    assert f"perp eval --delta 20 {typed} → eval-d20-" in capsys.readouterr().err
 
 
 def test_a_stage_that_stands_on_other_inputs_than_declared_is_caught(make_run, monkeypatch):

@@ -273,7 +273,28 @@ def _make_run(
         verbose=common.verbose,
         force=force,
         build_missing=build_missing,
+        flags=_given_flags(parent, common),
     )
+
+
+def _given_flags(parent: dict, common: Common) -> tuple[str, ...]:
+    """The shared options this command was given (those before its name too), shell-quoted
+    in the order that resolves to the same config: what a hint adds to the command it names."""
+    import shlex
+
+    flags: list[str] = []
+    for path in [*parent["config"], *(common.config or [])]:
+        flags += ["--config", str(path)]
+    for item in [*parent["set"], *(common.set_ or [])]:
+        flags += ["--set", item]
+    if common.seed is not None:
+        flags += ["--seed", str(common.seed)]
+    flags += ["--quick"] * common.quick
+    artifacts = common.artifacts or parent["artifacts"]
+    if artifacts is not None:
+        flags += ["--artifacts", str(artifacts)]
+    flags += ["--no-shipped"] * common.no_shipped
+    return tuple(shlex.quote(flag) for flag in flags)
 
 
 def _run_portable() -> None:

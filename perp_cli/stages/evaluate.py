@@ -44,8 +44,9 @@ def evaluate_deltas(
     deltas = deltas or list(run.cfg.eval.deltas or []) or _deltas_in_store(run)
     if not deltas:
         raise UserError(
-            f"no PCP in {run.store.root} to evaluate: train one with `perp train-pcp --delta 20`, "
-            f"pass --delta with --build-missing, or try `perp eval --quick`."
+            f"no PCP in {run.store.root} to evaluate: train one with "
+            f"`{pipeline.command(run, pipeline.pcp(20))}`, pass --delta with --build-missing, "
+            "or try `perp eval --quick`."
         )
     return [evaluate_delta(run, delta, policies, need) for delta in deltas]
 
