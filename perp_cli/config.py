@@ -390,8 +390,15 @@ class EvalConfig(_Model):
     warmup_steps: WarmupSteps = EPISODE_WARMUP_STEPS
     horizon: Horizon = EPISODE_HORIZON
     jobs: NotHashed[int] = Field(1, ge=1, description="processes running rollouts")
-    bootstrap_resamples: NotHashed[int] = Field(
-        2000, ge=100, description="resamples of each bootstrap confidence interval in the report"
+    # None, not 2000: an eval's tables must be the same whoever prints them (`perp eval`,
+    # `perp report` under another config), so an unset count is decided by the evals.
+    bootstrap_resamples: NotHashed[int | None] = Field(
+        None,
+        ge=100,
+        description=(
+            "resamples of each bootstrap confidence interval in the report (None: 2000, or 200 "
+            "where the evals are at a quick scale)"
+        ),
     )
     confidence: NotHashed[float] = Field(
         0.95, gt=0, lt=1, description="confidence level of the report's bootstrap intervals"

@@ -352,12 +352,11 @@ def penetration_report(run: Run, study: Study, jobs: Sequence[Job], fmt: str) ->
     import pandas as pd
 
     from perp_cli.policies.osl import equilibrium_speed
-    from perp_cli.report.builders import QUICK_SCALE_BANNER, quick_scale
+    from perp_cli.report.builders import QUICK_SCALE_BANNER, bootstrap_resamples, quick_scale
     from perp_cli.report.formats import render
     from perp_cli.report.penetration import crash_table, penetration_summary, penetration_table
 
     e = run.cfg.eval
-    stats = {"confidence": e.confidence, "resamples": e.bootstrap_resamples, "seed": run.cfg.seed}
     tables = []
     for ego, d in ((ego, d) for ego in study.egos for d in study.deltas):
         by_k, found, configs = {}, [], []
@@ -372,6 +371,8 @@ def penetration_report(run: Run, study: Study, jobs: Sequence[Job], fmt: str) ->
             found += [(a.id, k, r) for a, r in zip(mine, rollouts, strict=True)]
             configs += [a.config for a in mine]
         sources = tuple(eval_id for eval_id, _, _ in found)
+        resamples = bootstrap_resamples(e.bootstrap_resamples, configs)
+        stats = {"confidence": e.confidence, "resamples": resamples, "seed": run.cfg.seed}
         summary, diffs = penetration_summary(by_k, **stats)
         optimal = equilibrium_speed(ego_run(run, study, ego).cfg.scenario)
         banner = QUICK_SCALE_BANNER if quick_scale(configs) is not None else ""

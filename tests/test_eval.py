@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import re
 
 import numpy as np
 import pyarrow.csv as pacsv
@@ -199,3 +200,44 @@ def test_quick_eval_prints_every_baseline_row(quick_eval):
     for name in ("No advice", "OSL", "FollowerStopper", "PI-Sat", "PeRP"):
         assert name in tables, name
     assert "PeRP − No advice" in result.stdout
+
+
+def test_report_of_an_eval_prints_what_the_eval_printed(quick_eval):
+    """Once, `perp eval --quick` bootstrapped 200 times and `perp report EVAL_ID` (under the
+    default config) 2000: two sets of CIs for one eval. The report takes its statistics from
+    the eval, so it is the very report the eval printed."""
+    root, evaluated = quick_eval
+    (eval_dir,) = (root / "eval").iterdir()
+    report = runner.invoke(app, ["report", eval_dir.name, "--artifacts", str(root), "--no-shipped"])
+    assert report.exit_code == 0, report.output
+    assert report.stdout == evaluated.stdout and "(paper)" in report.stdout
+    made = re.findall(r"report (report-[0-9a-f]+):", evaluated.stderr)
+    assert made and made == re.findall(r"report (report-[0-9a-f]+):", report.stderr)
+
+
+@pytest.fixture(scope="module")
+def ring_of_50(tmp_path_factory):
+    """A quick eval of the baselines that learn nothing on a 50-car ring (seconds)."""
+    root = tmp_path_factory.mktemp("ring-of-50")
+    argv = ["eval", "--quick", "--policy", "osl", "--baselines", "human", "--set",
+            "scenario.num_vehicles=50", "--no-progress", "--no-shipped", "--artifacts",
+            str(root)]  # fmt: skip
+    result = runner.invoke(app, argv)
+    assert result.exit_code == 0, result.output
+    return root, result
+
+
+def test_a_50_car_eval_prints_no_paper_row(ring_of_50):
+    """The paper's numbers are of its 40-car ring: beside another they are left out, by
+    `perp eval` and `perp report --compare-paper` alike, and each says why once."""
+    root, evaluated = ring_of_50
+    (eval_dir,) = (root / "eval").iterdir()
+    argv = ["report", eval_dir.name, "--compare-paper", "--artifacts", str(root), "--no-shipped"]
+    reported = runner.invoke(app, argv)
+    assert reported.exit_code == 0, reported.output
+    for result in (evaluated, reported):
+        assert "(paper)" not in result.stdout and "Optimal (" not in result.stdout
+        assert "Δ (paper)" not in result.stdout and "8.650" not in result.stdout
+        assert result.stderr.count("the paper's numbers are left out") == 1
+        assert "scenario.num_vehicles = 50" in result.stderr
+    assert reported.stdout == evaluated.stdout

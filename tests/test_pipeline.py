@@ -102,7 +102,12 @@ def test_the_one_car_quick_eval_keeps_todays_ids():
 
     run = Run(cfg=resolve_config([EXPERIMENTS_DIR / "quick.toml"], []), store=None)
     policies = ["perp", "osl", "pcp", "vrp", "tarp"]  # `perp eval`'s default policy and baselines
-    eval_id = pipeline.artifact_id(run, pipeline.evaluation(20, policies))
+    node = pipeline.evaluation(20, policies)
+    eval_id = pipeline.artifact_id(run, node)
     assert eval_id == "eval-d20-e0f1388d45e6"
-    config = report_config(run, [eval_id], compare_paper=True)
-    assert artifact_id("report", config, [eval_id], "report") == "report-447bc98ec1a2"
+    # The report bootstraps as its evals' config says (200 resamples at the quick scale, its
+    # root seed), whichever config the report runs under: `perp report EVAL_ID` is this one.
+    eval_config = pipeline.STAGES["eval"].config(run, node)
+    for under in (run, Run(cfg=resolve_config(), store=None)):
+        config = report_config(under, [eval_id], compare_paper=True, eval_configs=[eval_config])
+        assert artifact_id("report", config, [eval_id], "report") == "report-447bc98ec1a2"

@@ -31,6 +31,15 @@ from perp_cli.cli import (
 from perp_cli.errors import UserError
 from perp_cli.names import DRIVER_MODELS, FORMATS, POLICIES, VARIANTS
 
+#: One flag and one default for `perp eval` and `perp report`: they print one eval alike.
+ComparePaperOpt = Annotated[
+    bool,
+    typer.Option(
+        "--compare-paper/--no-compare-paper",
+        help="The paper's numbers beside ours, where the evals ran the paper's ring.",
+    ),
+]
+
 
 @stage_command("train-pcp")
 def train_pcp(
@@ -203,6 +212,7 @@ def evaluate(
             "[eval.driver; its parameters are the [driver] keys]."
         ),
     ] = None,
+    compare_paper: ComparePaperOpt = True,
     force: ForceOpt = False,
     build_missing: BuildMissingOpt = False,
 ) -> None:
@@ -229,7 +239,8 @@ def evaluate(
                 plan.announce(run, plan.steps(run, pipeline.evaluation(d, names)))
         evals = stage.evaluate_deltas(run, deltas, names, plan.need(run))
         # The report of what was just evaluated: its own artifact, never forced.
-        report.run(dataclasses.replace(run, force=False), evals, fmt="rich", compare_paper=True)
+        again = dataclasses.replace(run, force=False)
+        report.run(again, evals, fmt="rich", compare_paper=compare_paper)
 
 
 @stage_command("report")
@@ -242,9 +253,7 @@ def report(
     latest: Annotated[bool, typer.Option(help="This config's newest eval of each δ.")] = False,
     fmt: Annotated[str, typer.Option("--format", help=" | ".join(FORMATS))] = "rich",
     out: Annotated[Path | None, typer.Option(help="Also write tables and figures here.")] = None,
-    compare_paper: Annotated[
-        bool, typer.Option("--compare-paper", help="Print the paper's numbers beside ours.")
-    ] = False,
+    compare_paper: ComparePaperOpt = True,
     mixed: Annotated[
         bool,
         typer.Option("--mixed", help="Allow evals of different configs or seeds in one report."),

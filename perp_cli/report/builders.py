@@ -56,6 +56,38 @@ def quick_scale(eval_configs: Iterable[Mapping[str, Any]]) -> str | None:
     return None
 
 
+DEFAULT_RESAMPLES = 2000
+"""Bootstrap resamples of a report's intervals where ``eval.bootstrap_resamples`` is unset."""
+QUICK_RESAMPLES = 200
+"""... and where the evals are at a quick scale: a smoke test's intervals need no precision,
+and its tables print in a fraction of the time."""
+
+
+def bootstrap_resamples(configured: int | None, eval_configs: Iterable[Mapping[str, Any]]) -> int:
+    """The resamples of the intervals over evals with these configs: ``configured``
+    (``eval.bootstrap_resamples``) where set, else by the evals' own scale. Read from the
+    evals, not from the config a command runs under, so that ``perp eval`` and ``perp report``
+    of one eval print one set of numbers."""
+    if configured is not None:
+        return configured
+    return QUICK_RESAMPLES if quick_scale(eval_configs) is not None else DEFAULT_RESAMPLES
+
+
+def off_the_papers_ring(eval_configs: Iterable[Mapping[str, Any]]) -> str | None:
+    """Where the evals' scenario is not the paper's (its 40-car ring, the scenario's
+    defaults): "scenario.num_vehicles = 50", or None where every eval ran the paper's. The
+    paper's numbers beside another ring would read as a comparison that is not one."""
+    from perp_cli.config import ScenarioConfig
+
+    papers = ScenarioConfig().model_dump()
+    for config in eval_configs:
+        ours = ScenarioConfig.model_validate(config.get("scenario") or {}).model_dump()
+        changed = [f"scenario.{key} = {ours[key]!r}" for key in papers if ours[key] != papers[key]]
+        if changed:
+            return ", ".join(changed[:3]) + (", …" if len(changed) > 3 else "")
+    return None
+
+
 def build_tables(
     summary: pd.DataFrame,
     diffs: pd.DataFrame | None,

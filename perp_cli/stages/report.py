@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import shutil
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -121,11 +122,49 @@ def _refuse_mixed(run: Run, evals: list[Artifact]) -> None:
             )
 
 
-def report_config(run: Run, eval_ids: list[str], compare_paper: bool) -> dict:
-    """What a report's id hashes (with the eval ids as its inputs)."""
+def statistics(run: Run, eval_configs: Sequence[dict]) -> dict:
+    """How the report over evals with these configs bootstraps: ``eval.confidence``, the
+    resamples ``builders.bootstrap_resamples`` decides, and the evals' own root seed (the
+    run's where they have none or several). Taken from the evals wherever the config leaves
+    it open, so that one eval prints one set of numbers whichever command prints it."""
+    from perp_cli.report.builders import bootstrap_resamples
+
     e = run.cfg.eval
-    return {"evals": sorted(eval_ids), "compare_paper": compare_paper, "seed": run.cfg.seed,
-            "bootstrap_resamples": e.bootstrap_resamples, "confidence": e.confidence}  # fmt: skip
+    seeds = {config.get("seed") for config in eval_configs}
+    (seed,) = seeds if len(seeds) == 1 and None not in seeds else {run.cfg.seed}
+    resamples = bootstrap_resamples(e.bootstrap_resamples, eval_configs)
+    return {"confidence": e.confidence, "resamples": resamples, "seed": int(seed)}
+
+
+def report_config(
+    run: Run, eval_ids: list[str], compare_paper: bool, eval_configs: Sequence[dict] = ()
+) -> dict:
+    """What a report's id hashes (with the eval ids as its inputs): ``compare_paper`` as the
+    tables apply it (``paper_rows``)."""
+    stats = statistics(run, eval_configs)
+    return {
+        "evals": sorted(eval_ids),
+        "compare_paper": compare_paper,
+        "seed": stats["seed"],
+        "bootstrap_resamples": stats["resamples"],
+        "confidence": stats["confidence"],
+    }
+
+
+def paper_rows(run: Run, evals: list[Artifact], compare_paper: bool) -> bool:
+    """Whether the tables print the paper's numbers: where asked and every eval ran the
+    paper's ring; asked on another ring, the run says once why they are left out."""
+    from perp_cli.report.builders import off_the_papers_ring
+
+    if not compare_paper:
+        return False
+    differs = off_the_papers_ring(a.config for a in evals)
+    if differs is not None:
+        run.log(
+            "the paper's numbers are left out of the tables: they are of its 40-car ring, and "
+            f"these evals ran another ({differs})"
+        )
+    return differs is None
 
 
 def run(
@@ -142,11 +181,14 @@ def run(
         raise UserError(f"no eval artifact in {run.store.root}: run `perp eval` first.")
     if out is not None and out.exists() and not out.is_dir():
         raise UserError(f"--out {out} is a file: give a directory for the tables and figures.")
-    config = report_config(run, [a.id for a in evals], compare_paper)
+    compare_paper = paper_rows(run, evals, compare_paper)
+    config = report_config(run, [a.id for a in evals], compare_paper, [a.config for a in evals])
     aid = artifact_id("report", config, evals, "report")
+    stats = {"confidence": config["confidence"], "resamples": config["bootstrap_resamples"],
+             "seed": config["seed"]}  # fmt: skip
 
     def make(directory: Path) -> dict:
-        return _render(run, evals, compare_paper, directory, aid, config)
+        return _render(run, evals, compare_paper, stats, directory, aid, config)
 
     artifact, _ = build(run, "report", aid, config, evals, make)
     if not any(record.path == FORMAT_FILES[fmt] for record in artifact.manifest.files):
@@ -213,6 +255,7 @@ def _render(
     run: Run,
     evals: list[Artifact],
     compare_paper: bool,
+    stats: dict,
     directory: Path,
     report_id: str = "",
     settings: dict | None = None,
@@ -235,10 +278,10 @@ def _render(
     if quick is not None:
         run.log(f"these evals are at a quick scale ({quick}): the report's tables say so")
     if len({advised_of(a.config) for a in evals}) > 1:
-        tables, summary = _penetration(run, evals, per_eval, optimal, quick)
+        tables, summary = _penetration(evals, per_eval, stats, optimal, quick)
         figures.speed_vs_advised(summary, directory / "speed_vs_advised.png", optimal)
     else:
-        tables, summary = _tables(run, evals, per_eval, compare_paper, optimal, scenario, quick)
+        tables, summary = _tables(evals, per_eval, stats, compare_paper, optimal, scenario, quick)
         figures.speed_vs_delta(
             summary, directory / "speed_vs_delta.png", optimal, step_length=scenario.step_length
         )
@@ -272,9 +315,9 @@ def _render(
 
 
 def _tables(
-    run: Run,
     evals: list[Artifact],
     per_eval: dict[str, pd.DataFrame],
+    stats: dict,
     compare_paper: bool,
     optimal_speed: float,
     scenario: ScenarioConfig,
@@ -287,9 +330,7 @@ def _tables(
     from perp_cli.report.render import QUICK_SCALE_BANNER, build_tables
     from perp_cli.report.tables import by_trait, paired_comparisons, summarize
 
-    e = run.cfg.eval
     rollouts = pd.concat(list(per_eval.values()), ignore_index=True)
-    stats = {"confidence": e.confidence, "resamples": e.bootstrap_resamples, "seed": run.cfg.seed}
     summary = summarize(rollouts, **stats)
     tables = build_tables(
         summary,
@@ -320,9 +361,9 @@ def judged_by(configs: list[dict], tables: list[Table]) -> list[Table]:
 
 
 def _penetration(
-    run: Run,
     evals: list[Artifact],
     per_eval: dict[str, pd.DataFrame],
+    stats: dict,
     optimal_speed: float,
     quick: str | None,
 ) -> tuple[list[Table], pd.DataFrame]:
@@ -331,8 +372,6 @@ def _penetration(
     from perp_cli.report.penetration import penetration_summary, penetration_table
     from perp_cli.report.render import QUICK_SCALE_BANNER
 
-    e = run.cfg.eval
-    stats = {"confidence": e.confidence, "resamples": e.bootstrap_resamples, "seed": run.cfg.seed}
     by_k = {advised_of(a.config): per_eval[a.id] for a in evals}
     summary, diffs = penetration_summary(by_k, **stats)
     banner = QUICK_SCALE_BANNER if quick is not None else ""
