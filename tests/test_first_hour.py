@@ -182,6 +182,33 @@ def test_a_refusals_command_run_as_printed_builds_the_missing_artifact_of_this_c
     assert pcp_id not in default.stderr
 
 
+@pytest.mark.sumo
+@pytest.mark.slow
+def test_latest_names_the_newer_evals_of_other_settings_it_passed_over(tmp_path):
+    """Once, after `perp eval --quick --rollouts 30`, `perp report --latest --quick` took
+    the older 5-rollout eval without a word (the flag is part of the config)."""
+    shared = ["--quick", "--artifacts", str(tmp_path), "--no-shipped", "--no-progress"]
+    ids = []
+    for rollouts in ("5", "6"):  # the quick scale's 5, then a newer eval of other settings
+        argv = ["eval", "--policy", "osl", "--baselines", "human", "--rollouts", rollouts]
+        made = runner.invoke(app, [*argv, *shared])
+        assert made.exit_code == 0, made.output
+        ids += re.findall(r"\b(eval-d20-[0-9a-f]+)\b", made.stderr)[-1:]
+    older, newer = ids
+    latest = runner.invoke(app, ["report", "--latest", *shared])
+    assert latest.exit_code == 0, latest.output
+    (said,) = [line for line in latest.stderr.splitlines() if "passed over" in line]
+    assert f"took {older}" in said and newer in said
+    assert "eval.rollouts = 6 there, 5 here" in said
+    flags = re.search(r"add (.+?) or pass its id", said).group(1)
+    assert flags == "--set eval.rollouts=6"
+    # The flags it names select the one it passed over (which passes over nothing).
+    chosen = runner.invoke(app, ["report", "--latest", *shlex.split(flags), *shared])
+    assert chosen.exit_code == 0, chosen.output
+    assert newer in chosen.stdout and older not in chosen.stdout
+    assert "passed over" not in chosen.stderr
+
+
 @pytest.mark.parametrize("command", ["eval", "train-pcp", "train-dti", "report", "collect"])
 def test_help_shows_defaults_and_no_bool_placeholders(command):
     """Once, rich markup ate "[eval.deltas, ...]" ("comma-separated .") and every flag

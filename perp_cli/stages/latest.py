@@ -1,16 +1,22 @@
-"""What ``perp report --latest`` says when this config has no eval in the store.
+"""What ``perp report --latest`` says beside what it found: why it found nothing, or which
+newer evals of other settings it passed over.
 
 "Run `perp eval` first" is the wrong advice where the store holds evals of other configs: the
 shipped stores were built under their own ``config.toml``, a quick run under ``--quick``. So
 the reason names the flags that would find evals (this config with ``--quick``; each shipped
 store's ``config.toml``), checked by recomputing the ids those configs give, or else what the
-nearest eval's config differs in. Reads manifests only; never builds.
+nearest eval's config differs in. Where it found evals, an eval made after the one it took
+at a δ, under other settings (``--rollouts 30``, another seed), is named with the flags or
+the id that select it: "latest" means this config's newest, which may not be the newest the
+user made. Reads manifests only; never builds.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
+import shlex
 from pathlib import Path
 
 from perp_cli.runtime import Run
@@ -76,6 +82,82 @@ def _matching_flags(run: Run) -> list[tuple[str, dict[int, str]]]:
     return matches
 
 
+#: The passed-over evals named per δ: the newest few say what there is; the store's list
+#: (`perp artifacts list --kind eval`) has the rest.
+PASSED_OVER_SHOWN = 3
+
+
+def passed_over(run: Run, taken: list) -> list[str]:
+    """A line per δ where evals were made after the one ``--latest`` took (``taken``) under
+    other settings: each named by id, what it differs in and the flags that select it."""
+    by_delta = {int(a.config["delta"]): a for a in taken}
+    newer: dict[int, list] = {}
+    for manifest in run.store.manifests("eval"):
+        delta = int(manifest.config["delta"])
+        mine = by_delta.get(delta)
+        if mine is not None and manifest.id != mine.id:
+            if manifest.created_utc > mine.manifest.created_utc:
+                newer.setdefault(delta, []).append(manifest)
+    lines = []
+    for delta, manifests in sorted(newer.items()):
+        named = [_selected_by(run, m) for m in reversed(manifests[-PASSED_OVER_SHOWN:])]
+        more = len(manifests) - len(named)
+        lines.append(
+            f"--latest took {by_delta[delta].id} at δ = {delta}, this config's newest; passed "
+            f"over {len(manifests)} newer eval(s) of other settings: {'; '.join(named)}"
+            + (f"; and {more} more (`perp artifacts list --kind eval`)" if more else "")
+            + "."
+        )
+    return lines
+
+
+def _selected_by(run: Run, manifest) -> str:
+    """An eval, what it differs in from this config and how to select it: the flags that
+    give its config where every difference is a setting, and always its id."""
+    from perp_cli.config import PerpConfig
+
+    theirs = manifest.config
+    ours = evaluate.eval_config(run, int(theirs["delta"]), theirs["policies"])
+    changed = _changed(theirs, ours)
+    if not changed:
+        return f"{manifest.id} (policies trained under other settings: pass its id)"
+    shown = "; ".join(_differences(theirs, ours))
+    flags = []
+    for key, there, _ in changed:
+        section, _, name = key.partition(".")
+        if key == "seed" and isinstance(there, int):
+            flags.append(f"--seed {there}")
+        elif section in PerpConfig.model_fields and name and "." not in name:
+            flags.append(f"--set {shlex.quote(f'{key}={_set_value(there)}')}")
+        else:  # not a setting (a code version in the id): only the id selects it
+            flags = []
+            break
+    how = f"add {' '.join(flags)} or pass its id" if flags else "pass its id"
+    return f"{manifest.id} ({shown}: {how})"
+
+
+def _set_value(value) -> str:
+    """A value as ``--set`` reads it back (``config_text.parse_value``)."""
+    if value is None:
+        return "none"
+    if isinstance(value, bool):
+        return str(value).lower()
+    return value if isinstance(value, str) else json.dumps(value)
+
+
+def _changed(theirs: dict, ours: dict, path: str = "") -> list[tuple[str, object, object]]:
+    """Every dotted key where two configs differ, with both values (theirs, ours)."""
+    found = []
+    for key in sorted(set(theirs) | set(ours)):
+        left, right = theirs.get(key), ours.get(key)
+        where = f"{path}.{key}" if path else key
+        if isinstance(left, dict) and isinstance(right, dict):
+            found += _changed(left, right, where)
+        elif left != right:
+            found.append((where, left, right))
+    return found
+
+
 def _merge(base: dict, layer: dict) -> None:
     for key, value in layer.items():
         if isinstance(value, dict) and isinstance(base.get(key), dict):
@@ -115,17 +197,10 @@ def _nearest_difference(run: Run, manifests: list) -> str:
     return f"the nearest differs in {shown}"
 
 
-def _differences(theirs: dict, ours: dict, path: str = "") -> list[str]:
+def _differences(theirs: dict, ours: dict) -> list[str]:
     """Every dotted key where two configs differ: "eval.rollouts = 50 there, 100 here"."""
-    found = []
-    for key in sorted(set(theirs) | set(ours)):
-        left, right = theirs.get(key), ours.get(key)
-        where = f"{path}.{key}" if path else key
-        if isinstance(left, dict) and isinstance(right, dict):
-            found += _differences(left, right, where)
-        elif left != right:
-            found.append(f"{where} = {left!r} there, {right!r} here")
-    return found
+    changed = _changed(theirs, ours)
+    return [f"{key} = {there!r} there, {here!r} here" for key, there, here in changed]
 
 
 def first_difference(a: dict, b: dict, path: str = "") -> str:

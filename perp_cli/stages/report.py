@@ -25,6 +25,7 @@ from perp_cli.stages.latest import (
     advised_of,
     first_difference,
     no_latest_reason,
+    passed_over,
     without_advised,
 )
 from perp_cli.store import Artifact, artifact_id
@@ -67,6 +68,8 @@ def select_evals(run: Run, eval_ids: list[str], latest: bool, mixed: bool) -> li
         evals = evaluate.latest(run)
         if not evals:
             raise UserError(no_latest_reason(run))
+        for line in passed_over(run, evals):
+            run.log(line)
     else:
         raise UserError("say which evals to report: pass eval ids or --latest.")
     if not mixed:
