@@ -6,6 +6,11 @@ closes its env (the ``ring`` fixture does it for you).
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import gymnasium
 import numpy as np
 import pytest
@@ -164,6 +169,43 @@ def test_registered_id_makes_the_env(ring):
         assert env.observation_space.contains(obs)
     finally:
         env.close()
+
+
+def _readme_env_snippet() -> str:
+    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text(encoding="utf-8")
+    section = readme.split("### The gymnasium env (`perp/Ring-v0`)", 1)[1]
+    return section.split("```python\n", 1)[1].split("```", 1)[0]
+
+
+def test_the_readmes_env_snippet_runs_as_pasted_without_a_display(tmp_path):
+    """Once, `gymnasium.make("perp/Ring-v0")` needed `perp_cli.sim` imported first, and the
+    README's `check_env` opened sumo-gui on a machine without a display."""
+    snippet = _readme_env_snippet()
+    assert "import perp_cli\n" in snippet.replace("  # registers perp/Ring-v0", "")
+    assert "perp_cli.sim" not in snippet and "skip_render_check=True" in snippet
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parent.parent),
+                                          env.get("PYTHONPATH", "")])  # fmt: skip
+    ran = subprocess.run(
+        [sys.executable, "-c", snippet], cwd=tmp_path, env=env, capture_output=True, text=True
+    )
+    assert ran.returncode == 0, ran.stderr[-2000:]
+
+
+@pytest.mark.parametrize("gymnasium_first", [True, False])
+def test_import_perp_cli_registers_the_env_without_loading_gymnasium(gymnasium_first):
+    order = ["import gymnasium", "import perp_cli"]
+    code = "; ".join(
+        [
+            *(order if gymnasium_first else order[::-1][:1]),
+            "import sys",
+            "loaded = 'gymnasium' in sys.modules",
+            *([] if gymnasium_first else ["import gymnasium"]),
+            "print(loaded, 'perp/Ring-v0' in gymnasium.registry, 'libsumo' in sys.modules)",
+        ]
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == [str(gymnasium_first), "True", "False"]
 
 
 # --------------------------------------------------------------------------- the driver

@@ -277,6 +277,7 @@ def report(
 ) -> None:
     """Render the tables and figures of evaluated policies (reads artifacts, never simulates)."""
     from perp_cli.stages import report as stage
+    from perp_cli.stages.latest import select_evals
 
     with _user_errors():
         fmt = _one_of(fmt, "--format", FORMATS)
@@ -293,5 +294,5 @@ def report(
             typer.echo(_study_report(run, spec, _study_plan(run, spec), fmt), nl=False)
             return
         run = _make_run(ctx, common, force=force)
-        evals = stage.select_evals(run, eval_ids or [], latest=latest, mixed=mixed)
+        evals = select_evals(run, eval_ids or [], latest=latest, mixed=mixed)
         stage.run(run, evals, fmt=fmt, out=out, compare_paper=compare_paper, overwrite=overwrite)

@@ -37,12 +37,19 @@ def config_show(
     config: ConfigOpt = None,
     set_: SetOpt = None,
     quick: Annotated[bool, typer.Option("--quick", help="Apply experiments/quick.toml.")] = False,
+    env: Annotated[
+        bool,
+        typer.Option("--env", help="The arguments of gymnasium.make('perp/Ring-v0') instead."),
+    ] = False,
 ) -> None:
     """Every config key with its value and what it means (the keys `--set` takes)."""
     from perp_cli.config import resolve_config
     from perp_cli.config_text import describe
     from perp_cli.runtime import EXPERIMENTS_DIR
 
+    if env:
+        _env_arguments()
+        return
     with _user_errors():
         parent = _parent(ctx)
         files = (
@@ -57,6 +64,23 @@ def config_show(
         sets = [] if defaults else [*parent["set"], *(set_ or [])]
         for key, value, description in describe(resolve_config(files, sets)):
             typer.echo(f"{key} = {value}" + (f"    # {description}" if description else ""))
+
+
+def _env_arguments() -> None:
+    """``RingEnv``'s keyword arguments with their defaults and meanings, read from its options
+    model (``sim.options.EnvOptions``), so the list never drifts from the env."""
+    from pydantic import BaseModel
+
+    from perp_cli.sim.options import EnvOptions
+
+    for name, info in EnvOptions.model_fields.items():
+        default = info.get_default(call_default_factory=True)
+        shown = f"{type(default).__name__}()" if isinstance(default, BaseModel) else repr(default)
+        typer.echo(f"{name}={shown}" + (f"    # {info.description}" if info.description else ""))
+    typer.echo(
+        "render_mode=None    # 'rgb_array': render() draws the ring headless; 'human': "
+        "sumo-gui, which needs a display"
+    )
 
 
 # ------------------------------------------------------------------ artifacts

@@ -1,14 +1,16 @@
-"""What ``perp report --latest`` says beside what it found: why it found nothing, or which
-newer evals of other settings it passed over.
+"""Which evals a report covers, and what ``perp report --latest`` says beside them.
 
-"Run `perp eval` first" is the wrong advice where the store holds evals of other configs: the
-shipped stores were built under their own ``config.toml``, a quick run under ``--quick``. So
-the reason names the flags that would find evals (this config with ``--quick``; each shipped
-store's ``config.toml``), checked by recomputing the ids those configs give, or else what the
-nearest eval's config differs in. Where it found evals, an eval made after the one it took
-at a δ, under other settings (``--rollouts 30``, another seed), is named with the flags or
-the id that select it: "latest" means this config's newest, which may not be the newest the
-user made. Reads manifests only; never builds.
+The evals are the ids given or ``--latest`` (this config's newest per δ), and never evals of
+different configs pooled in one table unless ``--mixed`` (``select_evals``). "Run `perp
+eval` first" is the wrong advice where the store holds evals of other configs: the shipped
+stores were built under their own ``config.toml``, a quick run under ``--quick``. So when
+``--latest`` finds nothing, the reason names the flags that would find evals (this config
+with ``--quick``; each shipped store's ``config.toml``), checked by recomputing the ids
+those configs give, or else what the nearest eval's config differs in. Where it found
+evals, an eval made after the one it took at a δ, under other settings (``--rollouts 30``,
+another seed), is named with the flags or the id that select it: "latest" means this
+config's newest, which may not be the newest the user made. Reads manifests only; never
+builds.
 """
 
 from __future__ import annotations
@@ -19,8 +21,83 @@ import os
 import shlex
 from pathlib import Path
 
+from perp_cli.errors import UserError
 from perp_cli.runtime import Run
 from perp_cli.stages import evaluate
+from perp_cli.store import Artifact
+
+
+def select_evals(run: Run, eval_ids: list[str], latest: bool, mixed: bool) -> list[Artifact]:
+    """The evals a report covers: the ids given, or ``--latest`` (this config's newest per δ).
+
+    Evals that differ in anything but their hold length and policies (another seed, scale,
+    scenario, or policies trained under another config) are refused unless ``mixed``: one
+    table must not pool them without saying so.
+    """
+    if eval_ids:
+        evals = [run.store.get(i) for i in eval_ids]
+        wrong = [a.id for a in evals if a.kind != "eval"]
+        if wrong:
+            raise UserError(f"{', '.join(wrong)} is not an eval artifact: pass eval ids.")
+    elif latest:
+        evals = evaluate.latest(run)
+        if not evals:
+            raise UserError(no_latest_reason(run))
+        for line in passed_over(run, evals):
+            run.log(line)
+    else:
+        raise UserError("say which evals to report: pass eval ids or --latest.")
+    if not mixed:
+        _refuse_mixed(run, evals)
+    return evals
+
+
+def _provenance(run: Run, evaluation: Artifact) -> dict:
+    """What must agree between the evals of one table: the eval's config less its hold length
+    and policies, and the configs of the policies it evaluated less their hold length."""
+    config = without_advised(
+        {k: v for k, v in evaluation.config.items() if k not in ("delta", "policies")}
+    )
+    inputs = {}
+    for record in evaluation.manifest.inputs:
+        if run.store.exists(record.kind, record.id):
+            upstream = run.store.open(record.kind, record.id, verify=False).config
+            name = upstream.get("variant", record.kind)
+            inputs[name] = without_advised({k: v for k, v in upstream.items() if k != "delta"})
+    return {"eval": config, "inputs": inputs}
+
+
+def _refuse_mixed(run: Run, evals: list[Artifact]) -> None:
+    cells = [(int(a.config["delta"]), advised_of(a.config)) for a in evals]
+    repeated = sorted({cell for cell in cells if cells.count(cell) > 1})
+    if repeated:
+        same = [a.id for a, cell in zip(evals, cells, strict=True) if cell == repeated[0]]
+        raise UserError(
+            f"evals {', '.join(same)} are all at δ = {repeated[0][0]}: one table column would "
+            "pool them; report them separately, or pass --mixed to pool them anyway."
+        )
+    if len({k for _, k in cells}) > 1 and len({d for d, _ in cells}) > 1:
+        raise UserError(
+            "evals of several advised-car counts make a penetration report at one hold "
+            f"length; these are at δ = {', '.join(str(d) for d in sorted({d for d, _ in cells}))}: "
+            "report one δ at a time."
+        )
+    first = _provenance(run, evals[0])
+    for other in evals[1:]:
+        theirs = _provenance(run, other)
+        # A policy only one of the two evaluated is a row of its own, not a pooled cell:
+        # only the inputs both evaluated must agree.
+        shared = set(first["inputs"]) & set(theirs["inputs"])
+        difference = first_difference(
+            {"eval": first["eval"], "inputs": {k: first["inputs"][k] for k in shared}},
+            {"eval": theirs["eval"], "inputs": {k: theirs["inputs"][k] for k in shared}},
+        )
+        if difference:
+            raise UserError(
+                f"evals {evals[0].id} and {other.id} were made under different configs "
+                f"({difference}): report them separately, or pass --mixed to put them in one "
+                "table anyway."
+            )
 
 
 def no_latest_reason(run: Run) -> str:

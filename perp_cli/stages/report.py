@@ -2,8 +2,10 @@
 
 Writes a ``report`` artifact holding the tables in every format, the figures, one
 self-contained HTML page of both (``index.html``) and the eval ids it used; prints the tables
-in the format asked for. ``--latest`` finds this config's evals (``evaluate.latest``; when
-there are none, ``latest.no_latest_reason`` says what would find some).
+in the format asked for. Which evals it covers is ``latest.select_evals``'s (the ids given, or
+``--latest``). One eval prints one set of numbers whichever command prints it: the bootstrap
+follows the evals where the config leaves it open (``statistics``), and the paper's rows
+are printed by one rule (``paper_rows``).
 """
 
 from __future__ import annotations
@@ -18,16 +20,9 @@ from typing import TYPE_CHECKING
 from perp_cli.errors import ArtifactValueError, UserError
 from perp_cli.names import FORMATS
 from perp_cli.runtime import Run
-from perp_cli.stages import evaluate
 from perp_cli.stages.common import build
 from perp_cli.stages.evaluate import ROLLOUTS_FILE, TRAJECTORIES_FILE
-from perp_cli.stages.latest import (
-    advised_of,
-    first_difference,
-    no_latest_reason,
-    passed_over,
-    without_advised,
-)
+from perp_cli.stages.latest import advised_of
 from perp_cli.store import Artifact, artifact_id
 
 if TYPE_CHECKING:
@@ -50,79 +45,6 @@ FORMAT_FILES: dict[str, str] = {
     "html": "index.html",
 }
 assert tuple(sorted(FORMAT_FILES)) == tuple(sorted(FORMATS))
-
-
-def select_evals(run: Run, eval_ids: list[str], latest: bool, mixed: bool) -> list[Artifact]:
-    """The evals a report covers: the ids given, or ``--latest`` (this config's newest per δ).
-
-    Evals that differ in anything but their hold length and policies (another seed, scale,
-    scenario, or policies trained under another config) are refused unless ``mixed``: one
-    table must not pool them without saying so.
-    """
-    if eval_ids:
-        evals = [run.store.get(i) for i in eval_ids]
-        wrong = [a.id for a in evals if a.kind != "eval"]
-        if wrong:
-            raise UserError(f"{', '.join(wrong)} is not an eval artifact: pass eval ids.")
-    elif latest:
-        evals = evaluate.latest(run)
-        if not evals:
-            raise UserError(no_latest_reason(run))
-        for line in passed_over(run, evals):
-            run.log(line)
-    else:
-        raise UserError("say which evals to report: pass eval ids or --latest.")
-    if not mixed:
-        _refuse_mixed(run, evals)
-    return evals
-
-
-def _provenance(run: Run, evaluation: Artifact) -> dict:
-    """What must agree between the evals of one table: the eval's config less its hold length
-    and policies, and the configs of the policies it evaluated less their hold length."""
-    config = without_advised(
-        {k: v for k, v in evaluation.config.items() if k not in ("delta", "policies")}
-    )
-    inputs = {}
-    for record in evaluation.manifest.inputs:
-        if run.store.exists(record.kind, record.id):
-            upstream = run.store.open(record.kind, record.id, verify=False).config
-            name = upstream.get("variant", record.kind)
-            inputs[name] = without_advised({k: v for k, v in upstream.items() if k != "delta"})
-    return {"eval": config, "inputs": inputs}
-
-
-def _refuse_mixed(run: Run, evals: list[Artifact]) -> None:
-    cells = [(int(a.config["delta"]), advised_of(a.config)) for a in evals]
-    repeated = sorted({cell for cell in cells if cells.count(cell) > 1})
-    if repeated:
-        same = [a.id for a, cell in zip(evals, cells, strict=True) if cell == repeated[0]]
-        raise UserError(
-            f"evals {', '.join(same)} are all at δ = {repeated[0][0]}: one table column would "
-            "pool them; report them separately, or pass --mixed to pool them anyway."
-        )
-    if len({k for _, k in cells}) > 1 and len({d for d, _ in cells}) > 1:
-        raise UserError(
-            "evals of several advised-car counts make a penetration report at one hold "
-            f"length; these are at δ = {', '.join(str(d) for d in sorted({d for d, _ in cells}))}: "
-            "report one δ at a time."
-        )
-    first = _provenance(run, evals[0])
-    for other in evals[1:]:
-        theirs = _provenance(run, other)
-        # A policy only one of the two evaluated is a row of its own, not a pooled cell:
-        # only the inputs both evaluated must agree.
-        shared = set(first["inputs"]) & set(theirs["inputs"])
-        difference = first_difference(
-            {"eval": first["eval"], "inputs": {k: first["inputs"][k] for k in shared}},
-            {"eval": theirs["eval"], "inputs": {k: theirs["inputs"][k] for k in shared}},
-        )
-        if difference:
-            raise UserError(
-                f"evals {evals[0].id} and {other.id} were made under different configs "
-                f"({difference}): report them separately, or pass --mixed to put them in one "
-                "table anyway."
-            )
 
 
 def statistics(run: Run, eval_configs: Sequence[dict]) -> dict:
