@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import base64
 import json
+import os
 import re
 import shutil
 
@@ -93,7 +94,15 @@ def test_the_quick_reports_page_embeds_its_figures_and_names_its_evals(quick_eva
     report = _report_dir(root)
     assert report.name in result.stderr
     page = (out / "index.html").read_text()
-    assert result.stdout == page == (report / "index.html").read_text()
+    assert page == (report / "index.html").read_text()
+    # With --out the 230 KB page goes there, and stdout says where (without, it is printed).
+    assert result.stdout == f"the HTML report: {out / 'index.html'} (open it in a browser)\n"
+    # Written to be shared, as the umask says (once mkstemp's 0600), like the store's copy.
+    umask = os.umask(0)
+    os.umask(umask)
+    for made in (out / "index.html", report / "index.html"):
+        assert made.stat().st_mode & 0o777 == 0o666 & ~umask, made
+    assert report.stat().st_mode & 0o777 == 0o777 & ~umask  # once mkdtemp's 0700
     assert page.count("<table>") == len(json.loads((report / "tables.json").read_text()))
     pngs = sorted(report.glob("*.png"))
     assert {p.name for p in pngs} >= {"speed_vs_delta.png", "time_space_d20.png"}

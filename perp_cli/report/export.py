@@ -20,6 +20,7 @@ from collections.abc import Iterable
 from pathlib import Path
 
 from perp_cli.errors import UserError
+from perp_cli.store.publisher import shared_mode
 
 #: What a report writes into ``DIR`` besides its files: which of them it wrote, by sha256.
 LEDGER = ".perp-report.json"
@@ -62,6 +63,8 @@ def _replace(target: Path, data: bytes) -> None:
     try:
         with os.fdopen(handle, "wb") as stream:
             stream.write(data)
+        # A report is for sharing: the umask's mode, not mkstemp's private 0600.
+        os.chmod(partial, shared_mode())
         os.replace(partial, target)
     except BaseException:
         Path(partial).unlink(missing_ok=True)

@@ -122,7 +122,8 @@ def run(
         run.log(f"report {aid} was made before perp wrote {fmt}: rendering it again")
         again = dataclasses.replace(run, force=True)
         artifact, _ = build(again, "report", aid, config, evals, make)
-    _print(artifact, fmt)
+    if not (fmt == "html" and out is not None):  # with --out, the page is said below
+        _print(artifact, fmt)
     if out is not None:
         from perp_cli.report.export import export
 
@@ -139,6 +140,9 @@ def run(
                 "perp report makes such a file)"
             )
         run.log(f"wrote the report's tables and figures to {out}")
+        if fmt == "html":
+            # 230 KB of embedded PNGs on stdout helps nobody who asked for a folder.
+            print(f"the HTML report: {out / FORMAT_FILES['html']} (open it in a browser)")
     run.log(f"report {aid}: tables and figures in {artifact.path}")
     return artifact
 

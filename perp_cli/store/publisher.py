@@ -108,6 +108,8 @@ class Publisher:
         next build, and is removed once published."""
         staging = Path(tempfile.mkdtemp(prefix=f"{artifact_id}-", dir=self.root / _STAGING))
         try:
+            # mkdtemp's 0700 would stay the artifact's: a store is shared as the umask says.
+            staging.chmod(shared_mode(directory=True))
             metrics = make(staging)
             manifest = _manifest(staging, kind, artifact_id, metrics, config, seed, inputs, command)
             (staging / MANIFEST).write_text(manifest.model_dump_json(indent=2) + "\n")
@@ -152,6 +154,14 @@ class Publisher:
                     fcntl.flock(handle, fcntl.LOCK_UN)
             else:
                 shutil.rmtree(entry, ignore_errors=True)
+
+
+def shared_mode(directory: bool = False) -> int:
+    """The mode a plain ``open()`` or ``mkdir()`` gives under this process's umask (0644 and
+    0755 under the usual 022): what perp's files get, where ``tempfile`` would give 0600."""
+    umask = os.umask(0)
+    os.umask(umask)
+    return (0o777 if directory else 0o666) & ~umask
 
 
 def _manifest(
