@@ -210,6 +210,7 @@ def execute(
     """Run every job whose artifact is missing or stale, each once its needs are done; say
     the grid's state after every change and each finished job's wall time."""
     from perp_cli.stages.common import existing
+    from perp_cli.store.reader import new_store
 
     progress = Progress(total=len(jobs), label=label)
     done: set[str] = set()
@@ -219,6 +220,8 @@ def execute(
             progress.cached += 1
     failed: set[str] = set()
     futures: dict[cf.Future[int], tuple[Job, float]] = {}
+    # The jobs' own processes find the store made (their logs are in it): say it here, once.
+    new = not run.store.root.exists()
     while True:
         blocked = {j.key for j in jobs if j.key not in failed and failed & set(j.needs)}
         for key in sorted(blocked):
@@ -228,6 +231,9 @@ def execute(
         waiting = [j for j in jobs if j.key not in settled]
         ready = [j for j in waiting if set(j.needs) <= done]
         while ready and len(futures) < lanes:
+            if new:
+                say(new_store(run.store.root))
+                new = False
             job = ready.pop(0)
             argv = [*job.argv, *shared, *(["--force"] if run.force else [])]
             future = submit(job, argv, str(logs / f"{job.key}.log"))

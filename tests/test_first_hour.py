@@ -61,6 +61,50 @@ def test_artifacts_list_of_a_mistyped_store_is_an_error(tmp_path):
     assert result.exit_code == 2 and "does not exist" in result.output
 
 
+def test_a_store_that_does_not_exist_is_one_sentence_and_exit_2_everywhere(tmp_path):
+    """Once: `artifacts list` said so (exit 2), `report --latest` spoke of the shipped
+    stores' 61 evals of other configs, and `replay` exited 1."""
+    missing = tmp_path / "artefacts"  # a typo
+    said = f"artifact store {missing} does not exist: check the path given to --artifacts"
+    for argv in (
+        ["artifacts", "list"],
+        ["report", "--latest"],
+        ["replay", "eval-d20-e0f1388d45e6", "--policy", "perp", "--out", str(tmp_path / "r.gif")],
+    ):
+        result = runner.invoke(app, [*argv, "--artifacts", str(missing)])
+        assert result.exit_code == 2, (argv, result.output)
+        assert said in result.stderr and "Traceback" not in result.output, argv
+    assert not missing.exists()
+
+
+def test_a_sweep_into_a_new_store_says_so_once(make_run, tmp_path):
+    """The sweep's and study's jobs run in their own processes, which find the store made
+    (their logs are in it): the grid says "new store at …" itself, once."""
+    import concurrent.futures as cf
+
+    from perp_cli import sweep
+
+    run = make_run(root=tmp_path / "new")
+    jobs = sweep.plan(run, [20], [0], ["vrp"], [])
+
+    def submit(job, argv, log):
+        done: cf.Future[int] = cf.Future()
+        done.set_result(0)
+        run.store.root.mkdir(exist_ok=True)  # what the job's process would have done
+        return done
+
+    said: list[str] = []
+    sweep.execute(run, jobs, [], submit, 2, tmp_path / "logs", said.append)
+    notes = [line for line in said if line.startswith("new store at ")]
+    assert notes == [
+        f"new store at {(tmp_path / 'new').resolve()} (it did not exist: if you "
+        "meant another, check --artifacts or PERP_ARTIFACTS)"
+    ]
+    said.clear()
+    sweep.execute(run, jobs, [], submit, 2, tmp_path / "logs", said.append)
+    assert not [line for line in said if line.startswith("new store at ")]
+
+
 def test_list_shows_full_ids_even_in_a_narrow_pipe_and_as_json(tmp_path):
     store = ArtifactStore(tmp_path)
     aid = "pcp-d100-authors-0123456789ab"  # the longest kind of id perp writes
@@ -176,6 +220,7 @@ def test_a_refusals_command_run_as_printed_builds_the_missing_artifact_of_this_c
     built = runner.invoke(app, [*words[1:], "--no-progress"])
     assert built.exit_code == 0, built.output
     assert built.stdout.split()[0] == pcp_id
+    assert built.stderr.count(f"new store at {store.resolve()}") == 1  # it made the store
     assert (store / "pcp" / pcp_id / "manifest.json").is_file()
     # The default config's PCP is another artifact: the hint did name this config's.
     default = runner.invoke(app, ["collect", "--artifacts", str(store), "--no-shipped"])

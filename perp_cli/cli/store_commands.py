@@ -88,15 +88,13 @@ def _env_arguments() -> None:
 
 def _open_store(ctx: typer.Context, artifacts: Path | None, no_shipped: bool):
     from perp_cli.runtime import open_store
+    from perp_cli.store.reader import missing_store
 
     root = _store_root(ctx, artifacts)
     if root.exists() and not root.is_dir():
         raise UserError(f"artifact store {root} is a file, not a directory.")
     if not root.exists():
-        raise UserError(
-            f"artifact store {root} does not exist: check the path given to --artifacts or "
-            "PERP_ARTIFACTS (a command that builds something creates it)."
-        )
+        raise UserError(f"{missing_store(root)}.")
     return open_store(root, shipped=not no_shipped)
 
 

@@ -102,8 +102,13 @@ def _refuse_mixed(run: Run, evals: list[Artifact]) -> None:
 
 def no_latest_reason(run: Run) -> str:
     """Why ``--latest`` found nothing, and what would find something."""
+    from perp_cli.store.reader import missing_store
+
     others = run.store.manifests("eval")
     where = f"no eval of this config in {run.store.root}"
+    if not run.store.root.exists():
+        # The evals found are the shipped stores': say first that the user's is not there.
+        where = f"{missing_store(run.store.root)}; the shipped stores hold no eval of this config"
     if not others:
         return f"{where}: run `perp eval` first."
     found = [

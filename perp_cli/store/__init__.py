@@ -44,7 +44,7 @@ from perp_cli.manifest import (
 )
 from perp_cli.manifest_rules import check_id
 from perp_cli.store.publisher import Publisher
-from perp_cli.store.reader import StoreReader
+from perp_cli.store.reader import StoreReader, new_store
 from perp_cli.store.staleness import stale_reasons
 
 __all__ = [
@@ -157,7 +157,10 @@ class ArtifactStore(StoreReader):
         if kind not in KINDS:
             raise ValueError(f"unknown artifact kind {kind!r}")
         check_id(kind, artifact_id)
+        new = not self.root.exists()
         self.publisher.ensure_writable()
+        if new and log is not None:
+            log(new_store(self.root))
         self.publisher.clean_orphaned_staging()
         stamp, found = (None, None) if force else self._verdict(kind, artifact_id)
         if found is not None and not found.stale:

@@ -28,6 +28,23 @@ from perp_cli.manifest_rules import (
 from perp_cli.store.staleness import Upstream, stale_reasons
 
 
+def missing_store(root: Path) -> str:
+    """What every command says of a user's store that does not exist (a mistyped path)."""
+    return (
+        f"artifact store {root} does not exist: check the path given to --artifacts or "
+        "PERP_ARTIFACTS (a command that builds something creates it)"
+    )
+
+
+def new_store(root: Path) -> str:
+    """What a build says, once, when it creates the store: a mistyped --artifacts or
+    PERP_ARTIFACTS would otherwise rebuild everything in silence."""
+    return (
+        f"new store at {root.resolve()} (it did not exist: if you meant another, check "
+        "--artifacts or PERP_ARTIFACTS)"
+    )
+
+
 class StoreReader:
     """The artifacts of a root directory and its read-only layers, read and verified."""
 
@@ -136,6 +153,8 @@ class StoreReader:
                 f"{artifact_id!r} is the start of {len(matches)} artifact ids ({shown}"
                 f"{', ...' if len(matches) > 5 else ''}): give more of the id."
             )
+        if not self.root.exists():  # a mistyped path: the mistake is the user's (exit 2)
+            raise UserError(f"no artifact {artifact_id}: {missing_store(self.root)}.")
         raise ArtifactError(
             f"no artifact {artifact_id} in {self._where()}: `perp artifacts list` shows what "
             "is there."
