@@ -15,6 +15,7 @@ hand builds the same id; the grid is cached and resumable like a sweep's.
 
 from __future__ import annotations
 
+import shutil
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -341,7 +342,11 @@ def claims_report(run: Run, study: Study, jobs: Sequence[Job], fmt: str) -> str:
         study.deltas,
         banner=banner,
         footnote=f"Study {study.name} ({study.path.name}); from {sources}.",
+        compact=fmt == "rich",
     )
+    if fmt == "rich":
+        # A terminal's width, not the full table's 200: rich wraps the compact one to fit.
+        return render([table], fmt, width=min(max(shutil.get_terminal_size().columns, 60), 200))
     return render([table], fmt)
 
 

@@ -37,3 +37,18 @@ def test_report_claims_reproduces_the_readme_table(tmp_path):
     assert result.exit_code == 0, result.output
     assert "| Claim |" in result.stdout
     assert result.stdout in (STORE / "README.md").read_text()
+
+
+def test_in_a_terminal_the_claims_table_is_compact_and_fits(tmp_path):
+    """The full table is some 200 columns wide: a terminal gets a verdict and a mean per cell,
+    wrapped to its width, and is told where the full one is."""
+    argv = ["report", "--claims", str(STUDY), "--artifacts", str(tmp_path)]
+    result = runner.invoke(app, argv, env={"COLUMNS": "100"})
+    assert result.exit_code == 0, result.output
+    lines = result.stdout.splitlines()
+    assert lines and max(len(line) for line in lines) <= 100
+    assert "holds +1.320" in result.stdout  # claim 1 on authors-code: verdict and mean
+    assert (
+        "[+1.201, +1.440]" not in result.stdout and "Where the paper says it" not in result.stdout
+    )
+    assert "--format markdown or html" in result.stdout

@@ -73,6 +73,16 @@ class Finding:
         detail = f" ({self.detail})" if self.detail else ""
         return f"{self.verdict}:{number}{detail}" if number or detail else self.verdict
 
+    def short(self) -> str:
+        """The verdict and the mean alone (the compact table of a terminal); where there is
+        no mean, the detail's first clause ("5 collisions", "best δ=20")."""
+        if self.value is not None and math.isfinite(self.value):
+            return f"{self.verdict} {self.value:+.3f}"
+        if self.detail:
+            headline = self.detail.split(":")[0].split(";")[0].split(",")[0]
+            return f"{self.verdict} ({headline})"
+        return self.verdict
+
 
 @dataclass(frozen=True)
 class Claim:
@@ -337,20 +347,41 @@ CLAIMS: tuple[Claim, ...] = (
 
 
 def claims_table(
-    evidence: dict[str, Evidence], deltas: Sequence[int], banner: str = "", footnote: str = ""
+    evidence: dict[str, Evidence],
+    deltas: Sequence[int],
+    banner: str = "",
+    footnote: str = "",
+    compact: bool = False,
 ) -> Table:
-    """The claims table over the egos of ``evidence`` (in its order)."""
+    """The claims table over the egos of ``evidence`` (in its order). ``compact``: a verdict
+    and a mean per cell and no quote column, to fit a terminal (the full table is some 200
+    columns wide); the markdown and HTML formats keep the full one."""
     egos = list(evidence)
     rows = []
     for claim in CLAIMS:
-        cells = [Cell(claim.quote)]
+        cells = [] if compact else [Cell(claim.quote)]
         for ego in egos:
             found = claim.test(evidence[ego], deltas)
-            cells.append(
-                Cell(found.text(), value=found.value, ci_low=found.ci_low, ci_high=found.ci_high)
-            )
+            text = found.short() if compact else found.text()
+            cells.append(Cell(text, value=found.value, ci_low=found.ci_low, ci_high=found.ci_high))
         cells.append(Cell(claim.paper_figure))
         rows.append(Row(f"{claim.key}. {claim.statement}", tuple(cells)))
+    if compact:
+        note = (
+            "Each cell: the verdict and the mean over training seeds of the per-seed mean "
+            "paired difference (m/s; for 2c–2d the ego's speed std, lower is the claim; claim "
+            "4: the mean k-NN trait accuracy, chance 0.2). The full table, with each 95% t "
+            "interval over seeds, the pairs and where the paper says it: --format markdown "
+            "or html. The paper's column is the paper's own figure, never ours."
+        )
+        return Table(
+            key="claims",
+            title="The paper's claims, tested over training seeds on each ego",
+            columns=("Claim", *egos, "The paper's figure"),
+            rows=tuple(rows),
+            footnote=" ".join(p for p in (note, footnote) if p),
+            banner=banner,
+        )
     note = (
         "Each cell: the verdict, then the mean over training seeds of the per-seed mean paired "
         "difference (m/s; for 2c–2d the ego's speed std, lower is the claim) with its 95% t "
