@@ -12,7 +12,7 @@ rebuilds the artifact in a scratch store and compares every data file with the o
 2. **The rebuild.** The stage's own command runs in a fresh process (``python -m perp_cli``,
    ``--force`` into a scratch store) with the original store as a read-only layer, so its
    inputs are the original artifacts (``--inputs-too``: rebuilt as well, none taken from
-   the store).
+   the store, and each rebuilt input is compared with the store's as the artifact is).
 3. **The comparison.** Per data file: identical bytes, or for each model tensor and each
    Parquet column the largest absolute and relative difference; for an eval, per policy,
    the rebuilt − original paired difference of its metrics with a t interval over the
@@ -56,18 +56,36 @@ class FileDiff:
 
 @dataclass
 class Outcome:
+    """``verdict`` is the worst of the artifact's files and (``--inputs-too``) of each
+    rebuilt input's, in ``inputs``; ``unmatched`` names inputs with no original to compare."""
+
     artifact_id: str
     kind: str
     verdict: str
     files: list[FileDiff]
     rebuilt_in: Path | None = None
+    inputs: list[Outcome] = field(default_factory=list)
+    unmatched: list[str] = field(default_factory=list)
 
-    def report(self) -> str:
-        out = [f"{self.kind} {self.artifact_id}:"]
+    def _files(self, role: str = "") -> list[str]:
+        out = [f"{self.kind} {self.artifact_id}{role}:"]
         for diff in self.files:
             out.append(f"  {diff.name}: {diff.verdict}")
             out += [f"    {line}" for line in diff.lines]
-        out.append(f"{self.artifact_id}: {self.verdict}")
+        return out
+
+    def report(self) -> str:
+        out = []
+        for upstream in self.inputs:  # in the order they were built
+            out += upstream._files(" (an input, rebuilt)")
+            out.append(f"  {upstream.artifact_id}: {upstream.verdict}")
+        out += [f"{line} (not compared)" for line in self.unmatched]
+        out += self._files()
+        own = _worst([f.verdict for f in self.files])
+        if self.inputs and own != self.verdict:
+            out.append(f"  {self.artifact_id} itself: {own}")
+        done = f" (with its {len(self.inputs)} rebuilt input(s))" if self.inputs else ""
+        out.append(f"{self.artifact_id}{done}: {self.verdict}")
         return "\n".join(out)
 
 
@@ -379,9 +397,46 @@ def reproduce(
 ) -> Outcome:
     """Rebuild ``artifact_id`` and compare it with the store's (see the module)."""
     artifact = store.get(artifact_id)
+    inputs, unmatched = [], []
     with tempfile.TemporaryDirectory(prefix="perp-reproduce-") as scratch:
         root = keep if keep is not None else Path(scratch)
         rebuilt = rebuild(store, artifact, root, inputs_too, env, log)
         files = compare(artifact, rebuilt)
-    verdict = _worst([f.verdict for f in files])
-    return Outcome(artifact.id, artifact.kind, verdict, files, keep)
+        if inputs_too:
+            inputs, unmatched = _compare_inputs(store, artifact, root)
+    verdict = _worst([f.verdict for f in files] + [i.verdict for i in inputs])
+    return Outcome(artifact.id, artifact.kind, verdict, files, keep, inputs, unmatched)
+
+
+def _compare_inputs(
+    store: ArtifactStore, artifact: Artifact, scratch: Path
+) -> tuple[list[Outcome], list[str]]:
+    """Each input of ``artifact``, all the way up, rebuilt in ``scratch`` (by
+    ``--build-missing`` under the same ids: the artifact's id hashes theirs) against the
+    store's; inputs first. An input the store does not hold (the shipped paper store leaves
+    out its datasets) has nothing to be compared with, and is named instead."""
+    outcomes: list[Outcome] = []
+    unmatched: list[str] = []
+    seen: set[str] = set()
+
+    def walk(node: Artifact) -> None:
+        for record in node.manifest.inputs:
+            if record.id in seen:
+                continue
+            seen.add(record.id)
+            if not store.exists(record.kind, record.id):
+                unmatched.append(f"{record.kind} {record.id}: not in the store")
+                continue
+            original = store.open(record.kind, record.id)
+            walk(original)
+            rebuilt = scratch / record.kind / record.id
+            if not rebuilt.is_dir():
+                missing = FileDiff("(the artifact)", DIVERGED, ["not in the rebuilt store"])
+                outcomes.append(Outcome(record.id, record.kind, DIVERGED, [missing]))
+                continue
+            files = compare(original, rebuilt)
+            verdict = _worst([f.verdict for f in files])
+            outcomes.append(Outcome(record.id, record.kind, verdict, files))
+
+    walk(artifact)
+    return outcomes, unmatched

@@ -262,3 +262,42 @@ def test_help_shows_defaults_and_no_bool_placeholders(command):
     assert "<bool>" not in text and not re.search(r"\S \.(\s|$)", text)
     if command in ("eval", "train-pcp", "train-dti"):
         assert "[" in text and "]" in text  # the defaults in brackets survive
+
+
+def test_reproduce_inputs_too_compares_each_rebuilt_input(tmp_path, monkeypatch):
+    """`--inputs-too` rebuilt the chain but compared only the top artifact's files: each
+    input it rebuilt is compared too, and a diverged input makes the verdict diverged."""
+    import shutil
+
+    from perp_cli import reproduce
+
+    store = ArtifactStore(tmp_path / "store")
+
+    def make(directory):
+        (directory / "weights.txt").write_text("stand-in")  # compared byte for byte
+        return {}
+
+    pcp = "pcp-d20-authors-0123456789ab"
+    upstream, _ = store.build(
+        "pcp", pcp, config={"delta": 20, "source": "authors"}, seed=0, inputs=[], make=make
+    )
+    top = "pcp-d50-authors-0123456789ab"  # an artifact with one input, as pure store logic
+    config = {"delta": 50, "source": "authors"}
+    store.build("pcp", top, config=config, seed=0, inputs=[upstream], make=make)
+
+    def rebuild(store_, artifact, scratch, inputs_too, env, log):
+        shutil.copytree(store_.root, scratch, dirs_exist_ok=True)  # the same bytes, rebuilt
+        (scratch / "pcp" / pcp / "weights.txt").write_text("another PCP")  # but its input
+        return scratch / artifact.kind / artifact.id
+
+    monkeypatch.setattr(reproduce, "rebuild", rebuild)
+    outcome = reproduce.reproduce(store, top, inputs_too=True)
+    assert [(i.artifact_id, i.verdict) for i in outcome.inputs] == [(pcp, reproduce.DIVERGED)]
+    assert outcome.verdict == reproduce.DIVERGED
+    text = outcome.report()
+    assert f"pcp {pcp} (an input, rebuilt):" in text and "bytes differ" in text
+    assert f"{top} itself: identical" in text
+    assert text.endswith(f"{top} (with its 1 rebuilt input(s)): diverged")
+    # Without --inputs-too the inputs are the store's own: only the artifact is compared.
+    alone = reproduce.reproduce(store, top)
+    assert alone.inputs == [] and alone.verdict == reproduce.IDENTICAL

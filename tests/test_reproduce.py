@@ -60,6 +60,18 @@ def test_inputs_too_rebuilds_an_artifact_without_inputs(quick_store):
     assert done.stdout.strip().endswith(f"{aid}: identical")
 
 
+def test_inputs_too_compares_each_rebuilt_input(quick_store):
+    # The eval's PCP is rebuilt first (none is taken from the store) and compared as well.
+    root, _ = quick_store
+    aid, pcp = _only(root, "eval"), _only(root, "pcp")
+    argv = ["artifacts", "reproduce", aid, "--inputs-too", "--artifacts", str(root)]
+    done = _perp(*argv, "--no-shipped")
+    assert done.returncode == reproduce.EXIT_CODES[reproduce.IDENTICAL], done.stderr
+    assert f"pcp {pcp} (an input, rebuilt):" in done.stdout
+    assert f"  {pcp}: identical" in done.stdout
+    assert done.stdout.strip().endswith(f"{aid} (with its 1 rebuilt input(s)): identical")
+
+
 def test_a_report_is_not_a_computation(quick_store):
     root, _ = quick_store
     done = _perp("artifacts", "reproduce", _only(root, "report"), "--artifacts", str(root))

@@ -215,7 +215,10 @@ def artifacts_reproduce(
     ctx: typer.Context,
     artifact_id: Annotated[str, typer.Argument(help="The artifact to rebuild (or a prefix).")],
     inputs_too: Annotated[
-        bool, typer.Option("--inputs-too", help="Rebuild its inputs too, none from the store.")
+        bool,
+        typer.Option(
+            "--inputs-too", help="Rebuild its inputs too, none from the store, and compare each."
+        ),
     ] = False,
     keep: Annotated[
         Path | None, typer.Option("--keep", metavar="DIR", help="Keep the rebuilt store here.")
