@@ -3,6 +3,8 @@ shows, on the real SUMO with short horizons; the frame drawing itself without SU
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -78,7 +80,7 @@ def test_several_envs_in_one_process_run_independent_simulations(ring):
 
 
 @pytest.mark.sumo
-def test_rgb_array_frames_are_one_shape_and_draw_every_car_by_its_speed(ring):
+def test_rgb_array_frames_are_one_shape_and_draw_every_car_by_its_speed(ring, monkeypatch):
     env = ring(hold_length=10, warmup_steps=300, horizon=100, render_mode="rgb_array")
     with pytest.raises(UserError, match="reset"):
         env.render()
@@ -104,6 +106,11 @@ def test_rgb_array_frames_are_one_shape_and_draw_every_car_by_its_speed(ring):
     label = drawing.ego_label(frame)
     assert f"advice {info['advised_speed']:.1f} m/s" in label
     assert f"driver {info['driver_speed']:.1f} m/s" in label
+    # Its colour scale is the lane's limit, and the colour bar says so (a replay's is not).
+    drawn = []
+    monkeypatch.setattr(drawing, "draw_ring", lambda frame: drawn.append(frame) or second)
+    env.render()
+    assert drawn[0].speed_scale == scale and drawn[0].scale_label == "(the lane's limit)"
 
 
 def test_speeds_are_coloured_as_in_the_time_space_diagrams():
@@ -111,6 +118,40 @@ def test_speeds_are_coloured_as_in_the_time_space_diagrams():
     stopped, free = drawing.speed_colour(0.0, 10.0), drawing.speed_colour(10.0, 10.0)
     assert stopped[0] > stopped[1] and free[1] > free[0]  # red, then green
     assert drawing.speed_colour(25.0, 10.0) == free  # clipped at the scale
+
+
+def test_the_replays_and_renders_colour_scales_are_each_labelled():
+    """A replay's top is its rollout's fastest speed (the time–space diagram's), render()'s
+    the lane's limit: the colour bar names which, under the number."""
+    from perp_cli.viz import replay
+
+    steps = np.arange(3)
+    speeds = np.array([[2.0, 12.0], [3.0, 11.0], [4.0, 10.0]])
+    trajectory = replay.Trajectory(
+        "eval-d20-0123456789ab", "pcp", 20, 0, steps, np.zeros_like(speeds), speeds, 0, L, 0.1
+    )
+    frames = list(replay.frames(trajectory))
+    assert len(frames) == 3
+    kwargs = dict(positions=np.array([0.0, 100.0]), speeds=np.array([5.0, 6.0]), ego_index=0)
+    labelled = drawing.RingFrame(**kwargs, circumference=L, speed_scale=12.0,
+                                 scale_label="(the rollout's fastest)")  # fmt: skip
+    bare = drawing.RingFrame(**kwargs, circumference=L, speed_scale=12.0)
+    with_label, without = drawing.draw_ring(labelled), drawing.draw_ring(bare)
+    differs = np.argwhere((with_label != without).any(axis=2))
+    assert differs.size  # the label is drawn, beside the colour bar's top (y 200, x 452+)
+    assert differs[:, 0].min() >= 200 and differs[:, 0].max() <= 230
+    assert differs[:, 1].min() >= drawing._PANEL_X
+    # The replay's first frame is that labelled frame: scale 12, its rollout's fastest.
+    expected = replace(
+        labelled,
+        positions=trajectory.positions[0],
+        speeds=speeds[0],
+        time_s=0.0,
+        title=f"PCP, δ = 20, rollout 0 of {trajectory.eval_id}",
+        note=replay.NO_ADVICE_NOTE,
+        advice_recorded=False,
+    )
+    assert np.array_equal(np.asarray(frames[0]), drawing.draw_ring(expected))
 
 
 def test_a_replay_frame_says_the_advice_was_not_stored():

@@ -357,6 +357,7 @@ class RingEnv(gymnasium.Env):
                 circumference=self.scenario.circumference,
                 # the lane's limit: on this ring free flow is about half of it (yellow-green)
                 speed_scale=self.scenario.lane_speed_limit,
+                scale_label="(the lane's limit)",
                 time_s=self._t * self.scenario.step_length,
                 advised_speed=advised,
                 driver_speed=commanded,

@@ -114,6 +114,7 @@ def frames(trajectory: Trajectory) -> Iterator:
                 ego_index=trajectory.ego_index,
                 circumference=trajectory.circumference,
                 speed_scale=scale,
+                scale_label="(the rollout's fastest)",
                 time_s=float(step) * trajectory.step_length,
                 title=title,
                 note=NO_ADVICE_NOTE,

@@ -38,9 +38,11 @@ _MUTED = (110, 110, 110)
 class RingFrame:
     """What one frame shows. ``positions`` (m along the ring, in [0, circumference)) and
     ``speeds`` (m/s) have one entry per car, the advised one at ``ego_index``. Speeds are
-    coloured from 0 (red) to ``speed_scale`` (green); ``advised_speed`` and ``driver_speed``
-    are written beside the advised car ("–" where None: before the first decision), unless
-    ``advice_recorded`` is False (a replay: ``note`` says why)."""
+    coloured from 0 (red) to ``speed_scale`` (green), and ``scale_label`` says under the
+    colour bar what that top is (``RingEnv.render``'s and a replay's differ);
+    ``advised_speed`` and ``driver_speed`` are written beside the advised car ("–" where
+    None: before the first decision), unless ``advice_recorded`` is False (a replay: ``note``
+    says why)."""
 
     positions: np.ndarray
     speeds: np.ndarray
@@ -53,6 +55,7 @@ class RingFrame:
     title: str = ""
     note: str = ""
     advice_recorded: bool = True
+    scale_label: str = ""
 
 
 @functools.cache
@@ -100,8 +103,7 @@ def ego_label(frame: RingFrame) -> str:
     label = f"advised car: {_speed_text(float(frame.speeds[frame.ego_index]))}"
     if frame.advice_recorded:
         label += (
-            f"\nadvice {_speed_text(frame.advised_speed)}"
-            f"\ndriver {_speed_text(frame.driver_speed)}"
+            f"\nadvice {_speed_text(frame.advised_speed)}\ndriver {_speed_text(frame.driver_speed)}"
         )
     return label
 
@@ -132,7 +134,8 @@ def draw_ring_image(frame: RingFrame):
     array; a replay writes it as it is)."""
     from PIL import ImageDraw
 
-    image = _background(frame.title, frame.note, float(frame.speed_scale)).copy()
+    scale = float(frame.speed_scale)
+    image = _background(frame.title, frame.note, scale, frame.scale_label).copy()
     draw = ImageDraw.Draw(image)
     positions = np.asarray(frame.positions, dtype=float)
     speeds = np.asarray(frame.speeds, dtype=float)
@@ -169,7 +172,7 @@ def _title_lines(title: str) -> list[str]:
 
 
 @functools.lru_cache(maxsize=8)
-def _background(title: str, note: str, scale: float):
+def _background(title: str, note: str, scale: float, scale_label: str = ""):
     """What every frame of one replay shares — the road, the title, the colour scale, the
     note — drawn once (text is most of a frame's cost) and copied per frame."""
     from PIL import Image, ImageDraw
@@ -189,14 +192,14 @@ def _background(title: str, note: str, scale: float):
         draw.multiline_text(
             (_PANEL_X, 16), "\n".join(_title_lines(title)), fill=_INK, font=_font(14), spacing=5
         )
-    _colour_bar(draw, scale, small)
+    _colour_bar(draw, scale, scale_label, small)
     if note:
         text = "\n".join(_wrap(note, 28))
         draw.multiline_text((_PANEL_X, height - 70), text, fill=_MUTED, font=small, spacing=3)
     return image
 
 
-def _colour_bar(draw, scale: float, font) -> None:
+def _colour_bar(draw, scale: float, label: str, font) -> None:
     top, bottom, left = 200, 360, _PANEL_X
     palette = _palette()
     for row in range(top, bottom + 1):
@@ -205,5 +208,7 @@ def _colour_bar(draw, scale: float, font) -> None:
         draw.line((left, row, left + 16, row), fill=colour)
     draw.rectangle((left, top, left + 16, bottom), outline=_MUTED)
     draw.text((left + 22, top), f"{scale:.0f} m/s", fill=_INK, font=font, anchor="lm")
+    if label:  # what the top is: one scale is the lane's limit, another a rollout's fastest
+        draw.text((left + 22, top + 15), label, fill=_MUTED, font=font, anchor="lm")
     draw.text((left + 22, bottom), "0 m/s (stopped)", fill=_INK, font=font, anchor="lm")
     draw.text((left, top - 18), "speed", fill=_INK, font=font)
