@@ -55,12 +55,11 @@ def gains(run: Run, study: Study, jobs: Sequence[Job], ego: Ego, delta: int):
     import pandas as pd
 
     from perp_cli.policies.osl import equilibrium_speed
+    from perp_cli.report.builders import bootstrap_resamples
     from perp_cli.report.headroom import headroom_gains, uniform_flow_bound
     from perp_cli.study import _rollouts
 
     by_key = {job.key: job for job in jobs}
-    e = run.cfg.eval
-    stats = {"confidence": e.confidence, "resamples": e.bootstrap_resamples, "seed": run.cfg.seed}
 
     def read(cell: str, k: int):
         job = by_key[job_key(ego, k, cell, delta)]
@@ -83,6 +82,10 @@ def gains(run: Run, study: Study, jobs: Sequence[Job], ego: Ego, delta: int):
             evals.append(artifact)
             cells[(name, k)] = pd.concat([human, advised], ignore_index=True)
     optimal = equilibrium_speed(ego_run(run, study, ego).cfg.scenario)
+    e = run.cfg.eval
+    # The evals' scale sets the resamples where the config leaves them unset, as in every report.
+    resamples = bootstrap_resamples(e.bootstrap_resamples, [a.config for a in evals])
+    stats = {"confidence": e.confidence, "resamples": resamples, "seed": run.cfg.seed}
     return headroom_gains(cells, **stats), uniform_flow_bound(no_advice, optimal), optimal, evals
 
 

@@ -3,6 +3,7 @@ guard that a stage stands on what the graph says. Pure logic over ids: nothing i
 
 from __future__ import annotations
 
+import dataclasses
 from types import SimpleNamespace
 
 import pytest
@@ -52,6 +53,18 @@ def test_a_refused_dti_names_the_collects_still_to_run_first(make_run):
     )
 
 
+def test_every_command_of_a_refusal_and_a_plan_line_keeps_the_users_flags(make_run, capsys):
+    flags = ("--config", "'my ring.toml'", "--set", "'dti.deltas=[10,20]'", "--seed", "3")
+    run = dataclasses.replace(make_run("dti.deltas=[10,20]"), flags=flags)
+    with pytest.raises(UserError) as refused:
+        plan.require(run, pipeline.dti())
+    typed = " ".join(flags)
+    chain = [f"perp collect --delta 10 {typed}", f"perp collect --delta 20 {typed}"]
+    assert f"run `{' && '.join([*chain, f'perp train-dti {typed}'])}`" in str(refused.value)
+    plan.announce(run, plan.steps(run, pipeline.evaluation(20, ["pcp"])))
+    assert f"perp eval --delta 20 {typed} → eval-d20-" in capsys.readouterr().err
+
+
 def test_a_stage_that_stands_on_other_inputs_than_declared_is_caught(make_run, monkeypatch):
     # Its id hashes the declared inputs: built on others, the artifact would lie about them.
     fake = SimpleNamespace(manifest=SimpleNamespace(inputs=[]))
@@ -89,7 +102,12 @@ def test_the_one_car_quick_eval_keeps_todays_ids():
 
     run = Run(cfg=resolve_config([EXPERIMENTS_DIR / "quick.toml"], []), store=None)
     policies = ["perp", "osl", "pcp", "vrp", "tarp"]  # `perp eval`'s default policy and baselines
-    eval_id = pipeline.artifact_id(run, pipeline.evaluation(20, policies))
+    node = pipeline.evaluation(20, policies)
+    eval_id = pipeline.artifact_id(run, node)
     assert eval_id == "eval-d20-e0f1388d45e6"
-    config = report_config(run, [eval_id], compare_paper=True)
-    assert artifact_id("report", config, [eval_id], "report") == "report-447bc98ec1a2"
+    # The report bootstraps as its evals' config says (200 resamples at the quick scale, its
+    # root seed), whichever config the report runs under: `perp report EVAL_ID` is this one.
+    eval_config = pipeline.STAGES["eval"].config(run, node)
+    for under in (run, Run(cfg=resolve_config(), store=None)):
+        config = report_config(under, [eval_id], compare_paper=True, eval_configs=[eval_config])
+        assert artifact_id("report", config, [eval_id], "report") == "report-447bc98ec1a2"

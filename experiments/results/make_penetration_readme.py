@@ -32,6 +32,7 @@ from make_claims_readme import size_of  # this folder's: the same measure of a s
 from perp_cli import study
 from perp_cli.config import resolve_config
 from perp_cli.policies.osl import equilibrium_speed
+from perp_cli.report.builders import bootstrap_resamples
 from perp_cli.report.figures import speed_vs_advised, time_space, time_space_title
 from perp_cli.report.penetration import penetration_summary
 from perp_cli.report.tables import display_name, paired_differences, policy_rank
@@ -77,17 +78,16 @@ def growth(run: Run, spec: study.Study, jobs: list, ego, delta: int) -> tuple[st
     collisions: a markdown table, and the summary behind the figure."""
     by_k = {
         k: pd.concat(
-            [
-                _read(a.file(ROLLOUTS_FILE))
-                for a in _evals(run, spec, jobs, ego, k, delta)
-            ],
+            [_read(a.file(ROLLOUTS_FILE)) for a in _evals(run, spec, jobs, ego, k, delta)],
             ignore_index=True,
         )
         for k in spec.advised
     }
     e = run.cfg.eval
+    configs = [a.config for k in spec.advised for a in _evals(run, spec, jobs, ego, k, delta)]
+    resamples = bootstrap_resamples(e.bootstrap_resamples, configs)
     summary, diffs = penetration_summary(
-        by_k, confidence=e.confidence, resamples=e.bootstrap_resamples, seed=run.cfg.seed
+        by_k, confidence=e.confidence, resamples=resamples, seed=run.cfg.seed
     )
     head = "| policy | " + " | ".join(f"k = {k}" for k in spec.advised) + " |"
     lines = [head, "|---|" + "---|" * len(spec.advised)]
@@ -112,7 +112,9 @@ def per_seed(run: Run, spec: study.Study, jobs: list, ego, delta: int) -> str:
     """Per learned policy and k, each training seed's paired difference to no advice (its
     50 pairs alone, with its verdict): whether the pooled verdict holds seed by seed."""
     e = run.cfg.eval
-    stats = {"confidence": e.confidence, "resamples": e.bootstrap_resamples, "seed": run.cfg.seed}
+    configs = [a.config for k in spec.advised for a in _evals(run, spec, jobs, ego, k, delta)]
+    resamples = bootstrap_resamples(e.bootstrap_resamples, configs)
+    stats = {"confidence": e.confidence, "resamples": resamples, "seed": run.cfg.seed}
     cells: dict[tuple[str, int], list[str]] = {}
     for k in spec.advised:
         mine = [j for j in jobs if j.kind == "eval" and j.delta == delta

@@ -37,12 +37,19 @@ def config_show(
     config: ConfigOpt = None,
     set_: SetOpt = None,
     quick: Annotated[bool, typer.Option("--quick", help="Apply experiments/quick.toml.")] = False,
+    env: Annotated[
+        bool,
+        typer.Option("--env", help="The arguments of gymnasium.make('perp/Ring-v0') instead."),
+    ] = False,
 ) -> None:
     """Every config key with its value and what it means (the keys `--set` takes)."""
     from perp_cli.config import resolve_config
     from perp_cli.config_text import describe
     from perp_cli.runtime import EXPERIMENTS_DIR
 
+    if env:
+        _env_arguments()
+        return
     with _user_errors():
         parent = _parent(ctx)
         files = (
@@ -59,20 +66,35 @@ def config_show(
             typer.echo(f"{key} = {value}" + (f"    # {description}" if description else ""))
 
 
+def _env_arguments() -> None:
+    """``RingEnv``'s keyword arguments with their defaults and meanings, read from its options
+    model (``sim.options.EnvOptions``), so the list never drifts from the env."""
+    from pydantic import BaseModel
+
+    from perp_cli.sim.options import EnvOptions
+
+    for name, info in EnvOptions.model_fields.items():
+        default = info.get_default(call_default_factory=True)
+        shown = f"{type(default).__name__}()" if isinstance(default, BaseModel) else repr(default)
+        typer.echo(f"{name}={shown}" + (f"    # {info.description}" if info.description else ""))
+    typer.echo(
+        "render_mode=None    # 'rgb_array': render() draws the ring headless; 'human': "
+        "sumo-gui, which needs a display"
+    )
+
+
 # ------------------------------------------------------------------ artifacts
 
 
 def _open_store(ctx: typer.Context, artifacts: Path | None, no_shipped: bool):
     from perp_cli.runtime import open_store
+    from perp_cli.store.reader import missing_store
 
     root = _store_root(ctx, artifacts)
     if root.exists() and not root.is_dir():
         raise UserError(f"artifact store {root} is a file, not a directory.")
     if not root.exists():
-        raise UserError(
-            f"artifact store {root} does not exist: check the path given to --artifacts or "
-            "PERP_ARTIFACTS (a command that builds something creates it)."
-        )
+        raise UserError(f"{missing_store(root)}.")
     return open_store(root, shipped=not no_shipped)
 
 
@@ -198,7 +220,10 @@ def artifacts_reproduce(
     ctx: typer.Context,
     artifact_id: Annotated[str, typer.Argument(help="The artifact to rebuild (or a prefix).")],
     inputs_too: Annotated[
-        bool, typer.Option("--inputs-too", help="Rebuild its inputs too, none from the store.")
+        bool,
+        typer.Option(
+            "--inputs-too", help="Rebuild its inputs too, none from the store, and compare each."
+        ),
     ] = False,
     keep: Annotated[
         Path | None, typer.Option("--keep", metavar="DIR", help="Keep the rebuilt store here.")

@@ -12,11 +12,12 @@ rebuilds the artifact in a scratch store and compares every data file with the o
 2. **The rebuild.** The stage's own command runs in a fresh process (``python -m perp_cli``,
    ``--force`` into a scratch store) with the original store as a read-only layer, so its
    inputs are the original artifacts (``--inputs-too``: rebuilt as well, none taken from
-   the store).
-3. **The comparison.** Per data file: identical bytes, or for each model tensor and each
-   Parquet column the largest absolute and relative difference; for an eval, per policy,
-   the rebuilt − original paired difference of its metrics with a t interval over the
-   rollouts. Wall-clock fields and TensorBoard logs are not data and are skipped.
+   the store, and each rebuilt input is compared with the store's as the artifact is).
+3. **The comparison** (``compare``). Per data file: identical bytes, or for each model
+   tensor and each Parquet column the largest absolute and relative difference; for an
+   eval, per policy, the rebuilt − original paired difference of its metrics with a t
+   interval over the rollouts. Wall-clock fields and TensorBoard logs are not data and are
+   skipped.
 
 The verdict is ``identical``, ``within float tolerance`` (every difference ≤ ``RTOL``
 relative) or ``diverged``; the exit codes are ``EXIT_CODES``. A rebuild that differs is
@@ -27,7 +28,6 @@ by a verdict on behaviour (``behaviour``: the two artifacts on the same episodes
 from __future__ import annotations
 
 import json
-import math
 import os
 import subprocess
 import sys
@@ -39,26 +39,29 @@ from typing import Any
 
 from perp_cli.config import EvalConfig, PerpConfig, resolve_config
 from perp_cli.errors import UserError
+from perp_cli.reproduce.compare import (  # noqa: F401  (the verdicts, for the package's users)
+    BEHAVES_DIFFERENTLY,
+    BEHAVES_SAME,
+    DIVERGED,
+    EXIT_CODES,
+    IDENTICAL,
+    RTOL,
+    WITHIN,
+    FileDiff,
+    _worst,
+    compare,
+    compare_parquet,
+    compare_tensors,
+    eval_differences,
+)
 from perp_cli.store import MANIFEST, Artifact, ArtifactStore, Manifest
-
-IDENTICAL, WITHIN, DIVERGED = "identical", "within float tolerance", "diverged"
-BEHAVES_SAME, BEHAVES_DIFFERENTLY = "behaves the same", "behaves differently"
-EXIT_CODES = {IDENTICAL: 0, WITHIN: 3, DIVERGED: 4, BEHAVES_DIFFERENTLY: 5}
-#: Relative difference below which a float is taken as the same number computed another way.
-RTOL = 1e-6
-#: Columns that measure the machine, not the result.
-_WALL_COLUMNS = ("wall_seconds", "wall_time", "seconds")
-
-
-@dataclass
-class FileDiff:
-    name: str
-    verdict: str
-    lines: list[str] = field(default_factory=list)
 
 
 @dataclass
 class Outcome:
+    """``verdict`` is the worst of the artifact's files and (``--inputs-too``) of each
+    rebuilt input's, in ``inputs``; ``unmatched`` names inputs with no original to compare."""
+
     artifact_id: str
     kind: str
     verdict: str
@@ -69,12 +72,26 @@ class Outcome:
     #: The lines of the verdict on behaviour, when asked (``behaviour``).
     behaviour: list[str] = field(default_factory=list)
     behaviour_verdict: str | None = None
+    inputs: list[Outcome] = field(default_factory=list)
+    unmatched: list[str] = field(default_factory=list)
 
-    def report(self) -> str:
-        out = [f"{self.kind} {self.artifact_id}:"]
+    def _files(self, role: str = "") -> list[str]:
+        out = [f"{self.kind} {self.artifact_id}{role}:"]
         for diff in self.files:
             out.append(f"  {diff.name}: {diff.verdict}")
             out += [f"    {line}" for line in diff.lines]
+        return out
+
+    def report(self) -> str:
+        out = []
+        for upstream in self.inputs:  # in the order they were built
+            out += upstream._files(" (an input, rebuilt)")
+            out.append(f"  {upstream.artifact_id}: {upstream.verdict}")
+        out += [f"{line} (not compared)" for line in self.unmatched]
+        out += self._files()
+        own = _worst([f.verdict for f in self.files])
+        if self.inputs and own != self.verdict:
+            out.append(f"  {self.artifact_id} itself: {own}")
         if self.reasons:
             out.append("  why it differs:")
             out += [f"    {line}" for line in self.reasons]
@@ -84,7 +101,8 @@ class Outcome:
         verdict = self.verdict
         if self.behaviour_verdict is not None:
             verdict += f"; {self.behaviour_verdict}"
-        out.append(f"{self.artifact_id}: {verdict}")
+        done = f" (with its {len(self.inputs)} rebuilt input(s))" if self.inputs else ""
+        out.append(f"{self.artifact_id}{done}: {verdict}")
         return "\n".join(out)
 
     @property
@@ -218,181 +236,6 @@ def rebuild(
     return rebuilt
 
 
-# --------------------------------------------------------------------------- the comparison
-
-
-def _float_verdict(abs_diff: float, rel_diff: float) -> str:
-    if abs_diff == 0:
-        return IDENTICAL
-    return WITHIN if rel_diff <= RTOL else DIVERGED
-
-
-def _worst(verdicts: list[str]) -> str:
-    for verdict in (DIVERGED, WITHIN):
-        if verdict in verdicts:
-            return verdict
-    return IDENTICAL
-
-
-def _relative(a, b):
-    import numpy as np
-
-    scale = np.maximum(np.abs(a), np.abs(b))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        rel = np.where(scale > 0, np.abs(a - b) / scale, 0.0)
-    return float(np.nanmax(rel)) if rel.size else 0.0
-
-
-def compare_tensors(name: str, original: dict, rebuilt: dict) -> FileDiff:
-    import numpy as np
-
-    lines, verdicts = [], []
-    for key in sorted(set(original) | set(rebuilt)):
-        if key not in original or key not in rebuilt:
-            lines.append(f"{key}: only in the {'rebuilt' if key in rebuilt else 'original'}")
-            verdicts.append(DIVERGED)
-            continue
-        a = np.asarray(original[key], dtype=np.float64)
-        b = np.asarray(rebuilt[key], dtype=np.float64)
-        if a.shape != b.shape:
-            lines.append(f"{key}: shape {a.shape} against {b.shape}")
-            verdicts.append(DIVERGED)
-            continue
-        abs_diff = float(np.max(np.abs(a - b))) if a.size else 0.0
-        verdict = _float_verdict(abs_diff, _relative(a, b))
-        verdicts.append(verdict)
-        if verdict != IDENTICAL:
-            lines.append(f"{key}: max |Δ| {abs_diff:.3g}, max relative {_relative(a, b):.3g}")
-    return FileDiff(name, _worst(verdicts), lines)
-
-
-def _zip_tensors(path: Path) -> dict:
-    """The tensors of an SB3 zip's ``.pth`` members, read with ``weights_only`` (no pickle)."""
-    import io
-    import zipfile
-
-    import torch
-
-    tensors = {}
-    with zipfile.ZipFile(path) as archive:
-        for member in sorted(archive.namelist()):
-            if member.endswith(".pth"):
-                state = torch.load(io.BytesIO(archive.read(member)), weights_only=True)
-                for key, value in _flat(state, member).items():
-                    is_tensor = hasattr(value, "detach")
-                    tensors[key] = value.detach().cpu().numpy() if is_tensor else value
-    return tensors
-
-
-def _flat(state: Any, prefix: str) -> dict:
-    if isinstance(state, dict):
-        out = {}
-        for key, value in state.items():
-            out.update(_flat(value, f"{prefix}/{key}"))
-        return out
-    if hasattr(state, "shape") or isinstance(state, int | float):
-        return {prefix: state}
-    return {}
-
-
-def compare_parquet(name: str, original: Path, rebuilt: Path) -> FileDiff:
-    import numpy as np
-    import pandas as pd
-
-    a, b = pd.read_parquet(original), pd.read_parquet(rebuilt)
-    if list(a.columns) != list(b.columns) or len(a) != len(b):
-        return FileDiff(name, DIVERGED, [f"shape {a.shape} against {b.shape}"])
-    lines, verdicts = [], []
-    for column in a.columns:
-        if column in _WALL_COLUMNS:
-            continue
-        x, y = a[column].to_numpy(), b[column].to_numpy()
-        if np.issubdtype(x.dtype, np.number) and np.issubdtype(y.dtype, np.number):
-            x, y = x.astype(np.float64), y.astype(np.float64)
-            same_nan = np.isnan(x) == np.isnan(y)
-            if not same_nan.all():
-                lines.append(f"{column}: missing values differ")
-                verdicts.append(DIVERGED)
-                continue
-            keep = ~np.isnan(x)
-            abs_diff = float(np.max(np.abs(x[keep] - y[keep]))) if keep.any() else 0.0
-            rel = _relative(x[keep], y[keep])
-            verdict = _float_verdict(abs_diff, rel)
-            if verdict != IDENTICAL:
-                lines.append(f"{column}: max |Δ| {abs_diff:.3g}, max relative {rel:.3g}")
-        else:
-            verdict = IDENTICAL if (x == y).all() else DIVERGED
-            if verdict != IDENTICAL:
-                lines.append(f"{column}: {int((x != y).sum())} values differ")
-        verdicts.append(verdict)
-    return FileDiff(name, _worst(verdicts), lines)
-
-
-def eval_differences(original: Path, rebuilt: Path, confidence: float = 0.95) -> list[str]:
-    """Per policy and metric: rebuilt − original, paired by rollout, with a t interval."""
-    import pandas as pd
-
-    from perp_cli.report.intervals import t_interval
-
-    a, b = pd.read_parquet(original), pd.read_parquet(rebuilt)
-    keys = ["policy", "delta", "rollout"]
-    pairs = a.merge(b, on=keys, suffixes=("_original", "_rebuilt"))
-    lines = []
-    for policy, group in pairs.groupby("policy", sort=False):
-        parts = []
-        for metric in ("avg_speed", "speed_std"):
-            if f"{metric}_original" not in group:
-                continue
-            diff = (group[f"{metric}_rebuilt"] - group[f"{metric}_original"]).to_numpy(float)
-            low, high = t_interval(diff, confidence)
-            ci = "" if math.isnan(low) else f" [{low:+.2g}, {high:+.2g}]"
-            parts.append(f"{metric} {diff.mean():+.3g}{ci}")
-        collided = int((group["collided_rebuilt"] != group["collided_original"]).sum())
-        parts.append(f"{collided} rollouts changed collision")
-        lines.append(f"{policy}: rebuilt − original " + ", ".join(parts))
-    return lines
-
-
-def compare(original: Artifact, rebuilt_dir: Path) -> list[FileDiff]:
-    """Every data file of ``original`` against the rebuilt directory's."""
-    from perp_cli.store import sha256_file
-
-    diffs = []
-    for record in original.manifest.files:
-        name = record.path
-        if name.startswith("tensorboard/") or "tfevents" in name:
-            continue  # wall-clock stamps in every event: not data
-        mine, theirs = original.path / name, rebuilt_dir / name
-        if not theirs.is_file():
-            diffs.append(FileDiff(name, DIVERGED, ["not in the rebuilt artifact"]))
-            continue
-        if sha256_file(theirs) == record.sha256:
-            diffs.append(FileDiff(name, IDENTICAL))
-            continue
-        if name.endswith(".parquet"):
-            diff = compare_parquet(name, mine, theirs)
-            if diff.verdict != IDENTICAL and name.startswith("rollouts"):
-                diff.lines += eval_differences(mine, theirs)
-            diffs.append(diff)
-        elif name.endswith(".zip"):
-            diffs.append(compare_tensors(name, _zip_tensors(mine), _zip_tensors(theirs)))
-        elif name.endswith((".pt", ".pth")):
-            import torch
-
-            a, b = (_flat(torch.load(p, weights_only=True), name) for p in (mine, theirs))
-            diffs.append(compare_tensors(name, a, b))
-        elif name.endswith(".npz"):
-            import numpy as np
-
-            with np.load(mine, allow_pickle=False) as x, np.load(theirs, allow_pickle=False) as y:
-                diffs.append(compare_tensors(name, dict(x), dict(y)))
-        elif name.endswith(".png"):
-            continue  # a drawing of the data compared above
-        else:
-            diffs.append(FileDiff(name, DIVERGED, ["bytes differ"]))
-    return diffs
-
-
 def reproduce(
     store: ArtifactStore,
     artifact_id: str,
@@ -417,9 +260,11 @@ def reproduce(
         root = keep if keep is not None else Path(scratch)
         rebuilt = rebuild(store, artifact, root, inputs_too, env, log)
         files = compare(artifact, rebuilt)
-        verdict = _worst([f.verdict for f in files])
+        inputs, unmatched = _compare_inputs(store, artifact, root) if inputs_too else ([], [])
+        verdict = _worst([f.verdict for f in files] + [i.verdict for i in inputs])
         outcome = Outcome(artifact.id, artifact.kind, verdict, files, keep)
-        if outcome.verdict != IDENTICAL:
+        outcome.inputs, outcome.unmatched = inputs, unmatched
+        if _worst([f.verdict for f in files]) != IDENTICAL:
             # The rebuild's manifest was written by the process that computed it: it
             # records the environment its floats came from (pinned, in portable mode).
             made = Manifest.model_validate_json((rebuilt / MANIFEST).read_text(encoding="utf-8"))
@@ -429,3 +274,37 @@ def reproduce(
             verdict, lines = judging.judge(store, artifact, root, episodes)
             outcome.behaviour_verdict, outcome.behaviour = verdict, lines
     return outcome
+
+
+def _compare_inputs(
+    store: ArtifactStore, artifact: Artifact, scratch: Path
+) -> tuple[list[Outcome], list[str]]:
+    """Each input of ``artifact``, all the way up, rebuilt in ``scratch`` (by
+    ``--build-missing`` under the same ids: the artifact's id hashes theirs) against the
+    store's; inputs first. An input the store does not hold (the shipped paper store leaves
+    out its datasets) has nothing to be compared with, and is named instead."""
+    outcomes: list[Outcome] = []
+    unmatched: list[str] = []
+    seen: set[str] = set()
+
+    def walk(node: Artifact) -> None:
+        for record in node.manifest.inputs:
+            if record.id in seen:
+                continue
+            seen.add(record.id)
+            if not store.exists(record.kind, record.id):
+                unmatched.append(f"{record.kind} {record.id}: not in the store")
+                continue
+            original = store.open(record.kind, record.id)
+            walk(original)
+            rebuilt = scratch / record.kind / record.id
+            if not rebuilt.is_dir():
+                missing = FileDiff("(the artifact)", DIVERGED, ["not in the rebuilt store"])
+                outcomes.append(Outcome(record.id, record.kind, DIVERGED, [missing]))
+                continue
+            files = compare(original, rebuilt)
+            verdict = _worst([f.verdict for f in files])
+            outcomes.append(Outcome(record.id, record.kind, verdict, files))
+
+    walk(artifact)
+    return outcomes, unmatched

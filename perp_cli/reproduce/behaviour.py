@@ -186,7 +186,7 @@ def _policy(
     with progress_bar(True, f"behaviour of {artifact.id}", len(tasks)) as advance:
         results = run_rollouts(tasks, e.jobs, on_done=advance)
     rows = pd.DataFrame([row for row, _ in results])
-    judged = judge_rollouts(rows, e.confidence, e.bootstrap_resamples, cfg.seed, artifact.id)
+    judged = judge_rollouts(rows, e.confidence, _resamples(e), cfg.seed, artifact.id)
     head = (
         f"the stored and the rebuilt {name} on the same {e.rollouts} SUMO episodes at "
         f"δ = {delta} ({e.warmup_steps} warm-up + {e.horizon} steps each, the eval's seeds "
@@ -194,6 +194,14 @@ def _policy(
     )
     lines = [head, *(j.line() for j in judged), _tolerance_line(e.confidence)]
     return _verdict(judged), lines
+
+
+def _resamples(e) -> int:
+    """The intervals' resamples: ``eval.bootstrap_resamples``, or as a report of episodes at
+    this scale would take them (``builders.bootstrap_resamples``)."""
+    from perp_cli.report.builders import bootstrap_resamples
+
+    return bootstrap_resamples(e.bootstrap_resamples, [{"eval": e.model_dump()}])
 
 
 def _eval(artifact: Artifact, rebuilt: Artifact, cfg: PerpConfig) -> tuple[str, list[str]]:
@@ -215,7 +223,7 @@ def _eval(artifact: Artifact, rebuilt: Artifact, cfg: PerpConfig) -> tuple[str, 
             ],
             ignore_index=True,
         )
-        judged = judge_rollouts(rows, e.confidence, e.bootstrap_resamples, cfg.seed, policy)
+        judged = judge_rollouts(rows, e.confidence, _resamples(e), cfg.seed, policy)
         every += judged
         lines.append(f"{policy}:")
         lines += [f"  {j.line()}" for j in judged]

@@ -2,8 +2,10 @@
 
 Writes a ``report`` artifact holding the tables in every format, the figures, one
 self-contained HTML page of both (``index.html``) and the eval ids it used; prints the tables
-in the format asked for. ``--latest`` finds this config's evals (``evaluate.latest``; when
-there are none, ``latest.no_latest_reason`` says what would find some).
+in the format asked for. Which evals it covers is ``latest.select_evals``'s (the ids given, or
+``--latest``). One eval prints one set of numbers whichever command prints it: the bootstrap
+follows the evals where the config leaves it open (``statistics``), and the paper's rows
+are printed by one rule (``paper_rows``).
 """
 
 from __future__ import annotations
@@ -11,21 +13,16 @@ from __future__ import annotations
 import dataclasses
 import shutil
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from perp_cli.errors import ArtifactValueError, UserError
 from perp_cli.names import FORMATS
 from perp_cli.runtime import Run
-from perp_cli.stages import evaluate
 from perp_cli.stages.common import build
 from perp_cli.stages.evaluate import ROLLOUTS_FILE, TRAJECTORIES_FILE
-from perp_cli.stages.latest import (
-    advised_of,
-    first_difference,
-    no_latest_reason,
-    without_advised,
-)
+from perp_cli.stages.latest import advised_of
 from perp_cli.store import Artifact, artifact_id
 
 if TYPE_CHECKING:
@@ -50,82 +47,49 @@ FORMAT_FILES: dict[str, str] = {
 assert tuple(sorted(FORMAT_FILES)) == tuple(sorted(FORMATS))
 
 
-def select_evals(run: Run, eval_ids: list[str], latest: bool, mixed: bool) -> list[Artifact]:
-    """The evals a report covers: the ids given, or ``--latest`` (this config's newest per δ).
+def statistics(run: Run, eval_configs: Sequence[dict]) -> dict:
+    """How the report over evals with these configs bootstraps: ``eval.confidence``, the
+    resamples ``builders.bootstrap_resamples`` decides, and the evals' own root seed (the
+    run's where they have none or several). Taken from the evals wherever the config leaves
+    it open, so that one eval prints one set of numbers whichever command prints it."""
+    from perp_cli.report.builders import bootstrap_resamples
 
-    Evals that differ in anything but their hold length and policies (another seed, scale,
-    scenario, or policies trained under another config) are refused unless ``mixed``: one
-    table must not pool them without saying so.
-    """
-    if eval_ids:
-        evals = [run.store.get(i) for i in eval_ids]
-        wrong = [a.id for a in evals if a.kind != "eval"]
-        if wrong:
-            raise UserError(f"{', '.join(wrong)} is not an eval artifact: pass eval ids.")
-    elif latest:
-        evals = evaluate.latest(run)
-        if not evals:
-            raise UserError(no_latest_reason(run))
-    else:
-        raise UserError("say which evals to report: pass eval ids or --latest.")
-    if not mixed:
-        _refuse_mixed(run, evals)
-    return evals
-
-
-def _provenance(run: Run, evaluation: Artifact) -> dict:
-    """What must agree between the evals of one table: the eval's config less its hold length
-    and policies, and the configs of the policies it evaluated less their hold length."""
-    config = without_advised(
-        {k: v for k, v in evaluation.config.items() if k not in ("delta", "policies")}
-    )
-    inputs = {}
-    for record in evaluation.manifest.inputs:
-        if run.store.exists(record.kind, record.id):
-            upstream = run.store.open(record.kind, record.id, verify=False).config
-            name = upstream.get("variant", record.kind)
-            inputs[name] = without_advised({k: v for k, v in upstream.items() if k != "delta"})
-    return {"eval": config, "inputs": inputs}
-
-
-def _refuse_mixed(run: Run, evals: list[Artifact]) -> None:
-    cells = [(int(a.config["delta"]), advised_of(a.config)) for a in evals]
-    repeated = sorted({cell for cell in cells if cells.count(cell) > 1})
-    if repeated:
-        same = [a.id for a, cell in zip(evals, cells, strict=True) if cell == repeated[0]]
-        raise UserError(
-            f"evals {', '.join(same)} are all at δ = {repeated[0][0]}: one table column would "
-            "pool them; report them separately, or pass --mixed to pool them anyway."
-        )
-    if len({k for _, k in cells}) > 1 and len({d for d, _ in cells}) > 1:
-        raise UserError(
-            "evals of several advised-car counts make a penetration report at one hold "
-            f"length; these are at δ = {', '.join(str(d) for d in sorted({d for d, _ in cells}))}: "
-            "report one δ at a time."
-        )
-    first = _provenance(run, evals[0])
-    for other in evals[1:]:
-        theirs = _provenance(run, other)
-        # A policy only one of the two evaluated is a row of its own, not a pooled cell:
-        # only the inputs both evaluated must agree.
-        shared = set(first["inputs"]) & set(theirs["inputs"])
-        difference = first_difference(
-            {"eval": first["eval"], "inputs": {k: first["inputs"][k] for k in shared}},
-            {"eval": theirs["eval"], "inputs": {k: theirs["inputs"][k] for k in shared}},
-        )
-        if difference:
-            raise UserError(
-                f"evals {evals[0].id} and {other.id} were made under different configs "
-                f"({difference}): report them separately, or pass --mixed to put them in one "
-                "table anyway."
-            )
-
-
-def report_config(run: Run, eval_ids: list[str], compare_paper: bool) -> dict:
-    """What a report's id hashes (with the eval ids as its inputs)."""
     e = run.cfg.eval
-    return {"evals": sorted(eval_ids), "compare_paper": compare_paper, "seed": run.cfg.seed,
-            "bootstrap_resamples": e.bootstrap_resamples, "confidence": e.confidence}  # fmt: skip
+    seeds = {config.get("seed") for config in eval_configs}
+    (seed,) = seeds if len(seeds) == 1 and None not in seeds else {run.cfg.seed}
+    resamples = bootstrap_resamples(e.bootstrap_resamples, eval_configs)
+    return {"confidence": e.confidence, "resamples": resamples, "seed": int(seed)}
+
+
+def report_config(
+    run: Run, eval_ids: list[str], compare_paper: bool, eval_configs: Sequence[dict] = ()
+) -> dict:
+    """What a report's id hashes (with the eval ids as its inputs): ``compare_paper`` as the
+    tables apply it (``paper_rows``)."""
+    stats = statistics(run, eval_configs)
+    return {
+        "evals": sorted(eval_ids),
+        "compare_paper": compare_paper,
+        "seed": stats["seed"],
+        "bootstrap_resamples": stats["resamples"],
+        "confidence": stats["confidence"],
+    }
+
+
+def paper_rows(run: Run, evals: list[Artifact], compare_paper: bool) -> bool:
+    """Whether the tables print the paper's numbers: where asked and every eval ran the
+    paper's ring; asked on another ring, the run says once why they are left out."""
+    from perp_cli.report.builders import off_the_papers_ring
+
+    if not compare_paper:
+        return False
+    differs = off_the_papers_ring(a.config for a in evals)
+    if differs is not None:
+        run.log(
+            "the paper's numbers are left out of the tables: they are of its 40-car ring, and "
+            f"these evals ran another ({differs})"
+        )
+    return differs is None
 
 
 def run(
@@ -142,11 +106,14 @@ def run(
         raise UserError(f"no eval artifact in {run.store.root}: run `perp eval` first.")
     if out is not None and out.exists() and not out.is_dir():
         raise UserError(f"--out {out} is a file: give a directory for the tables and figures.")
-    config = report_config(run, [a.id for a in evals], compare_paper)
+    compare_paper = paper_rows(run, evals, compare_paper)
+    config = report_config(run, [a.id for a in evals], compare_paper, [a.config for a in evals])
     aid = artifact_id("report", config, evals, "report")
+    stats = {"confidence": config["confidence"], "resamples": config["bootstrap_resamples"],
+             "seed": config["seed"]}  # fmt: skip
 
     def make(directory: Path) -> dict:
-        return _render(run, evals, compare_paper, directory, aid, config)
+        return _render(run, evals, compare_paper, stats, directory, aid, config)
 
     artifact, _ = build(run, "report", aid, config, evals, make)
     if not any(record.path == FORMAT_FILES[fmt] for record in artifact.manifest.files):
@@ -155,7 +122,8 @@ def run(
         run.log(f"report {aid} was made before perp wrote {fmt}: rendering it again")
         again = dataclasses.replace(run, force=True)
         artifact, _ = build(again, "report", aid, config, evals, make)
-    _print(artifact, fmt)
+    if not (fmt == "html" and out is not None):  # with --out, the page is said below
+        _print(artifact, fmt)
     if out is not None:
         from perp_cli.report.export import export
 
@@ -172,6 +140,9 @@ def run(
                 "perp report makes such a file)"
             )
         run.log(f"wrote the report's tables and figures to {out}")
+        if fmt == "html":
+            # 230 KB of embedded PNGs on stdout helps nobody who asked for a folder.
+            print(f"the HTML report: {out / FORMAT_FILES['html']} (open it in a browser)")
     run.log(f"report {aid}: tables and figures in {artifact.path}")
     return artifact
 
@@ -213,6 +184,7 @@ def _render(
     run: Run,
     evals: list[Artifact],
     compare_paper: bool,
+    stats: dict,
     directory: Path,
     report_id: str = "",
     settings: dict | None = None,
@@ -235,10 +207,10 @@ def _render(
     if quick is not None:
         run.log(f"these evals are at a quick scale ({quick}): the report's tables say so")
     if len({advised_of(a.config) for a in evals}) > 1:
-        tables, summary = _penetration(run, evals, per_eval, optimal, quick)
+        tables, summary = _penetration(evals, per_eval, stats, optimal, quick)
         figures.speed_vs_advised(summary, directory / "speed_vs_advised.png", optimal)
     else:
-        tables, summary = _tables(run, evals, per_eval, compare_paper, optimal, scenario, quick)
+        tables, summary = _tables(evals, per_eval, stats, compare_paper, optimal, scenario, quick)
         figures.speed_vs_delta(
             summary, directory / "speed_vs_delta.png", optimal, step_length=scenario.step_length
         )
@@ -272,9 +244,9 @@ def _render(
 
 
 def _tables(
-    run: Run,
     evals: list[Artifact],
     per_eval: dict[str, pd.DataFrame],
+    stats: dict,
     compare_paper: bool,
     optimal_speed: float,
     scenario: ScenarioConfig,
@@ -287,9 +259,7 @@ def _tables(
     from perp_cli.report.render import QUICK_SCALE_BANNER, build_tables
     from perp_cli.report.tables import by_trait, paired_comparisons, summarize
 
-    e = run.cfg.eval
     rollouts = pd.concat(list(per_eval.values()), ignore_index=True)
-    stats = {"confidence": e.confidence, "resamples": e.bootstrap_resamples, "seed": run.cfg.seed}
     summary = summarize(rollouts, **stats)
     tables = build_tables(
         summary,
@@ -320,9 +290,9 @@ def judged_by(configs: list[dict], tables: list[Table]) -> list[Table]:
 
 
 def _penetration(
-    run: Run,
     evals: list[Artifact],
     per_eval: dict[str, pd.DataFrame],
+    stats: dict,
     optimal_speed: float,
     quick: str | None,
 ) -> tuple[list[Table], pd.DataFrame]:
@@ -331,8 +301,6 @@ def _penetration(
     from perp_cli.report.penetration import penetration_summary, penetration_table
     from perp_cli.report.render import QUICK_SCALE_BANNER
 
-    e = run.cfg.eval
-    stats = {"confidence": e.confidence, "resamples": e.bootstrap_resamples, "seed": run.cfg.seed}
     by_k = {advised_of(a.config): per_eval[a.id] for a in evals}
     summary, diffs = penetration_summary(by_k, **stats)
     banner = QUICK_SCALE_BANNER if quick is not None else ""
