@@ -31,6 +31,8 @@ def test_eval_under_a_perfect_driver_prints_the_oracle_and_names_the_driver(quic
     assert result.exit_code == 0, result.output
     assert "OSL oracle" in result.stdout
     assert "Judged under the driver model 'perfect' (eval.driver)" in result.stdout
+    # The paper's numbers are of its driver: none beside a perfect follower's.
+    assert "(paper)" not in result.stdout
     (eval_id,) = {line.split("From ")[1].split(".")[0] for line in result.stdout.splitlines()
                   if "From eval-" in line and "Judged" in line}  # fmt: skip
     rollouts = _rollouts(root, eval_id)
@@ -109,13 +111,15 @@ def test_the_heatmap_has_a_panel_per_advice_and_a_cell_per_driver_and_k(tmp_path
         {"driver": d, "advised": k, "policy": p, "mean_diff": g, "ci_low": g - 0.1,
          "ci_high": g + 0.1, "n_pairs": 5, "collisions": 0, "n_rollouts": 5}
         for d, k, p, g in [("perfect", 1, "osl", 0.2), ("perfect", 4, "osl", 0.4),
-                           ("trait", 1, "osl", -1.5), ("trait", 4, "osl-oracle", 0.05)]
+                           ("trait", 1, "osl", -1.5), ("trait", 4, "osl-oracle", 0.05),
+                           ("trait", 4, "osl", float("nan"))]  # every pair crashed
     ])  # fmt: skip
     path = tmp_path / "heat.png"
     figure = headroom_heatmap(gains, path, ["perfect", "trait"], "stand-in")
     panels = [a for a in figure.axes if a.get_title()]
     assert [a.get_title() for a in panels] == ["OSL", "OSL oracle"]
-    assert sorted(t.get_text() for t in panels[0].texts) == ["+0.20*", "+0.40*", "-1.50*"]
+    texts = sorted(t.get_text() for t in panels[0].texts)
+    assert texts == ["+0.20*", "+0.40*", "-1.50*", "0/5\ncrashed"]
     assert [t.get_text() for t in panels[1].texts] == ["+0.05"]  # its CI spans 0
     assert path.stat().st_size > 0
 

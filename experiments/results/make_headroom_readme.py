@@ -49,6 +49,8 @@ def tables_markdown(quick: bool, store: Path) -> str:
              "--artifacts", user, *(["--quick"] if quick else [])],
             check=True, capture_output=True, text=True,
         )  # fmt: skip
+    if "Headroom: what advice could do" not in done.stdout:  # never ship a README without them
+        raise SystemExit(f"perp report --claims printed no headroom table: {done.stderr}")
     return done.stdout
 
 
@@ -71,44 +73,75 @@ def keep_shipped(jobs: list, log: Path | None) -> list[str]:
     return removed
 
 
-def _cells(rows: pd.DataFrame) -> str:
-    """'perfect at k = 1 (+0.16), …' for the gains in ``rows``."""
-    return "; ".join(
-        f"{r.driver} at k = {r.advised} ({r.mean_diff:+.2f} [{r.ci_low:+.2f}, {r.ci_high:+.2f}])"
-        for r in rows.itertuples()
-    )
+def _where(rows: pd.DataFrame, drivers: list[str]) -> str:
+    """The cells of ``rows`` in words: "every driver but perfect at k = 1, 4 and 8"."""
+
+    def who(names: tuple[str, ...]) -> str:
+        if len(names) == len(drivers):
+            return "every driver"
+        missing = [d for d in drivers if d not in names]
+        if len(missing) <= 2 < len(names):
+            return f"every driver but {' and '.join(missing)}"
+        return ", ".join(names)
+
+    counts: dict[tuple[str, ...], list[int]] = {}
+    for k, mine in rows.groupby("advised", sort=True):
+        counts.setdefault(tuple(d for d in drivers if d in set(mine.driver)), []).append(int(k))
+    parts = []
+    for names, ks in counts.items():
+        at = ", ".join(map(str, ks[:-1])) + f" and {ks[-1]}" if len(ks) > 1 else str(ks[0])
+        parts.append(f"{who(names)} at k = {at}")
+    return "; ".join(parts)
 
 
-def where_it_helps(ego: str, gains: pd.DataFrame, bound: dict[int, float]) -> list[str]:
-    """Per advice: the cells whose gain's CI lies above 0, those below, and those where no
-    advice of the study gains at all."""
+def _span(rows: pd.DataFrame) -> str:
+    low, high = rows.mean_diff.min(), rows.mean_diff.max()
+    return f"{low:+.2f} m/s" if len(rows) == 1 else f"{low:+.2f} to {high:+.2f} m/s"
+
+
+def where_it_helps(
+    ego: str, gains: pd.DataFrame, bound: dict[int, float], drivers: list[str]
+) -> list[str]:
+    """Per advice: where its gain's CI lies above 0 and where below, and its crashes; then
+    the cells where no advice of the study gains, and why (its crashes, or the driver)."""
+    bounds = sorted({round(b, 3) for b in bound.values()})
+    at = "at every k" if len(bounds) == 1 else ", ".join(f"k = {k}" for k in sorted(bound))
     lines = [
         f"On **{ego}** the uniform-flow bound (v_eq − no advice) is "
-        + ", ".join(f"{b:+.2f} m/s at k = {k}" for k, b in sorted(bound.items()))
-        + ": no advice at all can add more.",
+        f"{', '.join(f'{b:+.2f}' for b in bounds)} m/s {at}: no advice at all can add more.",
         "",
     ]
     cells = len(set(zip(gains.driver, gains.advised, strict=True)))
     for policy in sorted(set(gains.policy), key=policy_rank):
         mine = gains.loc[gains.policy == policy]
-        helps = mine.loc[mine.ci_low > 0]
-        hurts = mine.loc[mine.ci_high < 0]
-        text = f"- {display_name(policy)} gains in {len(helps)} of {cells} cells"
-        text += f": {_cells(helps)}" if len(helps) else ""
-        text += f". It costs speed in {len(hurts)}" + (f": {_cells(hurts)}" if len(hurts) else "")
-        lines.append(text + ".")
-    best = gains.groupby(["driver", "advised"], sort=False)["ci_low"].max()
-    none = best.loc[~(best > 0)]
-    lines += [""]
-    if len(none):
-        where = "; ".join(f"{d} at k = {k}" for d, k in none.index)
+        helps, hurts = mine.loc[mine.ci_low > 0], mine.loc[mine.ci_high < 0]
+        text = f"- **{display_name(policy)}** gains in {len(helps)} of {cells} cells"
+        text += f" ({_span(helps)}: {_where(helps, drivers)})" if len(helps) else ""
+        text += f"; it costs speed in {len(hurts)}"
+        text += f" ({_span(hurts)}: {_where(hurts, drivers)})" if len(hurts) else ""
+        text += f"; {mine.collisions.sum()} of {mine.n_rollouts.sum()} of its rollouts crashed."
+        lines.append(text)
+    by_cell = gains.groupby(["driver", "advised"], sort=False)
+    none = by_cell.filter(lambda c: not (c.ci_low > 0).any())
+    lines.append("")
+    if none.empty:
+        lines.append("In every cell some advice here gains over no advice.")
+        return lines
+    crashed, run = int(none.collisions.sum()), int(none.n_rollouts.sum())
+    where = _where(none.drop_duplicates(["driver", "advised"]), drivers)
+    lines.append(f"No advice here gains ({where}), though the oracles know each driver's trait.")
+    if crashed > run / 2:
         lines.append(
-            f"Where no advice here gains (no CI above 0): {where}. There not even an advice "
-            "that knows each driver's trait beats no advice, so a learned policy that fails "
-            "there says nothing about learning: the driver, not the advisor, is the limit."
+            f"There {crashed} of the advice's {run} rollouts crashed: without SUMO's safe-speed "
+            "cap a constant or FollowerStopper's advice drives into the waves, so what advice "
+            "could do there is bounded by safety, and a learned policy must first learn not to "
+            "crash."
         )
     else:
-        lines.append("In every cell some advice here gains over no advice.")
+        lines.append(
+            "There the driver's imprecision, not the advisor, is the limit: a learned policy "
+            "that fails to beat no advice there says nothing about learning."
+        )
     return lines
 
 
@@ -162,7 +195,7 @@ def main() -> None:
                 "",
                 f"![gain over no advice, {ego.name}](figures/{figure})",
                 "",
-                *where_it_helps(ego.name, gains, bound),
+                *where_it_helps(ego.name, gains, bound, drivers),
                 "",
             ]
     parts = [

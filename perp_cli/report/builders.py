@@ -74,8 +74,9 @@ def bootstrap_resamples(configured: int | None, eval_configs: Iterable[Mapping[s
 
 
 def off_the_papers_ring(eval_configs: Iterable[Mapping[str, Any]]) -> str | None:
-    """Where the evals' scenario is not the paper's (its 40-car ring, the scenario's
-    defaults): "scenario.num_vehicles = 50", or None where every eval ran the paper's. The
+    """Where the evals' scenario or driver is not the paper's (its 40-car ring, the
+    scenario's defaults; its driver, ``trait`` at offset std 1): "scenario.num_vehicles =
+    50", "eval.driver = 'perfect'", or None where every eval ran the paper's. The
     paper's numbers beside another ring would read as a comparison that is not one."""
     from perp_cli.config import ScenarioConfig
 
@@ -83,6 +84,11 @@ def off_the_papers_ring(eval_configs: Iterable[Mapping[str, Any]]) -> str | None
     for config in eval_configs:
         ours = ScenarioConfig.model_validate(config.get("scenario") or {}).model_dump()
         changed = [f"scenario.{key} = {ours[key]!r}" for key in papers if ours[key] != papers[key]]
+        # The paper's numbers are of its driver too: a driver model or parameter away from
+        # the paper's (in an eval's config only then, design §2.1) is another experiment.
+        driver = (config.get("eval") or {}).get("driver", "trait")
+        changed += [f"eval.driver = {driver!r}"] if driver != "trait" else []
+        changed += [f"driver.{key} = {v!r}" for key, v in (config.get("driver") or {}).items()]
         if changed:
             return ", ".join(changed[:3]) + (", …" if len(changed) > 3 else "")
     return None

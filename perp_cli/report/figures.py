@@ -174,17 +174,20 @@ def speed_vs_advised(summary: pd.DataFrame, path: Path, optimal_speed: float | N
 def headroom_heatmap(gains: pd.DataFrame, path: Path, drivers: list[str], title: str) -> Figure:
     """Each advice's gain over no advice (``report.headroom.headroom_gains``) as a heatmap
     of driver cell × advised cars k, one panel per advice, the gain written in each cell
-    (an asterisk where its CI excludes 0). Diverging colours centred on 0, one scale for
+    (an asterisk where its CI excludes 0; grey, with its crashes, where no pair was left
+    without a collision). Diverging colours centred on 0, one scale for
     every panel, so a colour means the same gain everywhere; the scale spans the largest
     gain both ways, so a large loss (OSL under a driver with a trait) is clipped to the
     darkest red rather than washing out the gains."""
+    from matplotlib import colormaps
     from matplotlib.colors import TwoSlopeNorm
 
     if gains.empty:
         raise ValueError("headroom_heatmap needs at least one gain")
     policies = sorted(set(gains["policy"]), key=policy_rank)
     counts = sorted(int(k) for k in set(gains["advised"]))
-    reach = max(float(np.nanmax(gains["mean_diff"].to_numpy(dtype=float))), 0.05)
+    finite = gains["mean_diff"].to_numpy(dtype=float)
+    reach = max([*finite[np.isfinite(finite)], 0.05])
     norm = TwoSlopeNorm(vcenter=0.0, vmin=-reach, vmax=reach)
     figure = Figure(
         figsize=(2.6 + 1.1 * len(counts) * len(policies), 1.6 + 0.42 * len(drivers)),
@@ -195,16 +198,22 @@ def headroom_heatmap(gains: pd.DataFrame, path: Path, drivers: list[str], title:
     for axes, policy in zip(panels, policies, strict=True):
         grid = np.full((len(drivers), len(counts)), np.nan)
         marks = np.full(grid.shape, "", dtype=object)
+        crashes = np.full(grid.shape, "", dtype=object)
         for r in gains.loc[gains["policy"] == policy].to_dict("records"):
             if r["driver"] not in drivers:
                 continue
             i, j = drivers.index(r["driver"]), counts.index(int(r["advised"]))
             grid[i, j] = r["mean_diff"]
+            crashes[i, j] = f"{r['collisions']}/{r['n_rollouts']}\ncrashed"
             low, high = r["ci_low"], r["ci_high"]
             marks[i, j] = "*" if (low == low and low > 0) or (high == high and high < 0) else ""
-        image = axes.imshow(grid, cmap="RdBu", norm=norm, aspect="auto")
+        cmap = colormaps["RdBu"].with_extremes(bad="0.85")
+        image = axes.imshow(grid, cmap=cmap, norm=norm, aspect="auto")
         for (i, j), value in np.ndenumerate(grid):
-            if value == value:
+            if value != value:  # no pair left, or no such cell
+                if crashes[i, j]:
+                    axes.text(j, i, crashes[i, j], ha="center", va="center", fontsize="xx-small")
+            else:
                 dark = abs(norm(value) - 0.5) > 0.35  # white text on the darkest cells
                 axes.text(j, i, f"{value:+.2f}{marks[i, j]}", ha="center", va="center",
                           fontsize="x-small", color="white" if dark else "black")  # fmt: skip

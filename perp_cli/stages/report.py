@@ -86,8 +86,8 @@ def paper_rows(run: Run, evals: list[Artifact], compare_paper: bool) -> bool:
     differs = off_the_papers_ring(a.config for a in evals)
     if differs is not None:
         run.log(
-            "the paper's numbers are left out of the tables: they are of its 40-car ring, and "
-            f"these evals ran another ({differs})"
+            "the paper's numbers are left out of the tables: they are of its 40-car ring and "
+            f"its driver, and these evals ran another ({differs})"
         )
     return differs is None
 
