@@ -11,7 +11,7 @@ The headroom tables are ``perp report --claims experiments/headroom.toml --forma
 run as a user would (the shipped stores as read-only layers), so the README's tables and the
 command's output are the same bytes. Then, per ego, a heatmap of each advice's gain over no
 advice (driver cell × k), and where advice could help and where it could not, read off the
-same gains; how the store was built (portable mode, the recorded SIMD level) and its size.
+same gains; which mode built the store (``reproduce.why.store_mode``) and its size.
 """
 
 from __future__ import annotations
@@ -30,7 +30,9 @@ from perp_cli import headroom, study
 from perp_cli.config import resolve_config
 from perp_cli.report.figures import headroom_heatmap
 from perp_cli.report.tables import display_name, policy_rank
+from perp_cli.reproduce.why import store_mode
 from perp_cli.runtime import Run, open_store
+from perp_cli.store import ArtifactStore
 
 RESULTS = Path(__file__).resolve().parent
 STORE = RESULTS / "headroom"
@@ -145,22 +147,6 @@ def where_it_helps(
     return lines
 
 
-def build_mode(run: Run, jobs: list) -> str:
-    """How the evals were built, from their manifests: portable or native, and the CPU and
-    numpy SIMD level recorded."""
-    portable, levels = set(), set()
-    for job in jobs:
-        artifact = run.store.open("eval", job.artifact_id, verify=False)
-        portable.add(bool((artifact.config.get("runtime") or {}).get("portable")))
-        levels.add(artifact.manifest.environment.cpu or "unrecorded")
-    mode = "portable mode (`runtime.portable = true`)" if portable == {True} else "native mode"
-    return f"Built in {mode} on {' and '.join(f'`{c}`' for c in sorted(levels))}: " + (
-        "another x86-64 host rebuilds every eval bit for bit (`perp artifacts reproduce ID`)."
-        if portable == {True}
-        else "it reproduces bit for bit only at that level."
-    )
-
-
 def rollouts(run: Run, jobs: list) -> str:
     """The evals' episode count, from their configs (one number, or each one seen)."""
     counts = {run.store.open("eval", j.artifact_id, verify=False).config["eval"]["rollouts"]
@@ -215,7 +201,7 @@ def main() -> None:
         "driver, which no deployed advice can) judged under that driver model (design §2.2), "
         f"all on the same {rollouts(run, jobs)} episodes "
         "(`experiments/headroom-config.toml`). "
-        + build_mode(run, jobs)
+        + store_mode(ArtifactStore(STORE).manifests())
         + f" The store is {size_of(STORE)}.",
         "",
         "## The headroom tables",
