@@ -29,8 +29,10 @@ from perp_cli.manifest_rules import MANIFEST, inside, parse_config
 from perp_cli.versions import code_versions
 
 SCHEMA_VERSION = 1
-KINDS: tuple[str, ...] = ("pcp", "dataset", "dti", "residual", "eval", "report")
-Kind = Literal["pcp", "dataset", "dti", "residual", "eval", "report"]
+#: In dependency order, but for ``drive``: a drive (``perp drive``, design §12) is recorded from a
+#: person, not computed; it may stand on a residual and a DTI may read it (``dti.drives``).
+KINDS: tuple[str, ...] = ("pcp", "dataset", "dti", "residual", "eval", "report", "drive")
+Kind = Literal["pcp", "dataset", "dti", "residual", "eval", "report", "drive"]
 
 
 class FileRecord(BaseModel):

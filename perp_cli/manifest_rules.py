@@ -38,7 +38,7 @@ from perp_cli.config import (
     canonical_json,
 )
 from perp_cli.errors import ArtifactValueError
-from perp_cli.names import POLICIES, VARIANTS
+from perp_cli.names import DRIVER_MODELS, POLICIES, VARIANTS
 
 if TYPE_CHECKING:
     from perp_cli.manifest import Manifest
@@ -58,6 +58,8 @@ ID_PATTERNS: dict[str, re.Pattern[str]] = {
     "residual": re.compile(rf"(?:{'|'.join(VARIANTS)})-{_DELTA}-{_HEX}"),
     "eval": re.compile(rf"eval-{_DELTA}-{_HEX}"),
     "report": re.compile(rf"report-{_HEX}"),
+    # A drive's hex is drawn, not hashed from a config: each drive is a person's own data.
+    "drive": re.compile(rf"drive-(?:none|osl|(?:pcp|perp)-{_DELTA})-{_HEX}"),
 }
 #: What a user may type for an id or the start of one: the characters ids are made of.
 _ID_PREFIX = re.compile(r"[a-z0-9][a-z0-9-]*")
@@ -130,6 +132,7 @@ class _Strict(BaseModel):
 Delta = Annotated[int, Field(ge=1)]
 Seed = Annotated[int, Field(ge=0, lt=2**31)]
 EvalId = Annotated[str, StringConstraints(pattern=f"^{ID_PATTERNS['eval'].pattern}$")]
+DriveId = Annotated[str, StringConstraints(pattern=f"^{ID_PATTERNS['drive'].pattern}$")]
 
 
 class _Computed(_Strict):
@@ -199,6 +202,30 @@ class ReportArtifactConfig(_Strict):
     bootstrap_resamples: int = Field(ge=1)
     confidence: float = Field(gt=0, lt=1)
     seed: Seed
+    #: Present only in a report of drives (``perp report --drive``); its ``evals`` are then ().
+    drives: tuple[DriveId, ...] | None = None
+
+
+class DriveArtifactConfig(_Computed):
+    """What a drive was (``perp_cli.drive``, design §12): the advice, the episode and the
+    page, and when it began; ``nonce`` makes every drive's id its own. ``driver`` (from
+    ``_Computed``): the simulated driver's ``[driver]`` keys, where away from their defaults."""
+
+    policy: Literal["none", "osl", "pcp", "perp"]
+    #: The hold length of a PCP's or a PeRP's advice; None for none and osl.
+    delta: Delta | None = None
+    seed: Seed
+    episode_seed: Seed
+    scenario: ScenarioConfig
+    warmup_steps: int = Field(ge=0)
+    duration_s: float = Field(gt=0)
+    speed: float = Field(gt=0)
+    command_rate: float = Field(gt=0)
+    ring_stride: int = Field(ge=1)
+    page_version: int = Field(ge=1)
+    simulated_driver: Literal[DRIVER_MODELS]
+    started_utc: str
+    nonce: Annotated[str, StringConstraints(pattern=r"^[0-9a-f]{32}$")]
 
 
 _CONFIGS: dict[str, type[BaseModel]] = {
@@ -208,6 +235,7 @@ _CONFIGS: dict[str, type[BaseModel]] = {
     "residual": ResidualArtifactConfig,
     "eval": EvalArtifactConfig,
     "report": ReportArtifactConfig,
+    "drive": DriveArtifactConfig,
 }
 
 

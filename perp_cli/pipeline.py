@@ -39,11 +39,15 @@ class Node:
     delta: int | None = None
     variant: str | None = None
     policies: tuple[str, ...] = ()
+    #: The id of an artifact recorded rather than computed (a drive): it is its own name.
+    recorded: str | None = None
 
     @property
     def label(self) -> str:
         """ "pcp-d20", "dataset-d20", "dti", "vrp-d20", "eval-d20": a sweep's job key and,
         but for an imported PCP, the id's prefix."""
+        if self.recorded is not None:
+            return self.recorded
         if self.kind == "dti":
             return "dti"
         name = {"residual": self.variant, "eval": "eval"}.get(self.kind, self.kind)
@@ -69,6 +73,11 @@ def dti() -> Node:
 
 def residual(delta: int, variant: str) -> Node:
     return Node("residual", delta, variant)
+
+
+def drive(drive_id: str) -> Node:
+    """A person's drive (``perp drive``, design §12): data, named by its id, never built."""
+    return Node("drive", recorded=drive_id)
 
 
 def evaluation(delta: int, policies: Sequence[str]) -> Node:
@@ -218,8 +227,12 @@ STAGES: dict[str, Stage] = {
     ),
     "dti": Stage(
         config=lambda run, node: dti_config(run),
-        # The protocol's δ set under this config, never whatever datasets the store holds.
-        inputs=lambda run, node: [dataset(d) for d in run.cfg.dti.deltas],
+        # The protocol's δ set under this config, never whatever datasets the store holds;
+        # then the drives whose trait it infers (none by default).
+        inputs=lambda run, node: [
+            *(dataset(d) for d in run.cfg.dti.deltas),
+            *(drive(i) for i in run.cfg.dti.drives),
+        ],
         argv=lambda run, node: ("train-dti",),
         what=lambda run, node: (
             f"DTI trained on the datasets of δ = {','.join(map(str, run.cfg.dti.deltas))}"
@@ -248,6 +261,13 @@ STAGES: dict[str, Stage] = {
         # user's own.
         command=lambda run, node: f"perp eval --delta {node.delta}",
     ),
+    # Recorded, not computed: its id is drawn when a person drives (``Node.recorded``).
+    "drive": Stage(
+        config=lambda run, node: {},
+        inputs=lambda run, node: [],
+        argv=lambda run, node: ("drive",),
+        what=lambda run, node: f"drive {node.recorded}",
+    ),
 }
 
 
@@ -259,6 +279,8 @@ def inputs(run: Run, node: Node) -> list[Node]:
 def artifact_id(run: Run, node: Node) -> str:
     """The id ``node`` has under this config: a hash of its config, the code versions of its
     kind and its inputs' ids (each computed here, so none needs to be on disk)."""
+    if node.recorded is not None:
+        return node.recorded
     stage = STAGES[node.kind]
     ids = [artifact_id(run, i) for i in stage.inputs(run, node)]
     return hashed_id(node.kind, stage.config(run, node), ids, stage.prefix(run, node))

@@ -105,6 +105,50 @@ TRAINING_CURVE = TableSchema(
 )
 
 
+#: ``steps.parquet`` of a drive (``perp drive``): one row per sim step the person drove.
+DRIVE_STEPS = TableSchema(
+    "drive's steps table",
+    tuple(
+        Column(name, family)
+        for name, family in (
+            ("step", "integer"), ("time_s", "float"), ("wall_s", "float"), ("advice", "float"),
+            ("commanded", "float"), ("ego_speed", "float"), ("gap", "float"),
+            ("leader_speed", "float"), ("ring_speed", "float"), ("brake", "boolean"),
+        )
+    ),
+)  # fmt: skip
+#: ``ring.parquet`` of a drive: every car's place and speed every ``ring_stride`` steps.
+DRIVE_RING = TableSchema(
+    "drive's ring table",
+    (
+        Column("step", "integer"),
+        Column("vehicle", "integer"),
+        Column("position", "float"),
+        Column("speed", "float"),
+    ),
+)
+#: ``simulated.parquet`` of a drive: the same episode with a simulated driver.
+DRIVE_SIMULATED = TableSchema(
+    "drive's simulated-driver table",
+    tuple(
+        Column(name, family)
+        for name, family in (
+            ("step", "integer"), ("time_s", "float"), ("advice", "float"),
+            ("commanded", "float"), ("ego_speed", "float"), ("ring_speed", "float"),
+        )
+    ),
+)  # fmt: skip
+#: ``drive_latents.parquet`` of a DTI that read drives (``dti.drives``): per drive window.
+DRIVE_LATENTS = TableSchema(
+    "drives' latents table",
+    (
+        Column("drive", "string"),
+        Column("start_step", "integer"),
+        Column("inferred_trait", "float"),
+    ),
+)
+
+
 def check(table: pa.Table, schema: TableSchema, where: str, rebuild: str) -> None:
     """Nothing if ``table`` has ``schema``'s columns with their types; else one sentence."""
     for column in schema.columns:

@@ -120,7 +120,8 @@ def _sections(store: ArtifactStore, artifact: Artifact, seen: set[str]) -> dict[
     """The config sections of ``artifact`` and (first) of its inputs, recursively."""
     merged: dict[str, Any] = {}
     for record in artifact.manifest.inputs:
-        if record.id in seen or not store.exists(record.kind, record.id):
+        # A drive (a DTI's dti.drives) is data with a config of its own, not a stage's.
+        if record.id in seen or record.kind == "drive" or not store.exists(record.kind, record.id):
             continue
         seen.add(record.id)
         upstream = store.open(record.kind, record.id, verify=False)
@@ -170,6 +171,11 @@ def stage_argv(artifact: Artifact) -> list[str]:
         policies = list(config["policies"])
         argv = ["eval", "--delta", str(config["delta"]), "--policy", policies[0]]
         return [*argv, "--baselines", ",".join(policies[1:])]
+    if kind == "drive":
+        raise UserError(
+            f"{artifact.id} is a drive: a person's drive, recorded, not computed, so there is "
+            "nothing to rebuild it from; `perp artifacts verify` checks its files."
+        )
     raise UserError(
         f"{artifact.id} is a {kind}: a rendering of evals, not a computation; rerun "
         "`perp report` on its evals instead."

@@ -16,6 +16,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from perp_cli import pipeline
+from perp_cli.errors import UserError
 from perp_cli.pipeline import Need, Node
 from perp_cli.runtime import Run
 from perp_cli.stages import collect, common, evaluate, train_dti, train_pcp, train_perp
@@ -52,6 +53,8 @@ def build(run: Run, node: Node) -> Artifact:
 def require(run: Run, node: Node) -> Artifact:
     """``node``'s artifact; built under ``--build-missing``, else one sentence naming the
     command that makes it. A stale one is treated as missing."""
+    if node.recorded is not None:
+        return recorded(run, node)
     stage = pipeline.STAGES[node.kind]
     command = pipeline.command(run, node)
     if stage.names_missing_inputs:
@@ -65,6 +68,18 @@ def require(run: Run, node: Node) -> Artifact:
         command,
         lambda: build(run, node),
     )
+
+
+def recorded(run: Run, node: Node) -> Artifact:
+    """A recorded artifact (a drive): found by its id, never built, whatever the flags."""
+    found = run.store.lookup(node.kind, node.recorded)
+    if found is None:
+        raise UserError(
+            f"no {node.kind} {node.recorded} in {run.store.root}: a {node.kind} is recorded by "
+            f"`perp {node.kind}`, never built; `perp artifacts list --kind {node.kind}` lists "
+            "those there."
+        )
+    return found.artifact
 
 
 def steps(run: Run, node: Node) -> list[Step]:
