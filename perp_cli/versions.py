@@ -55,6 +55,8 @@ COMPONENTS: dict[str, tuple[str, ...]] = {
     "twin": ("twin/*.py",),
     # perp's TRPO update (``update = "fast"``): likewise only in the id of what it trained.
     "fast_trpo": ("fast_trpo/*.py",),
+    # A person's drive (``perp drive``): the sim loop, the advice, the page, the recording.
+    "drive": ("drive/*.py", "drive/page.html", "stages/drive.py"),
 }
 
 #: The components whose code makes an artifact of each kind.
@@ -65,6 +67,8 @@ KIND_COMPONENTS: dict[str, tuple[str, ...]] = {
     "residual": ("env", "policies", "dti", "residual"),
     "eval": ("env", "emissions", "policies", "dti", "eval"),
     "report": ("report",),
+    # What a drive's rows depend on besides the person: the ring, the advice, the DTI.
+    "drive": ("env", "policies", "dti", "drive"),
 }
 
 
@@ -117,11 +121,16 @@ def component_files(component: str) -> list[Path]:
 
 
 def fingerprint(component: str) -> str:
-    """A hash of the component's code: its modules' syntax trees without docstrings."""
+    """A hash of the component's code: its modules' syntax trees without docstrings (and any
+    other file it names, such as a page, as bytes)."""
     digest = hashlib.sha256()
     for path in component_files(component):
-        tree = _strip_docstrings(ast.parse(path.read_text(encoding="utf-8")))
         digest.update(path.relative_to(PACKAGE_DIR).as_posix().encode())
+        if path.suffix != ".py":
+            # A file that is no Python (the drive's page) counts byte for byte.
+            digest.update(path.read_bytes())
+            continue
+        tree = _strip_docstrings(ast.parse(path.read_text(encoding="utf-8")))
         digest.update(ast.dump(tree, include_attributes=False).encode())
     return digest.hexdigest()[:16]
 

@@ -27,7 +27,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("perp_cli.report",),
     ("perp_cli.pipeline",),
     ("perp_cli.stages", "perp_cli.viz", "perp_cli.sweep", "perp_cli.study", "perp_cli.reproduce",
-     "perp_cli.headroom"),
+     "perp_cli.headroom", "perp_cli.drive"),
     ("perp_cli.cli", "perp_cli.__main__"),
 )  # fmt: skip
 

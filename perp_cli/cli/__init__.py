@@ -369,6 +369,7 @@ def _flag_sets(*pairs: tuple[str, object]) -> list[str]:
 # The commands register themselves on `app` (and its sub-apps) as they are imported; they import
 # the names above, so they come last.
 from perp_cli.cli import (  # noqa: E402, F401
+    drive_command,
     replay_command,
     stage_commands,
     store_commands,

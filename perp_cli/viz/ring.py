@@ -79,6 +79,28 @@ def _font(size: int):
         return ImageFont.load_default()
 
 
+def drawing() -> dict:
+    """What a frame is drawn with, for a drawing elsewhere to be the same (``perp drive``'s
+    page draws it live in a canvas): the frame's size, the ring, the cars, the colours and
+    the colormap as 64 RGB steps from 0 to the speed scale."""
+    height, width, _ = FRAME_SHAPE
+    steps = np.linspace(0, 255, 64).round().astype(int)
+    return {
+        "width": width,
+        "height": height,
+        "centre": list(_CENTRE),
+        "radius": _RADIUS,
+        "car_radius": _CAR_RADIUS,
+        "ego_radius": _EGO_RADIUS,
+        "panel_x": _PANEL_X,
+        "background": list(_BACKGROUND),
+        "road": list(_ROAD),
+        "ink": list(_INK),
+        "muted": list(_MUTED),
+        "palette": _palette()[steps].tolist(),
+    }
+
+
 def speed_colour(speed: float, scale: float) -> tuple[int, int, int]:
     """The colour of ``speed`` (m/s) on a scale from 0 (red) to ``scale`` (green)."""
     share = 0.0 if not scale > 0 or not math.isfinite(speed) else min(max(speed / scale, 0), 1)
