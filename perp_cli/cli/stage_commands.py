@@ -130,10 +130,21 @@ def train_dti(
         ),
     ] = None,
     epochs: Annotated[int | None, typer.Option(min=1, help="Maximum epochs [dti.epochs].")] = None,
+    drives: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--drives",
+            metavar="ID",
+            help="Drives (perp drive) whose trait to infer beside the five, in the latent plot "
+            "and the metrics; never trained on (repeatable or comma-separated) [dti.drives].",
+        ),
+    ] = None,
     force: ForceOpt = False,
     build_missing: BuildMissingOpt = False,
 ) -> None:
     """Train the driver-trait-inference LSTM-VAE on the datasets of the config's hold lengths."""
+    import json
+
     from perp_cli import pipeline
     from perp_cli.stages import plan
 
@@ -141,10 +152,29 @@ def train_dti(
         extra = _flag_sets(("dti.epochs", epochs))
         if deltas:
             extra.append(f"dti.deltas={_parse_int_list(deltas, '--deltas')}")
+        if drives:
+            extra.append(f"dti.drives={json.dumps(_drive_ids(ctx, common, drives))}")
         run = _make_run(ctx, common, extra, force=force, build_missing=build_missing)
         if build_missing:
             plan.announce(run, plan.steps(run, pipeline.dti())[:-1])
         typer.echo(plan.build(run, pipeline.dti()).id)
+
+
+def _drive_ids(ctx: typer.Context, common: Common, given: list[str]) -> list[str]:
+    """Whole drive ids, sorted, from ids or unique prefixes (repeated or comma-separated):
+    the DTI's id names them."""
+    from perp_cli.manifest_rules import is_artifact_id
+
+    store = _make_run(ctx, common).store
+    ids = set()
+    for text in (t.strip() for part in given for t in part.split(",")):
+        if text:
+            # A whole id is looked up by the stage (a missing drive is a sentence there).
+            ids.add(text if is_artifact_id("drive", text) else store.get(text).id)
+    wrong = sorted(i for i in ids if not is_artifact_id("drive", i))
+    if wrong:
+        raise UserError(f"--drives {', '.join(wrong)}: not a drive; pass drive ids.")
+    return sorted(ids)
 
 
 @stage_command("train-perp")

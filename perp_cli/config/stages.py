@@ -166,6 +166,9 @@ class DTIConfig(_Model):
         10, ge=1, description="epochs without val improvement before stopping"
     )
     knn_k: Hashed[int] = Field(15, ge=1, description="k of the k-NN separability score")
+    drives: tuple[str, ...] = Field(
+        (), description="drives (perp drive) whose trait it infers beside the five: not trained on"
+    )
 
 
 class ResidualConfig(TRPOConfig):

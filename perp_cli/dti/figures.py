@@ -8,7 +8,7 @@ the same bytes.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -20,11 +20,13 @@ def plot_latent(
     traits: Sequence[float],
     path: Path,
     title: str,
+    drives: Mapping[str, tuple[np.ndarray, float]] | None = None,
 ) -> None:
     """Scatter ``latents`` (n, l) coloured by ``traits[labels]`` and save it as PNG at ``path``.
 
     With l > 2 the first two dimensions are drawn; with l = 1 the trait mean is the
-    vertical axis.
+    vertical axis. ``drives`` (a person's drives, ``dti.drives``): per label the latents of
+    its windows and the trait inferred from them, drawn over the traits in black and grey.
     """
     from matplotlib import colormaps
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -59,6 +61,8 @@ def plot_latent(
         for i, value in enumerate(trait_values)
         if np.any(labels == i)
     ]
+    if drives:
+        handles += _drives(axes, drives, Line2D)
     axes.legend(
         handles=handles, title="driver trait (mean offset, m/s)", loc="best", fontsize="small"
     )
@@ -69,3 +73,26 @@ def plot_latent(
     axes.grid(True, alpha=0.3)
     figure.tight_layout()
     figure.savefig(Path(path), format="png", metadata={"Software": None})
+
+
+def _drives(axes, drives: Mapping[str, tuple[np.ndarray, float]], line) -> list:
+    """The drives' windows over the traits (a marker each, in greys) and their legend."""
+    markers = ("X", "P", "D", "^", "s")
+    handles = []
+    for i, (label, (latents, inferred)) in enumerate(drives.items()):
+        z = np.asarray(latents, dtype=np.float64)
+        grey = str(0.45 * i / max(len(drives) - 1, 1))
+        marker = markers[i % len(markers)]
+        y = z[:, 1] if z.shape[1] >= 2 else np.full(len(z), inferred)
+        axes.scatter(z[:, 0], y, marker=marker, s=22, color=grey, linewidths=0, alpha=0.8)
+        handles.append(
+            line(
+                [],
+                [],
+                marker=marker,
+                linestyle="",
+                color=grey,
+                label=f"{label} (inferred {inferred:+.1f})",
+            )
+        )
+    return handles

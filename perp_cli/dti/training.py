@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import math
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -188,6 +188,27 @@ def separability(
         else None
     )
     return {"knn_accuracy": accuracy, "knn_k": k, "silhouette": silhouette}
+
+
+def infer_traits(
+    train_latents: np.ndarray,
+    train_labels: np.ndarray,
+    latents: np.ndarray,
+    traits: Sequence[float],
+    knn_k: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The trait a window's latent says (a driver the DTI was not trained on: a person's
+    drive): the k-NN of ``separability`` fit on the train latents, per window its share of
+    each trait and the mean trait by those shares (m/s). Returns (shares (n, traits),
+    inferred (n,))."""
+    from sklearn.neighbors import KNeighborsClassifier
+
+    k = min(knn_k, len(train_latents))
+    knn = KNeighborsClassifier(n_neighbors=k).fit(train_latents, train_labels)
+    shares = np.zeros((len(latents), len(traits)))
+    if len(latents):
+        shares[:, knn.classes_] = knn.predict_proba(latents)
+    return shares, shares @ np.asarray(traits, dtype=np.float64)
 
 
 def encode_mu(model: TraitVAE, x: np.ndarray) -> np.ndarray:
