@@ -49,7 +49,7 @@ COMPONENTS: dict[str, tuple[str, ...]] = {
     # The rollouts of several advised cars (``scenario.advised`` > 1): in the id of such an
     # eval only (``pipeline.eval_config``), so a change to them never touches a one-car eval.
     "advised_eval": ("evaluation.py",),
-    "report": ("stages/report.py", "stages/latest.py", "report/*.py"),
+    "report": ("stages/report.py", "stages/latest.py", "stages/drive_report.py", "report/*.py"),
     # The numpy twin of the ring: in the id of what it trained only (``component_version``),
     # so a twin change never touches a SUMO-trained artifact.
     "twin": ("twin/*.py",),

@@ -303,6 +303,15 @@ def report(
             help="Let --out replace files that no perp report wrote there (or that changed).",
         ),
     ] = False,
+    drive: Annotated[
+        str | None,
+        typer.Option(
+            "--drive",
+            metavar="ID",
+            help="The report of a drive (perp drive): offset from the advice, the ring's speed "
+            "against a simulated driver, the trait a DTI inferred.",
+        ),
+    ] = None,
     force: ForceOpt = False,
 ) -> None:
     """Render the tables and figures of evaluated policies (reads artifacts, never simulates)."""
@@ -311,6 +320,17 @@ def report(
 
     with _user_errors():
         fmt = _one_of(fmt, "--format", FORMATS)
+        if drive is not None:
+            from perp_cli.stages import drive_report
+
+            if eval_ids or latest or claims is not None:
+                raise UserError(
+                    "--drive reports one drive on its own: drop the eval ids, --latest and "
+                    "--claims."
+                )
+            run = _make_run(ctx, common, force=force)
+            drive_report.run(run, drive, fmt=fmt, out=out, overwrite=overwrite)
+            return
         if claims is not None:
             from perp_cli import study
 

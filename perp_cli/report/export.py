@@ -29,7 +29,7 @@ LEDGER = ".perp-report.json"
 #: one per δ).
 _REPORT_NAMES = re.compile(
     r"tables\.(?:md|tex|csv|json|txt)|tables_document\.tex|summary\.csv|index\.html"
-    r"|speed_vs_delta\.png|speed_vs_advised\.png"
+    r"|speed_vs_delta\.png|speed_vs_advised\.png|drive_offset\.png|drive_ring_speed\.png"
     r"|dti_latent\.png|(?:time_space|training_curves)_d[1-9][0-9]*\.png"
     r"|time_space_d[1-9][0-9]*_k[1-9][0-9]*\.png"
 )

@@ -33,6 +33,11 @@ FIGURE_CAPTIONS: dict[str, str] = {
     "dti_latent": "The driver-trait inference's latent space, coloured by trait.",
     # Last, so the order of the figures above (and of a one-car report's page) stays.
     "speed_vs_advised": "Average speed of all vehicles against the number of advised cars k.",
+    # A report of a person's drive (perp report --drive).
+    "drive_offset": "The advice, what the person commanded and drove, and their offset from "
+    "the advice over time.",
+    "drive_ring_speed": "The ring's mean speed over time: the person's drive against the same "
+    "episode with a simulated driver.",
 }
 
 
@@ -166,10 +171,12 @@ def _provenance(provenance: Provenance) -> str:
         parts.append(_json_block(dict(provenance.settings)) + "</details>")
     for record in provenance.evals:
         policies = ", ".join(str(p) for p in record.get("policies", ()))
+        # A record that is no eval (a drive) says what it is and sums itself up.
+        what = record.get("what", "Eval")
+        summary = record.get("summary", f"δ = {record.get('delta', '?')}, {policies}")
         parts.append(
-            f'<details class="eval" id="{_e(record.get("id", ""))}"><summary>Eval '
-            f"<code>{_e(record.get('id', ''))}</code>: δ = {_e(record.get('delta', '?'))}, "
-            f"{_e(policies)}</summary>"
+            f'<details class="{_e(what.lower())}" id="{_e(record.get("id", ""))}"><summary>'
+            f"{_e(what)} <code>{_e(record.get('id', ''))}</code>: {_e(summary)}</summary>"
         )
         inputs = record.get("inputs") or []
         if inputs:
