@@ -79,6 +79,4 @@ def pinned_environment(base: dict[str, str] | None = None) -> dict[str, str]:
 
 def relaunch(argv: Sequence[str]) -> int:
     """Run ``perp *argv`` again in a child process with the pins; its exit code."""
-    return subprocess.call(
-        [sys.executable, "-m", "perp_cli", *argv], env=pinned_environment()
-    )
+    return subprocess.call([sys.executable, "-m", "perp_cli", *argv], env=pinned_environment())
