@@ -22,8 +22,13 @@ def _rollouts(root, eval_id):
     return pd.read_parquet(root / "eval" / eval_id / "rollouts.parquet")
 
 
-def test_eval_under_a_perfect_driver_prints_the_oracle_and_names_the_driver(quick_eval):
-    root, _ = quick_eval  # the session's quick store: the trained policies come cached
+def test_eval_under_a_perfect_driver_prints_the_oracle_and_names_the_driver(quick_eval, tmp_path):
+    import shutil
+
+    # A copy of the session's quick store: the trained policies come cached, and the tests
+    # that read that store's one eval and report do not see this one.
+    root = tmp_path / "store"
+    shutil.copytree(quick_eval[0], root)
     argv = ["eval", "--quick", "--no-progress", "--no-shipped", "--artifacts", str(root)]
     result = runner.invoke(
         app, [*argv, "--driver", "perfect", "--baselines", "human,osl,osl-oracle"]

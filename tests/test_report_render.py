@@ -20,7 +20,7 @@ from rich.console import Console
 
 from perp_cli.config import resolve_config
 from perp_cli.errors import UserError
-from perp_cli.names import DISPLAY_NAMES, POLICIES
+from perp_cli.names import DISPLAY_NAMES, ORACLE_POLICIES, POLICIES
 from perp_cli.report import figures
 from perp_cli.report.render import (
     CSV_COLUMNS,
@@ -45,7 +45,8 @@ from perp_cli.store import ArtifactStore
 RESAMPLES = 300
 OPTIMAL = 8.64
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-ROW_NAMES = tuple(DISPLAY_NAMES[p] for p in POLICIES)
+# The policies of the paper's tables (the stand-in evals run no oracle).
+ROW_NAMES = tuple(DISPLAY_NAMES[p] for p in POLICIES if p not in ORACLE_POLICIES)
 BASELINE_NAMES = ("No advice", "OSL", "FollowerStopper", "PI-Sat")
 LEARNED_NAMES = ("PCP", "V-RP", "TA-RP", "PeRP")
 

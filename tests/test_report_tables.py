@@ -108,6 +108,8 @@ def test_display_names_cover_the_policy_order():
         "OSL",
         "FollowerStopper",
         "PI-Sat",
+        "OSL oracle",
+        "FS oracle",
         "PCP",
         "V-RP",
         "TA-RP",
@@ -141,7 +143,10 @@ def test_summary_has_a_row_per_policy_and_delta_in_paper_order():
     table = stand_in_rollouts(deltas=(50, 10), rollouts=12)
     summary = summarize(table.sample(frac=1.0, random_state=3), resamples=RESAMPLES)
     assert list(zip(summary.policy, summary.delta, strict=True)) == [
-        (policy, delta) for policy in POLICY_ORDER for delta in (10, 50)
+        (policy, delta)
+        for policy in POLICY_ORDER
+        if policy in table.policy.values
+        for delta in (10, 50)
     ]
     for metric in METRICS:
         for stat in ("mean", "std", "ci_low", "ci_high"):
