@@ -23,10 +23,11 @@ from matplotlib.figure import Figure
 
 from perp_cli.names import DISPLAY_NAMES
 from perp_cli.report.figures import _save
+from perp_cli.report.files import figure_name
 from perp_cli.report.model import MISSING, Cell, Row, Table, number_text
 
-OFFSET_FIGURE = "drive_offset.png"
-RING_FIGURE = "drive_ring_speed.png"
+OFFSET_FIGURE = figure_name("drive_offset")
+RING_FIGURE = figure_name("drive_ring_speed")
 #: Within this of the advice (m/s), a step counts as following it.
 FOLLOWING = 1.0
 

@@ -14,30 +14,22 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import re
 import tempfile
 from collections.abc import Iterable
 from pathlib import Path
 
 from perp_cli.errors import UserError
+from perp_cli.report.files import find
 from perp_cli.store.publisher import shared_mode
 
 #: What a report writes into ``DIR`` besides its files: which of them it wrote, by sha256.
 LEDGER = ".perp-report.json"
-#: The files of a report artifact (``perp_cli.stages.report``): its tables in every format,
-#: the LaTeX document, the summary, the HTML page and its figures (per δ where there is
-#: one per δ).
-_REPORT_NAMES = re.compile(
-    r"tables\.(?:md|tex|csv|json|txt)|tables_document\.tex|summary\.csv|index\.html"
-    r"|speed_vs_delta\.png|speed_vs_advised\.png|drive_offset\.png|drive_ring_speed\.png"
-    r"|dti_latent\.png|(?:time_space|training_curves)_d[1-9][0-9]*\.png"
-    r"|time_space_d[1-9][0-9]*_k[1-9][0-9]*\.png"
-)
 
 
 def is_report_name(path: str) -> bool:
-    """Whether ``path`` (as a report's manifest lists it) is a file a report makes."""
-    return _REPORT_NAMES.fullmatch(path) is not None
+    """Whether ``path`` (as a report's manifest lists it) is a file a report makes
+    (``report.files.REPORT_FILES``)."""
+    return find(path) is not None
 
 
 def _sha256(path: Path) -> str | None:

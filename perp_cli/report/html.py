@@ -22,23 +22,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from perp_cli.report.files import caption as figure_caption
 from perp_cli.report.model import MISSING, Cell, Row, Table, first_banner, json_number
-
-#: The figures of a report artifact, in the page's order, with what each shows.
-FIGURE_CAPTIONS: dict[str, str] = {
-    "speed_vs_delta": "Average speed of all vehicles against the hold length δ.",
-    "time_space": "Time–space diagram of one rollout per policy: stop-and-go waves are the "
-    "red bands moving backwards.",
-    "training_curves": "Training curves of the policies evaluated at this δ.",
-    "dti_latent": "The driver-trait inference's latent space, coloured by trait.",
-    # Last, so the order of the figures above (and of a one-car report's page) stays.
-    "speed_vs_advised": "Average speed of all vehicles against the number of advised cars k.",
-    # A report of a person's drive (perp report --drive).
-    "drive_offset": "The advice, what the person commanded and drove, and their offset from "
-    "the advice over time.",
-    "drive_ring_speed": "The ring's mean speed over time: the person's drive against the same "
-    "episode with a simulated driver.",
-}
 
 
 @dataclass(frozen=True)
@@ -134,18 +119,9 @@ def html_table(table: Table) -> str:
     return "\n".join(parts)
 
 
-def _caption(name: str) -> str:
-    stem = Path(name).stem
-    for prefix, caption in FIGURE_CAPTIONS.items():
-        if stem == prefix or stem.startswith(f"{prefix}_d"):
-            suffix = stem.removeprefix(prefix).removeprefix("_d")
-            return f"{caption} (δ = {suffix})" if suffix else caption
-    return stem.replace("_", " ")
-
-
 def _figure(path: Path) -> str:
     data = base64.b64encode(path.read_bytes()).decode("ascii")
-    caption = _caption(path.name)
+    caption = figure_caption(path.name)
     return (
         f'<figure id="{_e(path.stem)}"><img src="data:image/png;base64,{data}" '
         f'alt="{_e(caption)}"><figcaption>{_e(caption)} <code>{_e(path.name)}</code>'

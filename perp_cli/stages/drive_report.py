@@ -14,9 +14,10 @@ from pathlib import Path
 
 from perp_cli import table_schemas
 from perp_cli.errors import UserError
+from perp_cli.report.files import FORMAT_FILES, LATEX_DOCUMENT, figure_name
 from perp_cli.runtime import Run
 from perp_cli.stages.common import build
-from perp_cli.stages.report import FORMAT_FILES, report_config
+from perp_cli.stages.report import report_config
 from perp_cli.store import Artifact, artifact_id
 
 _REBUILD = "perp drive (a drive is recorded, never rebuilt)"
@@ -79,13 +80,13 @@ def _render(drive: Artifact, dti: Artifact | None, directory: Path, aid: str, se
     for fmt, name in FORMAT_FILES.items():
         if fmt != "html":
             (directory / name).write_text(render(tables, fmt))
-    (directory / "tables_document.tex").write_text(latex_document(tables))
+    (directory / LATEX_DOCUMENT).write_text(latex_document(tables))
     figures = [directory / drive_report.OFFSET_FIGURE, directory / drive_report.RING_FIGURE]
     drive_report.offset_figure(steps, figures[0], f"{drive.id}: advice and command")
     drive_report.ring_speed_figure(steps, simulated, figures[1], f"{drive.id}: the ring's speed")
     if dti is not None:
-        shutil.copy2(dti.file("latent.png"), directory / "dti_latent.png")
-        figures.append(directory / "dti_latent.png")
+        figures.append(directory / figure_name("dti_latent"))
+        shutil.copy2(dti.file("latent.png"), figures[-1])
     policy = config.get("policy", "?")
     record = {
         "id": drive.id,

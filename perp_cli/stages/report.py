@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from perp_cli.errors import ArtifactValueError, UserError
-from perp_cli.names import FORMATS
+from perp_cli.report.files import FORMAT_FILES, LATEX_DOCUMENT, SUMMARY, figure_name, page_order
 from perp_cli.runtime import Run
 from perp_cli.stages.common import build
 from perp_cli.stages.evaluate import ROLLOUTS_FILE, TRAJECTORIES_FILE
@@ -33,18 +33,6 @@ if TYPE_CHECKING:
 
 #: What train-pcp and train-perp write: the training curve a report draws.
 CURVE_FILE = "training_curve.parquet"
-
-#: The file each format is stored in inside a report artifact.
-FORMAT_FILES: dict[str, str] = {
-    "markdown": "tables.md",
-    "latex": "tables.tex",
-    "csv": "tables.csv",
-    "json": "tables.json",
-    "rich": "tables.txt",
-    # The page with the figures embedded: the one file to open or send.
-    "html": "index.html",
-}
-assert tuple(sorted(FORMAT_FILES)) == tuple(sorted(FORMATS))
 
 
 def statistics(run: Run, eval_configs: Sequence[dict]) -> dict:
@@ -208,12 +196,11 @@ def _render(
         run.log(f"these evals are at a quick scale ({quick}): the report's tables say so")
     if len({advised_of(a.config) for a in evals}) > 1:
         tables, summary = _penetration(evals, per_eval, stats, optimal, quick)
-        figures.speed_vs_advised(summary, directory / "speed_vs_advised.png", optimal)
+        figures.speed_vs_advised(summary, directory / figure_name("speed_vs_advised"), optimal)
     else:
         tables, summary = _tables(evals, per_eval, stats, compare_paper, optimal, scenario, quick)
-        figures.speed_vs_delta(
-            summary, directory / "speed_vs_delta.png", optimal, step_length=scenario.step_length
-        )
+        path = directory / figure_name("speed_vs_delta")
+        figures.speed_vs_delta(summary, path, optimal, step_length=scenario.step_length)
     # Which cars crashed, where the evals had several advised cars (no table at k = 1).
     found = [(a.id, advised_of(a.config), per_eval[a.id]) for a in evals]
     crashes = crash_table(found, QUICK_SCALE_BANNER if quick is not None else "")
@@ -225,7 +212,7 @@ def _render(
         curve_figures += _training_curves(run, artifact, directory)
     latent = _latent_figure(run, evals)
     if latent is not None:
-        shutil.copy2(latent, directory / "dti_latent.png")
+        shutil.copy2(latent, directory / figure_name("dti_latent"))
     deltas = sorted({int(a.config["delta"]) for a in evals})
     page = html_document(
         tables,
@@ -318,8 +305,8 @@ def _write_tables(directory: Path, tables: list[Table], summary: pd.DataFrame) -
     for fmt, name in FORMAT_FILES.items():
         if fmt != "html":
             (directory / name).write_text(render(tables, fmt))
-    (directory / "tables_document.tex").write_text(latex_document(tables))
-    summary.to_csv(directory / "summary.csv", index=False)
+    (directory / LATEX_DOCUMENT).write_text(latex_document(tables))
+    summary.to_csv(directory / SUMMARY, index=False)
 
 
 def _time_space(
@@ -336,7 +323,7 @@ def _time_space(
     rollout = int((artifact.config.get("eval") or {}).get("trajectory_rollout", 0))
     k = advised_of(artifact.config)
     # The advised cars after the ego are marked too; a k > 1 diagram is named by its k.
-    name = f"time_space_d{delta}.png" if k == 1 else f"time_space_d{delta}_k{k}.png"
+    name = figure_name("time_space", delta, k)
     figures.time_space(
         _load_table(artifact, TRAJECTORIES_FILE),
         directory / name,
@@ -378,23 +365,15 @@ def _training_curves(run: Run, artifact: Artifact, directory: Path) -> list[str]
         return []
     delta = int(artifact.config["delta"])
     k = advised_of(artifact.config)  # a penetration report draws one figure per count
-    name = f"training_curves_d{delta}.png" if k == 1 else f"training_curves_d{delta}_k{k}.png"
+    name = figure_name("training_curves", delta, k)
     figures.training_curves(curves, directory / name, delta, kept_trials)
     return [name]
 
 
 def _figure_order(directory: Path) -> list[Path]:
-    """The report's PNGs in reading order: speed against δ, then per δ its time–space
-    diagram and training curves, then the latent plot."""
-    from perp_cli.report.html import FIGURE_CAPTIONS
-
-    def key(path: Path) -> tuple[int, int, str]:
-        stem = path.stem
-        kind = next((i for i, p in enumerate(FIGURE_CAPTIONS) if stem.startswith(p)), 99)
-        delta = stem.rpartition("_d")[2].partition("_k")[0]
-        return (kind if kind in (0, 3) else 1, int(delta) if delta.isdigit() else 0, stem)
-
-    return sorted(directory.glob("*.png"), key=key)
+    """The report's PNGs in reading order (``report.files.page_order``): speed against δ (or
+    k), then per δ its time–space diagrams and training curves, then the latent plot."""
+    return sorted(directory.glob("*.png"), key=lambda path: page_order(path.name))
 
 
 def _eval_record(run: Run, evaluation: Artifact) -> dict:
