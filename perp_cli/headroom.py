@@ -17,7 +17,7 @@ from perp_cli.errors import UserError
 from perp_cli.names import POLICIES
 from perp_cli.runtime import Run
 from perp_cli.study import Ego, Study, config_args, ego_run, prefix
-from perp_cli.sweep import Job
+from perp_cli.sweep import BASELINES_SEED, Job
 
 #: The key of a no-advice eval's cell in the job keys.
 NO_ADVICE = "no-advice"
@@ -40,7 +40,8 @@ def plan(run: Run, study: Study) -> list[Job]:
                     node = pipeline.evaluation(d, policies)
                     argv = (*pipeline.argv(r, node), *config_args(study, ego, k, sets))
                     key = job_key(ego, k, cell, d)
-                    jobs.append(Job(key, "eval", pipeline.artifact_id(r, node), argv, (), -1, d))
+                    aid = pipeline.artifact_id(r, node)
+                    jobs.append(Job(key, "eval", aid, argv, (), BASELINES_SEED, d))
     return jobs
 
 

@@ -26,7 +26,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from perp_cli.errors import UserError
 from perp_cli.names import POLICIES, RESIDUAL_POLICIES, UNLEARNED_POLICIES, VARIANTS
 from perp_cli.runtime import EXPERIMENTS_DIR, Run
-from perp_cli.sweep import Job, parse_seeds
+from perp_cli.sweep import BASELINES_SEED, Job, parse_seeds
 
 #: The policies that learn nothing need no training seed: evaluated once per ego and δ.
 UNTRAINED = UNLEARNED_POLICIES
@@ -201,6 +201,12 @@ def prefix(ego: Ego, advised: int = 1) -> str:
     return ego.name if advised == 1 else f"{ego.name}-k{advised}"
 
 
+def ego_jobs(jobs: Sequence[Job], ego: Ego, advised: int = 1) -> list[Job]:
+    """The jobs of ``ego`` at ``advised`` cars: those under its key prefix and the slash, so
+    that an ego ``a`` never takes the jobs of ``ab`` (nor of ``a-k2``)."""
+    return [job for job in jobs if job.key.startswith(f"{prefix(ego, advised)}/")]
+
+
 def plan(run: Run, study: Study) -> list[Job]:
     """Every job of the study, each after the jobs it needs (keys prefixed by the ego)."""
     from perp_cli import pipeline, sweep
@@ -229,7 +235,7 @@ def plan(run: Run, study: Study) -> list[Job]:
             node = pipeline.evaluation(d, baselines)  # stands on nothing: needs no job
             argv = (*pipeline.argv(r, node), *extra)
             aid = pipeline.artifact_id(r, node)
-            jobs.append(Job(f"{name}/baselines-d{d}", "eval", aid, argv, (), -1, d))
+            jobs.append(Job(f"{name}/baselines-d{d}", "eval", aid, argv, (), BASELINES_SEED, d))
     # Seed by seed over every ego (the baselines first): a study stopped part-way has whole
     # seeds of every ego rather than every seed of one. A job's needs share its seed, so the
     # stable sort keeps each after them.
@@ -246,7 +252,7 @@ def evidence(run: Run, study: Study, jobs: Sequence[Job]) -> dict[str, object]:
     out: dict[str, object] = {}
     for ego in study.egos:
         frames, knn = [], {}
-        for job in (j for j in jobs if j.key.startswith(f"{ego.name}/")):
+        for job in ego_jobs(jobs, ego):
             if job.kind not in ("eval", "dti"):
                 continue
             if not run.store.exists(job.kind, job.artifact_id):
@@ -261,7 +267,7 @@ def evidence(run: Run, study: Study, jobs: Sequence[Job]) -> dict[str, object]:
                 continue
             frame = _rollouts(artifact)
             # The baselines' one eval pairs with every seed's: the same episodes (eval.seed).
-            for seed in study.seeds if job.seed < 0 else (job.seed,):
+            for seed in study.seeds if job.seed == BASELINES_SEED else (job.seed,):
                 frames.append(frame.assign(training_seed=seed))
         rollouts = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
         grid, source = _hold_lengths(run, study, ego, rollouts)
@@ -368,8 +374,8 @@ def penetration_report(run: Run, study: Study, jobs: Sequence[Job], fmt: str) ->
         for k in study.advised:
             mine = [
                 run.store.open("eval", j.artifact_id)
-                for j in jobs
-                if j.kind == "eval" and j.delta == d and j.key.startswith(f"{prefix(ego, k)}/")
+                for j in ego_jobs(jobs, ego, k)
+                if j.kind == "eval" and j.delta == d
             ]
             rollouts = [_rollouts(a) for a in mine]
             by_k[k] = pd.concat(rollouts, ignore_index=True)
@@ -406,8 +412,8 @@ def ego_tables(run: Run, study: Study, jobs: Sequence[Job], confidence: float = 
         # the paired table pairs that one eval with every seed's PCP.
         once = paired.policy.isin(UNTRAINED)
         rollouts = paired.loc[~once | (paired.training_seed == study.seeds[0])].copy()
-        rollouts.loc[rollouts.policy.isin(UNTRAINED), "training_seed"] = -1
-        evals = [j.artifact_id for j in jobs if j.kind == "eval" and j.key.startswith(ego.name)]
+        rollouts.loc[rollouts.policy.isin(UNTRAINED), "training_seed"] = BASELINES_SEED
+        evals = [j.artifact_id for j in ego_jobs(jobs, ego) if j.kind == "eval"]
         summary = sweep.summary_of(rollouts, evals, confidence, paired=paired)
         parts += [f"### Ego {ego.name}", "", summary]
         parts += [

@@ -31,6 +31,11 @@ from perp_cli.errors import UserError
 from perp_cli.runtime import Run
 
 EXECUTORS: tuple[str, ...] = ("local", "ray")
+#: The ``seed`` of a job that trains nothing (a study's eval of the baselines, one for every
+#: training seed: they pair with each on the same episodes), and the ``training_seed`` of its
+#: rollouts where they count once. Below every training seed (those are ≥ 0), so a plan
+#: sorted by seed builds it first; it is no root seed, so no id or command holds it.
+BASELINES_SEED = -1
 
 
 @dataclass(frozen=True)
@@ -42,7 +47,7 @@ class Job:
     artifact_id: str
     argv: tuple[str, ...]  # after "perp", without the sweep's shared options
     needs: tuple[str, ...] = ()
-    seed: int = 0
+    seed: int = 0  # the training seed, or BASELINES_SEED
     delta: int | None = None
 
 
@@ -338,7 +343,7 @@ def summary_of(rollouts, evals: Sequence[str], confidence: float = 0.95, paired=
         "|---|---|---|---|---|",
     ]
     for r in seeds.best_of_seeds(rollouts).itertuples():
-        seed = "one eval" if r.training_seed < 0 else r.training_seed
+        seed = "one eval" if r.training_seed == BASELINES_SEED else r.training_seed
         lines.append(
             f"| {r.delta} | {display_name(r.policy)} | {seed} | {r.mean:.3f} | "
             f"{r.collisions}/{r.n_rollouts} |"

@@ -308,3 +308,23 @@ def test_the_quick_penetration_study_prints_a_penetration_table(quick_study):
     # Every seed's evals pair with the one baselines eval at each k: two seeds' rollouts.
     pcp = [r for r in rows if r[1].strip() == "PCP"]
     assert all(r[6].strip().endswith("/10") for r in pcp)
+
+
+def test_an_ego_takes_only_its_own_jobs_never_those_of_an_ego_its_name_begins(tmp_path):
+    # Egos `a` and `ab`: the evidence, tables and penetration reports of `a` read its jobs by
+    # the key prefix with its slash, so none of `ab`'s evals are counted as `a`'s.
+    for name in ("a", "ab"):
+        (tmp_path / f"{name}.toml").write_text("[eval]\nseed = 7\n")
+    text = "[study]\nname = 'x'\negos = ['a.toml', 'ab.toml']\ndeltas = [20]\nseeds = '0'\n"
+    spec = study.load(_study(tmp_path, text))
+    run = Run(cfg=resolve_config(), store=ArtifactStore(tmp_path / "store"))
+    jobs = study.plan(run, spec)
+    a, ab = spec.egos
+    mine, theirs = study.ego_jobs(jobs, a), study.ego_jobs(jobs, ab)
+    assert mine and all(j.key.startswith("a/") for j in mine)
+    assert theirs and all(j.key.startswith("ab/") for j in theirs)
+    assert len(mine) + len(theirs) == len(jobs)
+    # The baselines' eval trains nothing: its seed is the named marker, below every seed.
+    baselines = [j for j in mine if j.key == "a/baselines-d20"]
+    assert [j.seed for j in baselines] == [study.BASELINES_SEED]
+    assert jobs[0].seed == study.BASELINES_SEED
