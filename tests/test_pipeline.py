@@ -4,6 +4,8 @@ guard that a stage stands on what the graph says. Pure logic over ids: nothing i
 from __future__ import annotations
 
 import dataclasses
+import subprocess
+import sys
 from types import SimpleNamespace
 
 import pytest
@@ -67,10 +69,28 @@ def test_every_command_of_a_refusal_and_a_plan_line_keeps_the_users_flags(make_r
 
 def test_a_stage_that_stands_on_other_inputs_than_declared_is_caught(make_run, monkeypatch):
     # Its id hashes the declared inputs: built on others, the artifact would lie about them.
-    fake = SimpleNamespace(manifest=SimpleNamespace(inputs=[]))
+    fake = SimpleNamespace(id="dataset-d20-000000000000", manifest=SimpleNamespace(inputs=[]))
     monkeypatch.setitem(plan.BUILDERS, "dataset", lambda run, node, need: fake)
-    with pytest.raises(AssertionError):
+    with pytest.raises(plan.StageInputsError, match=r"declares \['pcp-d20-"):
         plan.build(make_run(), pipeline.dataset(20))
+
+
+def test_the_input_guard_holds_under_python_O(tmp_path):
+    # An assert would vanish under `python -O`; the guard is a real check.
+    code = (
+        "import sys; from types import SimpleNamespace as N; from perp_cli import pipeline; "
+        "from perp_cli.config import resolve_config; from perp_cli.runtime import Run; "
+        "from perp_cli.stages import plan; from perp_cli.store import ArtifactStore\n"
+        "assert False, 'asserts are on'\n"
+        "fake = N(id='dataset-d20-000000000000', manifest=N(inputs=[]))\n"
+        "plan.BUILDERS['dataset'] = lambda run, node, need: fake\n"
+        f"run = Run(cfg=resolve_config(), store=ArtifactStore({str(tmp_path)!r}))\n"
+        "try:\n    plan.build(run, pipeline.dataset(20))\n"
+        "except plan.StageInputsError:\n    sys.exit(0)\n"
+        "sys.exit(1)\n"
+    )
+    done = subprocess.run([sys.executable, "-O", "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
 
 
 @pytest.mark.parametrize(

@@ -22,6 +22,12 @@ from perp_cli.runtime import Run
 from perp_cli.stages import collect, common, evaluate, train_dti, train_pcp, train_perp
 from perp_cli.store import Artifact
 
+
+class StageInputsError(RuntimeError):
+    """A stage built its artifact on other inputs than the stage graph declares for it: a
+    bug in perp, not the user's (so it keeps its traceback)."""
+
+
 Step = tuple[str, str, str]  # (kind, id, the command that makes it)
 
 #: Each kind's stage: builds (or reuses) the node's artifact, its inputs got through ``need``.
@@ -45,8 +51,15 @@ def build(run: Run, node: Node) -> Artifact:
     """The stage command of ``node``: build it (or reuse it), its inputs found or built."""
     artifact = BUILDERS[node.kind](run, node, need(run))
     # The id hashes the declared inputs' ids: a stage that stood on others would lie.
+    # A check, not an assert: ``python -O`` must not let such an artifact through.
     declared = {pipeline.artifact_id(run, i) for i in pipeline.inputs(run, node)}
-    assert {i.id for i in artifact.manifest.inputs} == declared, (node, declared)
+    recorded = {i.id for i in artifact.manifest.inputs}
+    if recorded != declared:
+        raise StageInputsError(
+            f"the {node.kind} stage built {artifact.id} on inputs {sorted(recorded)}, but the "
+            f"stage graph (perp_cli.pipeline) declares {sorted(declared)} for {node.label}: "
+            "its id would hash inputs it did not stand on (a bug in perp)."
+        )
     return artifact
 
 
