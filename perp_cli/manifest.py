@@ -25,7 +25,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from perp_cli.config import sha256_of
 from perp_cli.errors import ArtifactError, ArtifactValueError
-from perp_cli.manifest_rules import MANIFEST, inside, parse_config
+from perp_cli.manifest_rules import MANIFEST, check_id, file_path_problem, inside, parse_config
 from perp_cli.versions import code_versions
 
 SCHEMA_VERSION = 1
@@ -149,6 +149,24 @@ class Artifact:
             manifest_sha256=self.manifest_sha256,
             content_sha256=content_sha256(self.manifest),
         )
+
+
+def check_manifest(manifest: Manifest) -> None:
+    """Every rule of ``perp_cli.manifest_rules`` that the manifest alone can be held to: its
+    id, its files' paths, its inputs' ids and its config (here, beside ``Manifest``, so that
+    the rules never import the manifest)."""
+    label = f"{manifest.kind} artifact {manifest.id}"
+    check_id(manifest.kind, manifest.id, label)
+    for record in manifest.files:
+        problem = file_path_problem(record.path)
+        if problem is not None:
+            raise ArtifactValueError(
+                f"{label}: its {MANIFEST} lists the file {record.path!r}, which {problem}; "
+                "perp never writes that: the artifact is refused and nothing outside it is read."
+            )
+    for record in manifest.inputs:
+        check_id(record.kind, record.id, f"{label}: input")
+    parse_config(manifest.kind, manifest.id, manifest.config)
 
 
 def content_sha256(manifest: Manifest) -> str:

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import re
 from pathlib import Path, PurePosixPath
-from typing import TYPE_CHECKING, Annotated, Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError
 
@@ -39,9 +39,6 @@ from perp_cli.config import (
 )
 from perp_cli.errors import ArtifactValueError
 from perp_cli.names import DRIVER_MODELS, POLICIES, VARIANTS
-
-if TYPE_CHECKING:
-    from perp_cli.manifest import Manifest
 
 #: Every artifact's manifest (``perp_cli.manifest`` re-exports it).
 MANIFEST = "manifest.json"
@@ -272,19 +269,3 @@ def parse_config(kind: str, artifact_id: str, config: dict[str, Any]) -> BaseMod
             "perp never writes such a manifest: rebuild the artifact with --force, or get the "
             "store again."
         ) from None
-
-
-def check_manifest(manifest: Manifest) -> None:
-    """Every rule of the module docstring that the manifest alone can be held to."""
-    label = f"{manifest.kind} artifact {manifest.id}"
-    check_id(manifest.kind, manifest.id, label)
-    for record in manifest.files:
-        problem = file_path_problem(record.path)
-        if problem is not None:
-            raise ArtifactValueError(
-                f"{label}: its {MANIFEST} lists the file {record.path!r}, which {problem}; "
-                "perp never writes that: the artifact is refused and nothing outside it is read."
-            )
-    for record in manifest.inputs:
-        check_id(record.kind, record.id, f"{label}: input")
-    parse_config(manifest.kind, manifest.id, manifest.config)

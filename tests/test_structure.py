@@ -19,9 +19,11 @@ MAX_FUNCTION_LINES = 80
 LAYERS: tuple[tuple[str, ...], ...] = (
     # "perp_cli" is the root package alone (its version), not every module in it.
     ("perp_cli", "perp_cli.errors", "perp_cli.names", "perp_cli.hashing", "perp_cli.config_text",
-     "perp_cli.table_schemas", "perp_cli.progress", "perp_cli.seeding"),
+     "perp_cli.progress", "perp_cli.seeding"),
     ("perp_cli.config", "perp_cli.versions", "perp_cli.portable"),
-    ("perp_cli.manifest_rules", "perp_cli.manifest", "perp_cli.store", "perp_cli.runtime"),
+    # The tables' schemas read an artifact's Parquet files: the store's layer.
+    ("perp_cli.manifest_rules", "perp_cli.manifest", "perp_cli.store", "perp_cli.table_schemas",
+     "perp_cli.runtime"),
     ("perp_cli.sim", "perp_cli.twin", "perp_cli.fast_trpo", "perp_cli.dti", "perp_cli.viz.ring"),
     ("perp_cli.policies", "perp_cli.evaluation"),
     ("perp_cli.report",),
@@ -45,19 +47,15 @@ def _modules() -> dict[str, Path]:
 MODULES = _modules()
 
 
-def _type_checking_only(node: ast.AST) -> bool:
-    return isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test)
-
-
-def _imports(name: str, path: Path) -> set[str]:
-    """perp_cli modules ``name`` imports, at any depth of its code (lazy imports included:
-    a cycle through a function's import is still a cycle), ``TYPE_CHECKING`` blocks not."""
+def _imports(name: str, source: str, is_package: bool = False) -> set[str]:
+    """perp_cli modules ``name`` imports, at any depth of its code: lazy imports and
+    ``TYPE_CHECKING`` blocks included (a cycle through a function's import, or through a
+    type, is still two modules that need each other). ``from package import submodule``
+    imports the submodule; a package's ``__init__`` is a module like any other."""
     found: set[str] = set()
-    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    package = name if is_package else name.rpartition(".")[0]
 
     def visit(node: ast.AST) -> None:
-        if _type_checking_only(node):
-            return
         if isinstance(node, ast.Import):
             found.update(a.name for a in node.names if a.name in MODULES)
         elif isinstance(node, ast.ImportFrom):
@@ -71,25 +69,26 @@ def _imports(name: str, path: Path) -> set[str]:
         for child in ast.iter_child_nodes(node):
             visit(child)
 
-    visit(ast.parse(path.read_text(encoding="utf-8")))
+    visit(ast.parse(source))
     return {m for m in found if m in MODULES and m != name}
 
 
-GRAPH = {name: _imports(name, path) for name, path in MODULES.items()}
+GRAPH = {
+    name: _imports(name, path.read_text(encoding="utf-8"), path.name == "__init__.py")
+    for name, path in MODULES.items()
+}
 
 
-def _cycle() -> list[str] | None:
+def _cycle(graph: dict[str, set[str]] = GRAPH) -> list[str] | None:
+    """A cycle of ``graph`` (every edge counts, a package's ``__init__`` gathering its
+    submodules included), or None."""
     state: dict[str, int] = {}
     stack: list[str] = []
 
     def walk(node: str) -> list[str] | None:
         state[node] = 1
         stack.append(node)
-        for nxt in sorted(GRAPH[node]):
-            # A package's __init__ re-exporting its own submodules is how packages are
-            # built, not a cycle between concerns.
-            if node == nxt.rpartition(".")[0] or nxt == node.rpartition(".")[0]:
-                continue
+        for nxt in sorted(graph[node]):
             if state.get(nxt) == 1:
                 return [*stack[stack.index(nxt) :], nxt]
             if nxt not in state and (found := walk(nxt)):
@@ -98,7 +97,7 @@ def _cycle() -> list[str] | None:
         state[node] = 2
         return None
 
-    for name in sorted(GRAPH):
+    for name in sorted(graph):
         if name not in state and (found := walk(name)):
             return found
     return None
@@ -165,6 +164,19 @@ def test_the_rules_can_fail():
     assert _layer("perp_cli.cli.stage_commands") > _layer("perp_cli.stages.plan")
     assert _layer("perp_cli.viz.ring") < _layer("perp_cli.viz.replay")
     assert _layer("perp_cli.sim.ring_env") < _layer("perp_cli.policies.trpo")
+
+
+def test_a_cycle_through_a_type_or_a_package_init_counts():
+    # A submodule that takes a name from its package's __init__, which imports it back.
+    assert _cycle({"perp_cli.sim": {"perp_cli.sim.vec"}, "perp_cli.sim.vec": {"perp_cli.sim"}})
+    typed = (
+        "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from perp_cli.manifest import M\n"
+    )
+    assert _imports("perp_cli.manifest_rules", typed) == {"perp_cli.manifest"}
+    # `from package import submodule` names the submodule, not the package's own names.
+    assert _imports("perp_cli.sim.vec", "from perp_cli.sim import network\n") == {
+        "perp_cli.sim.network"
+    }
 
 
 def test_the_graph_is_read():

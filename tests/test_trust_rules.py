@@ -17,7 +17,7 @@ import pytest
 
 from perp_cli import manifest_rules
 from perp_cli.errors import ArtifactError, ArtifactValueError, UserError
-from perp_cli.manifest import Manifest
+from perp_cli.manifest import Manifest, check_manifest
 from perp_cli.policies import checkpoint
 from perp_cli.report import export
 from perp_cli.store import ArtifactStore
@@ -43,7 +43,7 @@ def test_every_shipped_manifest_keeps_to_the_rules():
     checked = 0
     for store in SHIPPED:
         for path in sorted(store.glob("*/*/manifest.json")):
-            manifest_rules.check_manifest(Manifest.model_validate_json(path.read_text()))
+            check_manifest(Manifest.model_validate_json(path.read_text()))
             checked += 1
     assert checked >= 40
 

@@ -9,7 +9,7 @@ from typing import Annotated
 
 import typer
 
-from perp_cli.cli import (
+from perp_cli.cli.common import (
     BuildMissingOpt,
     Common,
     DeltaOpt,

@@ -10,7 +10,7 @@ from typing import Annotated
 
 import typer
 
-from perp_cli.cli import ArtifactsOpt, NoShippedOpt, _store_root, _user_errors, app
+from perp_cli.cli.common import ArtifactsOpt, NoShippedOpt, _store_root, _user_errors, app
 from perp_cli.names import POLICIES
 
 

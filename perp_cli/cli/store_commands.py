@@ -11,7 +11,7 @@ from typing import Annotated
 
 import typer
 
-from perp_cli.cli import (
+from perp_cli.cli.common import (
     ArtifactsOpt,
     ConfigOpt,
     NoShippedOpt,

@@ -7,8 +7,8 @@ rebuilds the artifact in a scratch store and compares every data file with the o
 1. **The config.** A manifest keeps the config sections its stage hashes; its inputs'
    manifests keep theirs (a residual's PCP section lives in its PCP's manifest). Walking the
    inputs and merging their sections over perp's defaults gives a config under which the
-   stage recomputes the very id; if it does not, the artifact cannot be rebuilt from what
-   the store holds, and we say so instead of building something else.
+   stage recomputes the very id (``config``); if it does not, the artifact cannot be rebuilt
+   from what the store holds, and we say so instead of building something else.
 2. **The rebuild.** The stage's own command runs in a fresh process (``python -m perp_cli``,
    ``--force`` into a scratch store) with the original store as a read-only layer, so its
    inputs are the original artifacts (``--inputs-too``: rebuilt as well, none taken from
@@ -27,7 +27,6 @@ by a verdict on behaviour (``behaviour``: the two artifacts on the same episodes
 
 from __future__ import annotations
 
-import json
 import os
 import subprocess
 import sys
@@ -35,9 +34,8 @@ import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
-from perp_cli.config import EvalConfig, PerpConfig, resolve_config
+from perp_cli.config import EvalConfig
 from perp_cli.errors import UserError
 from perp_cli.reproduce.compare import (  # noqa: F401  (the verdicts, for the package's users)
     BEHAVES_DIFFERENTLY,
@@ -54,6 +52,7 @@ from perp_cli.reproduce.compare import (  # noqa: F401  (the verdicts, for the p
     compare_tensors,
     eval_differences,
 )
+from perp_cli.reproduce.config import config_of, expected_id, stage_argv
 from perp_cli.store import MANIFEST, Artifact, ArtifactStore, Manifest
 
 
@@ -113,83 +112,6 @@ class Outcome:
         return EXIT_CODES[self.verdict]
 
 
-# --------------------------------------------------------------------------- the config
-
-
-def _sections(store: ArtifactStore, artifact: Artifact, seen: set[str]) -> dict[str, Any]:
-    """The config sections of ``artifact`` and (first) of its inputs, recursively."""
-    merged: dict[str, Any] = {}
-    for record in artifact.manifest.inputs:
-        # A drive (a DTI's dti.drives) is data with a config of its own, not a stage's.
-        if record.id in seen or record.kind == "drive" or not store.exists(record.kind, record.id):
-            continue
-        seen.add(record.id)
-        upstream = store.open(record.kind, record.id, verify=False)
-        merged.update(_sections(store, upstream, seen))
-    for key, value in artifact.config.items():
-        if isinstance(value, dict) and key in PerpConfig.model_fields:
-            merged[key] = {**merged.get(key, {}), **value}
-    return merged
-
-
-def _render(value: Any) -> str:
-    """A ``--set`` value (``perp_cli.config_text.parse_value`` reads it back)."""
-    if value is None:
-        return "none"
-    return json.dumps(value)
-
-
-def config_of(store: ArtifactStore, artifact: Artifact) -> tuple[PerpConfig, list[str]]:
-    """The config the artifact was built under, and the ``--set`` items that give it."""
-    sections = _sections(store, artifact, {artifact.id})
-    sets = []
-    for section, values in sorted(sections.items()):
-        for key, value in sorted(values.items()):
-            sets.append(f"{section}.{key}={_render(value)}")
-    seed = artifact.manifest.seed
-    return resolve_config([], sets, seed), sets
-
-
-def stage_argv(artifact: Artifact) -> list[str]:
-    """The ``perp`` command that builds an artifact of this kind with this config."""
-    config = artifact.config
-    kind = artifact.kind
-    if kind == "pcp":
-        if config.get("pcp", {}).get("source") == "authors":
-            raise UserError(
-                f"{artifact.id} is the authors' imported PCP, not a computation: there is "
-                "nothing to rebuild (compare its source file with `perp import-pcp`)."
-            )
-        return ["train-pcp", "--delta", str(config["delta"])]
-    if kind == "dataset":
-        return ["collect", "--delta", str(config["delta"])]
-    if kind == "dti":
-        return ["train-dti"]
-    if kind == "residual":
-        return ["train-perp", "--delta", str(config["delta"]), "--variant", config["variant"]]
-    if kind == "eval":
-        policies = list(config["policies"])
-        argv = ["eval", "--delta", str(config["delta"]), "--policy", policies[0]]
-        return [*argv, "--baselines", ",".join(policies[1:])]
-    if kind == "drive":
-        raise UserError(
-            f"{artifact.id} is a drive: a person's drive, recorded, not computed, so there is "
-            "nothing to rebuild it from; `perp artifacts verify` checks its files."
-        )
-    raise UserError(
-        f"{artifact.id} is a {kind}: a rendering of evals, not a computation; rerun "
-        "`perp report` on its evals instead."
-    )
-
-
-def _expected_id(cfg: PerpConfig, store: ArtifactStore, artifact: Artifact) -> str:
-    from perp_cli import pipeline
-    from perp_cli.runtime import Run
-
-    node = pipeline.node_of(artifact.kind, artifact.config)
-    return pipeline.artifact_id(Run(cfg=cfg, store=store), node)
-
-
 # --------------------------------------------------------------------------- the rebuild
 
 
@@ -204,7 +126,7 @@ def rebuild(
     """Rebuild ``artifact`` into ``scratch``; the directory of the rebuilt copy."""
     command = stage_argv(artifact)  # first: a report or an import is refused here
     cfg, sets = config_of(store, artifact)
-    expected = _expected_id(cfg, store, artifact)
+    expected = expected_id(cfg, store, artifact)
     if expected != artifact.id:
         raise UserError(
             f"{artifact.id} cannot be rebuilt from its manifest: its config and inputs give "

@@ -16,10 +16,17 @@ from pathlib import Path
 from pydantic import ValidationError
 
 from perp_cli.errors import ArtifactError, ArtifactValueError, UserError
-from perp_cli.manifest import KINDS, MANIFEST, Artifact, InputRecord, Manifest, sha256_file
+from perp_cli.manifest import (
+    KINDS,
+    MANIFEST,
+    Artifact,
+    InputRecord,
+    Manifest,
+    check_manifest,
+    sha256_file,
+)
 from perp_cli.manifest_rules import (
     check_id,
-    check_manifest,
     id_prefix_error,
     inside,
     is_artifact_id,
