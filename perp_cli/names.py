@@ -1,10 +1,12 @@
 """The names and domain constants every layer shares, defined once (the CLI's choices too).
 
-Pure Python with no imports, so that the CLI can offer these as choices without loading
-anything heavy.
+Pure Python (the standard library's dataclasses alone), so that the CLI can offer these as
+choices, and the report label its metrics, without loading anything heavy.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 #: Every policy perp evaluates, in the row order of every table: the baselines that learn
 #: nothing first (no advice, the constant OSL, the two wave dampers), then the paper's.
@@ -58,3 +60,39 @@ def pcp_speed(
     [low, high] (high None: v_max), the paper's 18 over [0, v_max] by default."""
     high = v_max if high is None else high
     return low + level * (high - low) / (levels - 1)
+
+
+@dataclass(frozen=True)
+class Metric:
+    """One per-rollout metric of design §6.2: what it is called and how it is judged and
+    printed. The report's summaries, paired differences, bold marks, column heads and number
+    formats all read it from ``ROLLOUT_METRICS``; nothing else spells them out."""
+
+    key: str
+    """Its key in ``info["metrics"]`` and its column in the eval's rollouts table."""
+    label: str
+    """What a table calls it, unit included: "avg. speed (m/s)"."""
+    unit: str
+    """The unit of the value ``rollout_metrics`` returns."""
+    higher_is_better: bool
+    """Which side of a difference is the better one (a verdict, the bold mark)."""
+    decimals: int
+    """Decimals a table prints, of the value divided by ``scale``."""
+    scale: float = 1.0
+    """What a table divides the value by before printing it (the paper's ×10⁸ for CO2)."""
+
+
+#: The metrics of a rollout that are aggregated over rollouts, in the tables' order
+#: (``sim.metrics.rollout_metrics`` computes them, the report prints them).
+ROLLOUT_METRICS: dict[str, Metric] = {
+    metric.key: metric
+    for metric in (
+        Metric("avg_speed", "avg. speed (m/s)", "m/s", True, 3),
+        Metric("speed_std", "avg. std (m/s)", "m/s", False, 3),
+        Metric("fleet_speed_std", "fleet speed std (m/s)", "m/s", False, 3),
+        Metric("co2_g", "CO2 (g)", "g", False, 1),
+        # mg/s summed over vehicles and steps with no step-length factor: the paper's unit
+        Metric("co2_paper", "CO2 (×10⁸)", "mg/s", False, 3, scale=1e8),
+        Metric("fuel", "fuel", "g", False, 1),
+    )
+}

@@ -370,3 +370,21 @@ def test_every_declared_metric_is_computed_stored_and_summarised():
         assert f"{key}_ci_high" in summary_columns()
         assert HIGHER_IS_BETTER[key] is metric.higher_is_better
         assert metric.label and metric.unit and metric.decimals >= 0 and metric.scale > 0
+
+
+def test_importing_the_report_never_imports_the_simulator():
+    # The report reads tables only: its metric declarations come from names.ROLLOUT_METRICS,
+    # so no report module loads SUMO, gymnasium or the env (a fresh process, every module).
+    import subprocess
+    import sys
+
+    code = (
+        "import importlib, pkgutil, sys, perp_cli.report as r\n"
+        "for m in pkgutil.iter_modules(r.__path__):\n"
+        "    importlib.import_module(f'perp_cli.report.{m.name}')\n"
+        "print(' '.join(sorted(m for m in ('libsumo', 'traci', 'gymnasium', 'perp_cli.sim', "
+        "'pettingzoo') if m in sys.modules)))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip() == ""

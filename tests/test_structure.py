@@ -15,7 +15,8 @@ MAX_FUNCTION_LINES = 80
 
 #: The layers, lowest first: a module may import its own layer and those below, never one
 #: above (the longest matching prefix places a module). The CLI is on top; the simulator,
-#: the twin and the DTI know nothing of policies, stages or the store.
+#: the twin and the DTI know nothing of policies, stages or the store; the report nothing of
+#: the simulator.
 LAYERS: tuple[tuple[str, ...], ...] = (
     # "perp_cli" is the root package alone (its version), not every module in it.
     ("perp_cli", "perp_cli.errors", "perp_cli.names", "perp_cli.hashing", "perp_cli.config_text",
@@ -24,9 +25,10 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     # The tables' schemas read an artifact's Parquet files: the store's layer.
     ("perp_cli.manifest_rules", "perp_cli.manifest", "perp_cli.store", "perp_cli.table_schemas",
      "perp_cli.runtime"),
+    # The report reads tables and never simulates: below the simulator, so it cannot import it.
+    ("perp_cli.report",),
     ("perp_cli.sim", "perp_cli.twin", "perp_cli.fast_trpo", "perp_cli.dti", "perp_cli.viz.ring"),
     ("perp_cli.policies", "perp_cli.evaluation"),
-    ("perp_cli.report",),
     ("perp_cli.pipeline",),
     ("perp_cli.stages", "perp_cli.viz", "perp_cli.sweep", "perp_cli.study", "perp_cli.reproduce",
      "perp_cli.headroom", "perp_cli.drive"),
@@ -164,6 +166,7 @@ def test_the_rules_can_fail():
     assert _layer("perp_cli.cli.stage_commands") > _layer("perp_cli.stages.plan")
     assert _layer("perp_cli.viz.ring") < _layer("perp_cli.viz.replay")
     assert _layer("perp_cli.sim.ring_env") < _layer("perp_cli.policies.trpo")
+    assert _layer("perp_cli.report.tables") < _layer("perp_cli.sim.metrics")
 
 
 def test_a_cycle_through_a_type_or_a_package_init_counts():

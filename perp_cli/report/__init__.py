@@ -6,6 +6,6 @@
 them as rich text, markdown, LaTeX, CSV, JSON or HTML (``render`` gathers the public names);
 ``figures`` draws the PNGs; ``paper`` holds the paper's own numbers, printed beside ours and
 never used as ours. What each metric is called, which way it is better and how it prints is
-``sim.metrics.ROLLOUT_METRICS``. The package reads data frames only: it never simulates and
+``names.ROLLOUT_METRICS``. The package reads data frames only: it never simulates and
 never touches the artifact store.
 """

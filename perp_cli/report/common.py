@@ -16,10 +16,9 @@ from typing import Any, TypeVar
 
 import pandas as pd
 
-from perp_cli.names import UNLEARNED_POLICIES
+from perp_cli.names import UNLEARNED_POLICIES, Metric
 from perp_cli.report.model import MISSING, Cell, Row, is_finite
 from perp_cli.report.tables import display_name, policy_rank
-from perp_cli.sim.metrics import Metric
 
 PAPER_SUFFIX = " (paper)"
 """What a row of the paper's numbers is labelled with, after the policy's name."""

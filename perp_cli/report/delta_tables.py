@@ -2,7 +2,7 @@
 emissions, collisions and kept rollouts; and the per-trait table.
 
 Each builder decides every cell's text and which are bold; a metric's decimals, scale and
-label come from its declaration (``sim.metrics.ROLLOUT_METRICS``). The paper's own numbers
+label come from its declaration (``names.ROLLOUT_METRICS``). The paper's own numbers
 (``paper``) are only ever added as rows labelled "(paper)", never mixed into ours. Nothing here
 renders, simulates or reads the artifact store.
 """
@@ -13,6 +13,7 @@ from collections.abc import Sequence
 
 import pandas as pd
 
+from perp_cli.names import ROLLOUT_METRICS, Metric
 from perp_cli.report import paper
 from perp_cli.report.common import (
     FEW_KEPT,
@@ -38,7 +39,6 @@ from perp_cli.report.model import (
     std_text,
 )
 from perp_cli.report.tables import best_per_column, display_name, policy_rank
-from perp_cli.sim.metrics import ROLLOUT_METRICS, Metric
 
 SPEED = ROLLOUT_METRICS["avg_speed"]
 SPEED_STD = ROLLOUT_METRICS["speed_std"]

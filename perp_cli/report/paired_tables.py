@@ -1,7 +1,7 @@
 """The report's paired-difference tables: one per ``tables.Comparison``, a row per (policy,
 baseline, δ) with the mean difference, its CI and the verdict.
 
-A metric's label, scale and decimals come from its declaration (``sim.metrics.
+A metric's label, scale and decimals come from its declaration (``names.
 ROLLOUT_METRICS``). With the paper compared, the speed tables add the difference of the
 paper's two means (``paper.speed_difference``), labelled as the paper's. Nothing here renders,
 simulates or reads the artifact store.
@@ -11,11 +11,11 @@ from __future__ import annotations
 
 import pandas as pd
 
+from perp_cli.names import ROLLOUT_METRICS, Metric
 from perp_cli.report import paper
 from perp_cli.report.common import PAPER_SUFFIX, ci_label, confidence_label, delta_label
 from perp_cli.report.model import MISSING, Cell, Row, Table, ci_text, json_number, number_text
 from perp_cli.report.tables import MIN_PAIRS_FOR_VERDICT, Comparison, display_name
-from perp_cli.sim.metrics import ROLLOUT_METRICS, Metric
 
 
 def _title(comparison: Comparison, metric_label: str) -> str:

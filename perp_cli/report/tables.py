@@ -11,7 +11,7 @@ over rollouts uses ddof=1 (the sample std, what pandas and spreadsheets report; 
 not say which it used, and with 100 rollouts the two differ by 0.5 %). Confidence intervals are
 bootstrap intervals of the mean (``intervals.bootstrap_mean_ci``), seeded per cell from one
 root seed so that a cell's interval does not depend on which other cells are in the table.
-Which metrics there are, and which way each is better, is ``sim.metrics.ROLLOUT_METRICS``.
+Which metrics there are, and which way each is better, is ``names.ROLLOUT_METRICS``.
 
 This module only aggregates numbers; it never simulates and never formats text.
 """
@@ -25,9 +25,14 @@ import numpy as np
 import pandas as pd
 
 from perp_cli.errors import ArtifactError
-from perp_cli.names import DISPLAY_NAMES, LEARNED_POLICIES, POLICIES, RESIDUAL_POLICIES
+from perp_cli.names import (
+    DISPLAY_NAMES,
+    LEARNED_POLICIES,
+    POLICIES,
+    RESIDUAL_POLICIES,
+    ROLLOUT_METRICS,
+)
 from perp_cli.report.intervals import CIMethod, bootstrap_mean_ci, cell_rng
-from perp_cli.sim.metrics import ROLLOUT_METRICS
 
 POLICY_ORDER: tuple[str, ...] = POLICIES
 """Row order of every table, as in the paper."""

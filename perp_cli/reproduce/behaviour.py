@@ -31,10 +31,10 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from perp_cli.errors import UserError
+from perp_cli.names import ROLLOUT_METRICS
 from perp_cli.report.intervals import bootstrap_mean_ci, cell_rng, t_interval
 from perp_cli.reproduce.compare import BEHAVES_DIFFERENTLY, BEHAVES_SAME
 from perp_cli.reproduce.config import config_of
-from perp_cli.sim.metrics import ROLLOUT_METRICS
 from perp_cli.store import Artifact, ArtifactStore
 
 if TYPE_CHECKING:

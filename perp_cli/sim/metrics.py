@@ -3,52 +3,20 @@
 The env's per-step cost is what matters (about 40 million sim steps in the paper's
 protocol), so each sim step only appends the readings it needs to flat ``array('d')``
 buffers; the statistics are computed once, vectorised, at the episode's end. This module
-never starts SUMO: the getters are handed in.
+never starts SUMO: the getters are handed in. What each metric is called and how it is
+judged and printed is declared once, ``names.ROLLOUT_METRICS``.
 """
 
 from __future__ import annotations
 
 from array import array
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-
-@dataclass(frozen=True)
-class Metric:
-    """One per-rollout metric of design §6.2: what it is called and how it is judged and
-    printed. The report's summaries, paired differences, bold marks, column heads and number
-    formats all read it from ``ROLLOUT_METRICS``; nothing else spells them out."""
-
-    key: str
-    """Its key in ``info["metrics"]`` and its column in the eval's rollouts table."""
-    label: str
-    """What a table calls it, unit included: "avg. speed (m/s)"."""
-    unit: str
-    """The unit of the value ``rollout_metrics`` returns."""
-    higher_is_better: bool
-    """Which side of a difference is the better one (a verdict, the bold mark)."""
-    decimals: int
-    """Decimals a table prints, of the value divided by ``scale``."""
-    scale: float = 1.0
-    """What a table divides the value by before printing it (the paper's ×10⁸ for CO2)."""
-
-
-#: The metrics of a rollout that are aggregated over rollouts, in the tables' order.
-ROLLOUT_METRICS: dict[str, Metric] = {
-    metric.key: metric
-    for metric in (
-        Metric("avg_speed", "avg. speed (m/s)", "m/s", True, 3),
-        Metric("speed_std", "avg. std (m/s)", "m/s", False, 3),
-        Metric("fleet_speed_std", "fleet speed std (m/s)", "m/s", False, 3),
-        Metric("co2_g", "CO2 (g)", "g", False, 1),
-        # mg/s summed over vehicles and steps with no step-length factor: the paper's unit
-        Metric("co2_paper", "CO2 (×10⁸)", "mg/s", False, 3, scale=1e8),
-        Metric("fuel", "fuel", "g", False, 1),
-    )
-}
+# Declared where the report reads them too, without importing the simulator; re-exported.
+from perp_cli.names import ROLLOUT_METRICS, Metric  # noqa: F401
 
 #: The keys of ``info["metrics"]`` (design §6.2): the metrics, then the collision.
 METRIC_KEYS: tuple[str, ...] = (*ROLLOUT_METRICS, "collided", "collision_step")
