@@ -289,3 +289,33 @@ def test_a_report_over_several_advised_counts_is_the_penetration_table(tmp_path)
     all_ids = sorted(path.name for path in root.glob("eval/*"))
     refused = CliRunner().invoke(app, ["report", *all_ids, *common])
     assert refused.exit_code == 2 and "one hold length" in refused.output
+
+
+def test_pettingzoos_factory_and_scenario_keys_as_keywords():
+    # PettingZoo's convention: the env module's parallel_env(**kwargs), and the scenario's
+    # keys taken as plain keywords (advised=4), as scenario=ScenarioConfig(advised=4) does.
+    from perp_cli.sim import parallel_env as ring
+    from perp_cli.sim.parallel_env import RingParallelEnv
+
+    made = ring.parallel_env(advised=4, **SHORT, action="speed")
+    direct = RingParallelEnv(advised=4, **SHORT, action="speed")
+    nested = _env(4)
+    try:
+        assert isinstance(made, RingParallelEnv)
+        assert made.options == direct.options == nested.options
+        assert made.possible_agents == ["ego", "advised_10", "advised_20", "advised_30"]
+        obs, _ = made.reset(seed=3)
+        assert set(obs) == set(made.possible_agents)
+    finally:
+        for env in (made, direct, nested):
+            env.close()
+    # A key on top of a given scenario sets that key only; the env's own keys stay its own.
+    env = RingParallelEnv(scenario=ScenarioConfig(num_vehicles=50), advised=2, **SHORT)
+    try:
+        assert env.scenario == ScenarioConfig(num_vehicles=50, advised=2)
+    finally:
+        env.close()
+    with pytest.raises(UserError, match=r"RingParallelEnv got unknown keyword\(s\) advise:"):
+        RingParallelEnv(advise=4)
+    with pytest.raises(UserError, match=r"RingParallelEnv: scenario\.advised"):
+        RingParallelEnv(advised=0)

@@ -100,12 +100,13 @@ class EnvOptions(BaseModel):
     record_states: bool = Field(False, description="put every sim step's state in the last info")
 
     @classmethod
-    def of(cls, **kwargs: Any) -> EnvOptions:
-        """Options from ``RingEnv`` keyword arguments; ``UserError`` for any that cannot work."""
+    def of(cls, owner: str = "RingEnv", /, **kwargs: Any) -> EnvOptions:
+        """Options from the keyword arguments of ``owner`` (the env they are for, which the
+        errors name); ``UserError`` for any that cannot work."""
         unknown = sorted(set(kwargs) - set(cls.model_fields))
         if unknown:
             raise UserError(
-                f"RingEnv got unknown keyword(s) {', '.join(unknown)}: known are "
+                f"{owner} got unknown keyword(s) {', '.join(unknown)}: known are "
                 f"{', '.join(sorted(cls.model_fields))}."
             )
         try:
@@ -114,7 +115,30 @@ class EnvOptions(BaseModel):
             first = exc.errors()[0]
             name = ".".join(str(p) for p in first["loc"])
             message = first["msg"].removeprefix("Value error, ")
-            raise UserError(f"RingEnv: {name}: {message} (got {first.get('input')!r}).") from None
+            raise UserError(f"{owner}: {name}: {message} (got {first.get('input')!r}).") from None
+
+    @classmethod
+    def with_scenario_keys(cls, owner: str, /, **kwargs: Any) -> EnvOptions:
+        """``of``, where a key of ``ScenarioConfig`` that is no env option (``advised=4``,
+        ``num_vehicles=50``) sets that key of the scenario (``scenario``'s, given, or the
+        defaults): PettingZoo's envs take their settings as plain keywords."""
+        keys = {
+            key: kwargs.pop(key)
+            for key in list(kwargs)
+            if key in ScenarioConfig.model_fields and key not in cls.model_fields
+        }
+        unknown = sorted(set(kwargs) - set(cls.model_fields))
+        if unknown:
+            raise UserError(
+                f"{owner} got unknown keyword(s) {', '.join(unknown)}: known are the env's "
+                f"{', '.join(sorted(cls.model_fields))}, and the scenario's "
+                f"{', '.join(sorted(ScenarioConfig.model_fields))}."
+            )
+        if keys:
+            given = kwargs.get("scenario")
+            base = given.model_dump() if isinstance(given, BaseModel) else dict(given or {})
+            kwargs["scenario"] = base | keys
+        return cls.of(owner, **kwargs)
 
     @field_validator("scenario", mode="before")
     @classmethod

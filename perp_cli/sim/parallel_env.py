@@ -13,6 +13,11 @@ observations, rewards and SUMO calls). The reward is each car's own, as in the p
 An episode ends for every agent together: a collision anywhere on the ring terminates it
 (every info then names the vehicles in the collision, ``colliding_ids``); the horizon
 truncates it. Nothing here imports the CLI.
+
+As a PettingZoo env module, this one offers the ``parallel_env(**kwargs)`` factory::
+
+    from perp_cli.sim import parallel_env as ring
+    env = ring.parallel_env(advised=4)
 """
 
 from __future__ import annotations
@@ -34,9 +39,12 @@ class RingParallelEnv(ParallelEnv):
     """``scenario.advised`` advised cars on one SUMO ring (see the module).
 
     ``RingParallelEnv(**kwargs)`` or ``RingParallelEnv(options)`` takes ``RingEnv``'s
-    arguments (``perp_cli.sim.options.EnvOptions``); what RingEnv puts in its last info
-    (``metrics``, ``trajectory``, ``states``) is in the ego's, ``states`` being the ego's and
-    the speed std of ``metrics`` the mean of the advised cars'.
+    arguments (``perp_cli.sim.options.EnvOptions``) and, as PettingZoo's envs take their
+    settings, the scenario's keys as keywords too: ``RingParallelEnv(advised=4)`` is
+    ``RingParallelEnv(scenario=ScenarioConfig(advised=4))`` (``parallel_env`` builds one).
+    What RingEnv puts in its last info (``metrics``, ``trajectory``, ``states``) is in the
+    ego's, ``states`` being the ego's and the speed std of ``metrics`` the mean of the
+    advised cars'.
     """
 
     metadata = {"name": "perp_ring_parallel_v0", "render_modes": []}  # noqa: RUF012
@@ -44,7 +52,8 @@ class RingParallelEnv(ParallelEnv):
     def __init__(self, options: EnvOptions | None = None, **kwargs: Any) -> None:
         if options is not None and kwargs:
             raise UserError("RingParallelEnv takes EnvOptions or keyword arguments, not both.")
-        options = options if options is not None else EnvOptions.of(**kwargs)
+        if options is None:
+            options = EnvOptions.with_scenario_keys("RingParallelEnv", **kwargs)
         self.options = options
         self.scenario = options.scenario
         self.render_mode = None
@@ -184,3 +193,9 @@ class RingParallelEnv(ParallelEnv):
     def _base_info(self, bases: np.ndarray, j: int) -> dict[str, Any]:
         """Car j's base advice for its info, when there is a base policy (RingEnv's key)."""
         return {} if self.options.base_policy is None else {"base_speed": float(bases[j])}
+
+
+def parallel_env(**kwargs: Any) -> RingParallelEnv:
+    """PettingZoo's factory: ``parallel_env(advised=4, hold_length=20)`` is
+    ``RingParallelEnv(**kwargs)``, the env's arguments and the scenario's keys alike."""
+    return RingParallelEnv(**kwargs)
