@@ -1,5 +1,6 @@
 """Ids follow the code: every result-changing component has a recorded version whose
-fingerprint matches the source, and a version bump gives new ids (pure logic, no SUMO)."""
+fingerprint matches the source, a version bump gives new ids (pure logic, no SUMO), and a
+real manifest records the versions (the session's quick chain)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import json
 import pytest
 
 from perp_cli import versions
+from perp_cli.manifest import Manifest
 from perp_cli.store import artifact_id
 
 
@@ -50,9 +52,25 @@ def test_a_version_bump_changes_the_ids_of_the_kinds_that_run_it(monkeypatch):
 
 
 @pytest.mark.parametrize("kind", list(versions.KIND_COMPONENTS))
-def test_manifest_records_the_code_versions(kind):
+def test_every_kind_has_code_versions(kind):
     recorded = versions.code_versions(kind)
     assert recorded and all(isinstance(v, int) and v >= 1 for v in recorded.values())
+
+
+@pytest.mark.slow
+@pytest.mark.sumo
+def test_manifest_records_the_code_versions(quick_eval):
+    # The real manifests of `perp eval --quick`'s chain (the session's store): each records
+    # the versions of its kind's components, the ones its id hashed.
+    root, _ = quick_eval
+    seen = set()
+    for path in sorted(root.glob("*/*/manifest.json")):
+        manifest = Manifest.model_validate_json(path.read_text(encoding="utf-8"))
+        assert manifest.code_versions == versions.code_versions(manifest.kind), path
+        assert set(manifest.code_versions) == set(versions.KIND_COMPONENTS[manifest.kind])
+        seen.add(manifest.kind)
+    # A drive is recorded from a person, not in the chain (tests/test_drive.py builds one).
+    assert seen == set(versions.KIND_COMPONENTS) - {"drive"}
 
 
 def test_a_module_named_outright_belongs_to_that_component_alone(monkeypatch):

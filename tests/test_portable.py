@@ -3,9 +3,9 @@
 The pair that shows it runs on one machine: the same trainings once as they come and once
 with the host's wider instructions hidden from every library (numpy, torch, MKL, oneDNN,
 OpenBLAS, numba, libm: ``HIDDEN``), as on an older x86-64 CPU. In native mode the two give
-different weights; in portable mode the same bytes, and `perp artifacts reproduce` of a
-portable artifact is identical both ways. Real processes, real SUMO and the twin, at the
-quick scale.
+different weights (on a host with AVX2; without, there is nothing to hide and that test
+skips); in portable mode the same bytes, and `perp artifacts reproduce` of a portable
+artifact is identical both ways. Real processes, real SUMO and the twin, at the quick scale.
 """
 
 from __future__ import annotations
@@ -81,14 +81,32 @@ def _data_files(root: Path) -> dict[str, str]:
     return out
 
 
+def _host_has_avx2() -> bool:
+    """Whether numpy finds AVX2 here: the instructions ``HIDDEN`` hides (x86-64-v3's)."""
+    try:
+        from numpy._core._multiarray_umath import __cpu_features__ as features
+    except ImportError:  # numpy < 2
+        from numpy.core._multiarray_umath import __cpu_features__ as features
+    return bool(features.get("AVX2"))
+
+
 @pytest.mark.slow
 @pytest.mark.sumo
-def test_native_weights_follow_the_host_and_portable_ones_do_not(tmp_path):
+@pytest.mark.skipif(
+    not _host_has_avx2(),
+    reason="this host has no AVX2: hiding the wider instructions hides nothing, so the two "
+    "native trainings are one instruction set and cannot differ",
+)
+def test_native_weights_follow_the_host(tmp_path):
     pcp = ["train-pcp", "--delta", "20", "--quick", "--no-shipped", "--no-progress", *TWIN]
     host, hidden = _run_pair(pcp, tmp_path, "native")
     native = _data_files(host), _data_files(hidden)
     assert native[0].keys() == native[1].keys() and native[0] != native[1]
 
+
+@pytest.mark.slow
+@pytest.mark.sumo
+def test_portable_weights_do_not_follow_the_host(tmp_path):
     chain = [
         "train-perp", "--delta", "20", "--variant", "perp", "--quick", "--build-missing",
         "--no-shipped", "--no-progress", "--set", "runtime.portable=true", *TWIN,

@@ -1,10 +1,12 @@
 """The package's shape (design §11): no import cycle, no import upwards through the layers
 (the library never imports the CLI), no module over 450 lines, and no function over 80
-lines unless its docstring says why it is long. Pure logic over the source's AST."""
+lines unless its docstring says why it is long ("long because …", "long: …"). Pure logic
+over the source's AST."""
 
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 import pytest
@@ -148,17 +150,43 @@ def test_no_module_is_over_450_lines(name):
     assert lines <= MAX_MODULE_LINES, f"{MODULES[name].name} has {lines} lines: split it"
 
 
-@pytest.mark.parametrize("name", sorted(MODULES))
-def test_a_long_function_says_why(name):
-    tree = ast.parse(MODULES[name].read_text(encoding="utf-8"))
-    unexplained = [
+#: How a long function's docstring says why it is long: "… is long because …" or "Long: …"
+#: (a docstring that merely holds the word, "belongs" or "a long ring", does not).
+SAYS_WHY = re.compile(r"\blong(?: because\b|:)", re.IGNORECASE)
+
+
+def _unexplained(source: str) -> list[str]:
+    """The functions of ``source`` over ``MAX_FUNCTION_LINES`` whose docstring does not say
+    why they are long (``SAYS_WHY``)."""
+    return [
         f"{node.name} ({node.end_lineno - node.lineno + 1} lines)"
-        for node in ast.walk(tree)
+        for node in ast.walk(ast.parse(source))
         if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef)
         and node.end_lineno - node.lineno + 1 > MAX_FUNCTION_LINES
-        and "long" not in (ast.get_docstring(node) or "")
+        and not SAYS_WHY.search(ast.get_docstring(node) or "")
     ]
+
+
+@pytest.mark.parametrize("name", sorted(MODULES))
+def test_a_long_function_says_why(name):
+    unexplained = _unexplained(MODULES[name].read_text(encoding="utf-8"))
     assert unexplained == [], f"{name}: a function over {MAX_FUNCTION_LINES} lines says why"
+
+
+@pytest.mark.parametrize(
+    ("docstring", "explained"),
+    [
+        ("It belongs here.", False),
+        ("Drives a long ring.", False),
+        ("", False),
+        ("It is long because every branch is one case of the protocol.", True),
+        ("Long: one case per kind, in the order the table lists them.", True),
+    ],
+)
+def test_says_why_takes_only_a_reason(docstring, explained):
+    body = "".join(f"    x{i} = {i}\n" for i in range(MAX_FUNCTION_LINES))
+    source = f"def f():\n    {docstring!r}\n{body}"
+    assert (_unexplained(source) == []) is explained
 
 
 def test_the_rules_can_fail():
