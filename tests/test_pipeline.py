@@ -131,3 +131,41 @@ def test_the_one_car_quick_eval_keeps_todays_ids():
     for under in (run, Run(cfg=resolve_config(), store=None)):
         config = report_config(under, [eval_id], compare_paper=True, eval_configs=[eval_config])
         assert artifact_id("report", config, [eval_id], "report") == "report-447bc98ec1a2"
+
+
+def test_reproduce_rebuilds_with_the_stage_graphs_own_command(tmp_path):
+    # `perp artifacts reproduce` runs the command the pipeline declares for the artifact's
+    # node, as a plan line and a sweep do: the shipped claims store's artifacts, by kind.
+    from perp_cli.config import resolve_config
+    from perp_cli.reproduce.config import refuse_what_is_not_computed, stage_argv
+    from perp_cli.runtime import EXPERIMENTS_DIR
+    from perp_cli.store import ArtifactStore
+
+    store = ArtifactStore(EXPERIMENTS_DIR / "results" / "claims")
+    cfg = resolve_config()
+    seen = set()
+    for manifest in (
+        m for kind in ("pcp", "dti", "residual", "eval") for m in store.manifests(kind)
+    ):
+        artifact = store.open(manifest.kind, manifest.id, verify=False)
+        config, argv = artifact.config, stage_argv(cfg, store, artifact)
+        refuse_what_is_not_computed(artifact)
+        delta = str(config.get("delta"))
+        expected = {
+            "pcp": ["train-pcp", "--delta", delta],
+            "dti": ["train-dti"],
+            "residual": ["train-perp", "--delta", delta, "--variant", config.get("variant")],
+            "eval": ["eval", "--delta", delta, "--policy", *config.get("policies", [""])[:1],
+                     "--baselines", ",".join(config.get("policies", [])[1:])],
+        }[artifact.kind]  # fmt: skip
+        assert argv == expected
+        seen.add(artifact.kind)
+    assert seen == {"pcp", "dti", "residual", "eval"}
+    for kind, config, said in [
+        ("report", {}, "a rendering of evals"),
+        ("drive", {}, "recorded, not computed"),
+        ("pcp", {"pcp": {"source": "authors"}, "delta": 20}, "imported PCP"),
+    ]:
+        fake = SimpleNamespace(kind=kind, id=f"{kind}-x", config=config)
+        with pytest.raises(UserError, match=said):
+            refuse_what_is_not_computed(fake)

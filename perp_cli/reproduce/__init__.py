@@ -52,7 +52,12 @@ from perp_cli.reproduce.compare import (  # noqa: F401  (the verdicts, for the p
     compare_tensors,
     eval_differences,
 )
-from perp_cli.reproduce.config import config_of, expected_id, stage_argv
+from perp_cli.reproduce.config import (
+    config_of,
+    expected_id,
+    refuse_what_is_not_computed,
+    stage_argv,
+)
 from perp_cli.store import MANIFEST, Artifact, ArtifactStore, Manifest
 
 
@@ -124,7 +129,7 @@ def rebuild(
     log: Callable[[str], None] = lambda line: None,
 ) -> Path:
     """Rebuild ``artifact`` into ``scratch``; the directory of the rebuilt copy."""
-    command = stage_argv(artifact)  # first: a report or an import is refused here
+    refuse_what_is_not_computed(artifact)  # first: before any input is read
     cfg, sets = config_of(store, artifact)
     expected = expected_id(cfg, store, artifact)
     if expected != artifact.id:
@@ -133,6 +138,7 @@ def rebuild(
             f"{expected} under this code (another code version made it, or an input is "
             "missing); check `python -m perp_cli.versions check` and the store."
         )
+    command = stage_argv(cfg, store, artifact)
     argv = [*command, "--artifacts", str(scratch), "--no-progress", "--force"]
     for item in sets:
         argv += ["--set", item]

@@ -51,36 +51,36 @@ def config_of(store: ArtifactStore, artifact: Artifact) -> tuple[PerpConfig, lis
     return resolve_config([], sets, seed), sets
 
 
-def stage_argv(artifact: Artifact) -> list[str]:
-    """The ``perp`` command that builds an artifact of this kind with this config."""
-    config = artifact.config
-    kind = artifact.kind
-    if kind == "pcp":
-        if config.get("pcp", {}).get("source") == "authors":
-            raise UserError(
-                f"{artifact.id} is the authors' imported PCP, not a computation: there is "
-                "nothing to rebuild (compare its source file with `perp import-pcp`)."
-            )
-        return ["train-pcp", "--delta", str(config["delta"])]
-    if kind == "dataset":
-        return ["collect", "--delta", str(config["delta"])]
-    if kind == "dti":
-        return ["train-dti"]
-    if kind == "residual":
-        return ["train-perp", "--delta", str(config["delta"]), "--variant", config["variant"]]
-    if kind == "eval":
-        policies = list(config["policies"])
-        argv = ["eval", "--delta", str(config["delta"]), "--policy", policies[0]]
-        return [*argv, "--baselines", ",".join(policies[1:])]
-    if kind == "drive":
+def refuse_what_is_not_computed(artifact: Artifact) -> None:
+    """One sentence for an artifact no stage computes from its config: the authors' imported
+    PCP, a drive (recorded from a person) and a report (a rendering of evals)."""
+    from perp_cli import pipeline
+
+    if artifact.kind == "pcp" and artifact.config.get("pcp", {}).get("source") == "authors":
+        raise UserError(
+            f"{artifact.id} is the authors' imported PCP, not a computation: there is "
+            "nothing to rebuild (compare its source file with `perp import-pcp`)."
+        )
+    if artifact.kind == "drive":
         raise UserError(
             f"{artifact.id} is a drive: a person's drive, recorded, not computed, so there is "
             "nothing to rebuild it from; `perp artifacts verify` checks its files."
         )
-    raise UserError(
-        f"{artifact.id} is a {kind}: a rendering of evals, not a computation; rerun "
-        "`perp report` on its evals instead."
-    )
+    if artifact.kind not in pipeline.STAGES:  # no stage makes it: a report
+        raise UserError(
+            f"{artifact.id} is a {artifact.kind}: a rendering of evals, not a computation; "
+            "rerun `perp report` on its evals instead."
+        )
+
+
+def stage_argv(cfg: PerpConfig, store: ArtifactStore, artifact: Artifact) -> list[str]:
+    """The ``perp`` command that builds ``artifact`` under ``cfg``: the stage graph's own
+    (``pipeline.argv`` of its node), as a plan line or a sweep runs it."""
+    from perp_cli import pipeline
+    from perp_cli.runtime import Run
+
+    node = pipeline.node_of(artifact.kind, artifact.config)
+    return list(pipeline.argv(Run(cfg=cfg, store=store), node))
 
 
 def expected_id(cfg: PerpConfig, store: ArtifactStore, artifact: Artifact) -> str:

@@ -132,6 +132,7 @@ def _matching_flags(run: Run) -> list[tuple[str, dict[int, str]]]:
     """(the flag to add, {δ: eval id}) for each nearby config whose evals the store holds:
     this config with ``--quick``, and each shipped store's own ``config.toml``."""
     from perp_cli.config import PerpConfig, read_toml, resolve_config
+    from perp_cli.config_text import merge
     from perp_cli.runtime import EXPERIMENTS_DIR, shipped_stores
 
     candidates = []
@@ -142,7 +143,7 @@ def _matching_flags(run: Run) -> list[tuple[str, dict[int, str]]]:
         # --quick given already, that is this config itself, and it suggests nothing.)
         defaults = resolve_config().model_dump()
         tree = resolve_config().model_dump()
-        _merge(tree, read_toml(quick))
+        merge(tree, read_toml(quick))
         _overlay(tree, run.cfg.model_dump(), defaults)
         candidates.append(("add --quick", lambda: PerpConfig.model_validate(tree)))
     stores = {*shipped_stores(), *(EXPERIMENTS_DIR / "results").glob("*")}
@@ -238,14 +239,6 @@ def _changed(theirs: dict, ours: dict, path: str = "") -> list[tuple[str, object
         elif left != right:
             found.append((where, left, right))
     return found
-
-
-def _merge(base: dict, layer: dict) -> None:
-    for key, value in layer.items():
-        if isinstance(value, dict) and isinstance(base.get(key), dict):
-            _merge(base[key], value)
-        else:
-            base[key] = value
 
 
 def _overlay(base: dict, ours: dict, defaults: dict) -> None:

@@ -23,6 +23,7 @@ from perp_cli.runtime import Run
 from perp_cli.stages.common import build
 from perp_cli.stages.evaluate import ROLLOUTS_FILE, TRAJECTORIES_FILE
 from perp_cli.stages.latest import advised_of
+from perp_cli.stages.trials import CURVE_FILE  # what train-pcp and train-perp write
 from perp_cli.store import Artifact, artifact_id
 
 if TYPE_CHECKING:
@@ -30,9 +31,6 @@ if TYPE_CHECKING:
 
     from perp_cli.config import ScenarioConfig
     from perp_cli.report.model import Table
-
-#: What train-pcp and train-perp write: the training curve a report draws.
-CURVE_FILE = "training_curve.parquet"
 
 
 def statistics(run: Run, eval_configs: Sequence[dict]) -> dict:

@@ -20,6 +20,7 @@ from perp_cli.progress import progress_bar
 from perp_cli.runtime import Run
 from perp_cli.seeding import derive_seed, episode_seeds
 
+#: What both trainers write beside the model: the training curve a report draws.
 CURVE_FILE = "training_curve.parquet"
 
 
