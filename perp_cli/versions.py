@@ -34,7 +34,8 @@ VERSIONS_FILE = PACKAGE_DIR / "code_versions.json"
 COMPONENTS: dict[str, tuple[str, ...]] = {
     # The ring, the driver, the env and its metrics: everything a rollout's numbers depend on
     # (but its emissions, below).
-    "env": ("sim/*.py", "seeding.py"),
+    # ``names.py``: the PCP's levels (``pcp_speed``) turn an action into advice.
+    "env": ("sim/*.py", "seeding.py", "names.py"),
     # The fleet's CO2 and fuel: only an eval keeps an emission figure.
     "emissions": ("sim/emissions.py",),
     # Frozen advisors and TRPO training: how a policy artifact turns states into advice.
@@ -49,7 +50,14 @@ COMPONENTS: dict[str, tuple[str, ...]] = {
     # The rollouts of several advised cars (``scenario.advised`` > 1): in the id of such an
     # eval only (``pipeline.eval_config``), so a change to them never touches a one-car eval.
     "advised_eval": ("evaluation.py",),
-    "report": ("stages/report.py", "stages/latest.py", "stages/drive_report.py", "report/*.py"),
+    # ``names.py``: the display names and the metrics' labels and decimals a table prints.
+    "report": (
+        "stages/report.py",
+        "stages/latest.py",
+        "stages/drive_report.py",
+        "report/*.py",
+        "names.py",
+    ),
     # The numpy twin of the ring: in the id of what it trained only (``component_version``),
     # so a twin change never touches a SUMO-trained artifact.
     "twin": ("twin/*.py",),
