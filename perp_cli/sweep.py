@@ -4,38 +4,50 @@ The store is content-addressed, so the stages already form a graph of pure funct
 (config, input ids): ``plan`` lists it as jobs, each the ``perp`` command that builds one
 artifact, with the id that command will build (computed by the stage's own id function, so
 the sweep and a hand-typed command always agree) and the jobs it needs. ``execute`` runs
-the jobs whose inputs are done, ``lanes`` at a time, on an executor:
-
-- ``local``: subprocesses on this machine;
-- ``ray``: one Ray task per job (``ray.init()`` locally, or an existing cluster by
-  address); the workers must see the store's path. Ray is the optional extra ``perp[ray]``.
+the jobs whose inputs are done, ``lanes`` at a time, on an executor (``perp_cli.lanes``):
+local subprocesses or one Ray task per job.
 
 Either way a job is the same ``perp`` command, so the ids, weights and metrics cannot
-depend on the executor; two workers never build one id at once (the store's lock), and a
-job killed mid-build leaves nothing half-written (the store's staging). An artifact already
-in the store and not stale is not rebuilt, so rerunning a sweep builds only what is missing.
+depend on the executor; no two processes build one id at once (the store's lease on it, of
+this sweep's or another's: a job whose id another process holds waits, its lane given to a
+job nobody builds, and is then served), and a job killed mid-build leaves nothing
+half-written (the store's staging). An artifact already in the store and not stale is not
+rebuilt, so rerunning a sweep builds only what is missing.
 """
 
 from __future__ import annotations
 
 import concurrent.futures as cf
-import os
-import subprocess
-import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from perp_cli.errors import UserError
+from perp_cli.lanes import EXECUTORS, Outcome, Submit, local_executor, ray_executor
 from perp_cli.runtime import Run
 
-EXECUTORS: tuple[str, ...] = ("local", "ray")
 #: The ``seed`` of a job that trains nothing (a study's eval of the baselines, one for every
 #: training seed: they pair with each on the same episodes), and the ``training_seed`` of its
 #: rollouts where they count once. Below every training seed (those are ≥ 0), so a plan
 #: sorted by seed builds it first; it is no root seed, so no id or command holds it.
 BASELINES_SEED = -1
+
+__all__ = [
+    "BASELINES_SEED",
+    "EXECUTORS",
+    "Job",
+    "Progress",
+    "execute",
+    "grid_rollouts",
+    "local_executor",
+    "parse_seeds",
+    "plan",
+    "ray_executor",
+    "seed_run",
+    "summary",
+    "summary_of",
+]
 
 
 @dataclass(frozen=True)
@@ -140,66 +152,8 @@ def _clock(seconds: float) -> str:
     return f"{hours}h{minutes:02d}m" if hours else f"{minutes}m{secs:02d}s"
 
 
-def run_command(argv: Sequence[str], log: str, env: dict[str, str] | None = None) -> int:
-    """Run ``python -m perp_cli *argv`` with its output appended to ``log``; its exit code.
-
-    The one thing every executor runs, so a job's artifact cannot depend on where it ran.
-    """
-    Path(log).parent.mkdir(parents=True, exist_ok=True)
-    with open(log, "a", encoding="utf-8") as out:
-        out.write(f"== {time.strftime('%Y-%m-%d %H:%M:%S')} perp {' '.join(argv)}\n")
-        out.flush()
-        return subprocess.call(
-            [sys.executable, "-m", "perp_cli", *argv],
-            stdout=out,
-            stderr=subprocess.STDOUT,
-            env=env,
-        )
-
-
-Submit = Callable[[Job, list[str], str], "cf.Future[int]"]
-
-
-def local_executor(lanes: int) -> tuple[Submit, Callable[[], None]]:
-    pool = cf.ThreadPoolExecutor(max_workers=lanes)
-
-    def submit(job: Job, argv: list[str], log: str) -> cf.Future[int]:
-        return pool.submit(run_command, argv, log)
-
-    return submit, lambda: pool.shutdown(wait=True, cancel_futures=True)
-
-
-def ray_executor(address: str | None, lanes: int) -> tuple[Submit, Callable[[], None]]:
-    try:
-        import ray
-    except ImportError:
-        raise UserError(
-            "--executor ray needs Ray: pip install -e '.[ray]' (or pip install 'ray>=2.9'), "
-            "or use --executor local."
-        ) from None
-    started = not ray.is_initialized()
-    if started:
-        if address:
-            ray.init(address=address, log_to_driver=False)
-        else:
-            ray.init(num_cpus=lanes, include_dashboard=False, log_to_driver=False)
-    # One CPU per task: each job is one single-threaded perp process.
-    remote = ray.remote(num_cpus=1, max_retries=0)(_ray_job)
-
-    def submit(job: Job, argv: list[str], log: str) -> cf.Future[int]:
-        return remote.remote(argv, log, list(job.needs), job.artifact_id).future()
-
-    def close() -> None:
-        if started:  # a Ray this sweep started; one the caller had running stays up
-            ray.shutdown()
-
-    return submit, close
-
-
-def _ray_job(argv: list[str], log: str, needs: list[str], artifact_id: str) -> int:
-    """A Ray task: build ``artifact_id`` (its input jobs ``needs`` are done)."""
-    env = dict(os.environ, OMP_NUM_THREADS=os.environ.get("OMP_NUM_THREADS", "1"))
-    return run_command(argv, log, env)
+#: Seconds between looks at the leases of jobs another process is building.
+LEASE_POLL_SECONDS = 1.0
 
 
 def execute(
@@ -213,61 +167,132 @@ def execute(
     label: str = "sweep",
 ) -> Progress:
     """Run every job whose artifact is missing or stale, each once its needs are done; say
-    the grid's state after every change and each finished job's wall time."""
+    the grid's state after every change and each finished job's wall time. A job whose id
+    another process holds the lease of (another sweep on this store) waits without a lane,
+    and is served when that process publishes it."""
     from perp_cli.stages.common import existing
-    from perp_cli.store.reader import new_store
 
     progress = Progress(total=len(jobs), label=label)
-    done: set[str] = set()
+    grid = _Grid(run, jobs, progress, say)
     for job in jobs:
         if not run.force and existing(run, job.kind, job.artifact_id) is not None:
-            done.add(job.key)
+            grid.done.add(job.key)
             progress.cached += 1
-    failed: set[str] = set()
-    futures: dict[cf.Future[int], tuple[Job, float]] = {}
-    # The jobs' own processes find the store made (their logs are in it): say it here, once.
-    new = not run.store.root.exists()
+    futures: dict[cf.Future, tuple[Job, float]] = {}
     while True:
-        blocked = {j.key for j in jobs if j.key not in failed and failed & set(j.needs)}
-        for key in sorted(blocked):
-            failed.add(key)
-            progress.failed.append(f"{key} (needs a failed job)")
-        settled = done | failed | progress.running
-        waiting = [j for j in jobs if j.key not in settled]
-        ready = [j for j in waiting if set(j.needs) <= done]
-        while ready and len(futures) < lanes:
-            if new:
-                say(new_store(run.store.root))
-                new = False
-            job = ready.pop(0)
+        grid.block_failed()
+        deferred = served = False
+        for job in grid.ready():
+            if len(futures) >= lanes:
+                break
+            if grid.held_elsewhere(job):
+                deferred = True
+                continue
+            if grid.served(job):
+                served = True  # the jobs that need it may be ready now
+                continue
             argv = [*job.argv, *shared, *(["--force"] if run.force else [])]
-            future = submit(job, argv, str(logs / f"{job.key}.log"))
-            futures[future] = (job, time.monotonic())
+            grid.say_new_store()
+            futures[submit(job, argv, str(logs / f"{job.key}.log"))] = (job, time.monotonic())
             progress.running.add(job.key)
-        if not futures:
+            grid.changed = True
+        if served:
+            continue
+        if not futures and not deferred:
             break
-        # Said once the free lanes are filled again, so "running" counts what runs.
-        say(progress.line(lanes))
-        finished, _ = cf.wait(futures, return_when=cf.FIRST_COMPLETED)
+        if grid.changed:  # once the free lanes are filled again: "running" counts what runs
+            say(progress.line(lanes))
+            grid.changed = False
+        if not futures:
+            time.sleep(LEASE_POLL_SECONDS)
+            continue
+        timeout = LEASE_POLL_SECONDS if deferred else None
+        finished, _ = cf.wait(futures, timeout=timeout, return_when=cf.FIRST_COMPLETED)
         for future in finished:
-            job, began = futures.pop(future)
-            progress.running.discard(job.key)
-            try:
-                code = future.result()
-            except Exception as exc:  # a Ray worker that died, or an executor failure
-                code, why = -1, f"{type(exc).__name__}: {exc}"
-            else:
-                why = f"exit {code}"
-            if code == 0:
-                done.add(job.key)
-                progress.done += 1
-                progress.walls.append(time.monotonic() - began)
-                say(f"{job.key}: built {job.artifact_id} in {progress.walls[-1]:.1f} s")
-            else:
-                failed.add(job.key)
-                progress.failed.append(f"{job.key} ({why}; see {logs / (job.key + '.log')})")
+            grid.settle(*futures.pop(future), future, logs)
     say(progress.line(lanes))
     return progress
+
+
+class _Grid:
+    """``execute``'s state between two looks: which jobs are done, failed or waiting on
+    another process's lease."""
+
+    def __init__(self, run: Run, jobs: Sequence[Job], progress: Progress, say) -> None:
+        self.run, self.jobs, self.progress, self.say = run, jobs, progress, say
+        self.done: set[str] = set()
+        self.failed: set[str] = set()
+        self.deferred: set[str] = set()
+        self.changed = True
+        self.watch = run.store.publisher.leases.watch()
+        # The jobs' own processes find the store made (their logs are in it): say it here.
+        self.new = not run.store.root.exists()
+
+    def say_new_store(self) -> None:
+        from perp_cli.store.reader import new_store
+
+        if self.new:
+            self.say(new_store(self.run.store.root))
+            self.new = False
+
+    def block_failed(self) -> None:
+        for job in self.jobs:
+            if job.key not in self.failed and self.failed & set(job.needs):
+                self.failed.add(job.key)
+                self.progress.failed.append(f"{job.key} (needs a failed job)")
+                self.changed = True
+
+    def ready(self) -> list[Job]:
+        settled = self.done | self.failed | self.progress.running
+        return [j for j in self.jobs if j.key not in settled and set(j.needs) <= self.done]
+
+    def held_elsewhere(self, job: Job) -> bool:
+        """Whether another process is building ``job``'s id now (said once per job)."""
+        holder = None if self.run.force else self.watch.holder(job.artifact_id)
+        if holder is not None and job.key not in self.deferred:
+            self.say(f"{job.key}: {holder.says()} is building {job.artifact_id}; it waits")
+            self.deferred.add(job.key)
+        return holder is not None
+
+    def served(self, job: Job) -> bool:
+        """Whether ``job``'s artifact was published meanwhile (by a lease this waited on)."""
+        from perp_cli.stages.common import existing
+
+        if self.run.force or not self.run.store.exists(job.kind, job.artifact_id):
+            return False
+        if existing(self.run, job.kind, job.artifact_id) is None:
+            return False
+        self.done.add(job.key)
+        self.progress.cached += 1
+        self.say(f"{job.key}: {job.artifact_id} built by another process: served")
+        self.changed = True
+        return True
+
+    def settle(self, job: Job, began: float, future: cf.Future, logs: Path) -> None:
+        self.progress.running.discard(job.key)
+        self.changed = True
+        try:
+            result = future.result()
+        except Exception as exc:  # a Ray worker that died, or an executor failure
+            outcome, why = Outcome(-1), f"{type(exc).__name__}: {exc}"
+        else:
+            outcome = result if isinstance(result, Outcome) else Outcome(int(result))
+            why = f"exit {outcome.code}"
+        wall = time.monotonic() - began
+        if outcome.code == 0 and outcome.served:
+            self.done.add(job.key)
+            self.progress.cached += 1
+            self.say(
+                f"{job.key}: {job.artifact_id} built by another process: served in {wall:.1f} s"
+            )
+        elif outcome.code == 0:
+            self.done.add(job.key)
+            self.progress.done += 1
+            self.progress.walls.append(wall)
+            self.say(f"{job.key}: built {job.artifact_id} in {wall:.1f} s")
+        else:
+            self.failed.add(job.key)
+            self.progress.failed.append(f"{job.key} ({why}; see {logs / (job.key + '.log')})")
 
 
 def grid_rollouts(run: Run, jobs: Sequence[Job]):

@@ -32,8 +32,8 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("perp_cli.sim", "perp_cli.twin", "perp_cli.fast_trpo", "perp_cli.dti", "perp_cli.viz.ring"),
     ("perp_cli.policies", "perp_cli.evaluation"),
     ("perp_cli.pipeline",),
-    ("perp_cli.stages", "perp_cli.viz", "perp_cli.sweep", "perp_cli.study", "perp_cli.reproduce",
-     "perp_cli.headroom", "perp_cli.drive"),
+    ("perp_cli.stages", "perp_cli.viz", "perp_cli.sweep", "perp_cli.lanes", "perp_cli.study",
+     "perp_cli.reproduce", "perp_cli.headroom", "perp_cli.drive"),
     ("perp_cli.cli", "perp_cli.__main__"),
 )  # fmt: skip
 

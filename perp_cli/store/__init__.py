@@ -8,7 +8,8 @@ manifest holds and how an id is made: ``perp_cli.manifest``; what it may say:
 
 - ``reader``: the layers, ``open`` and ``verify`` (every read checks the files' sha256);
 - ``staleness``: whether an input was rebuilt since, a pure function of manifests;
-- ``publisher``: locks, staging directories and the atomic rename into place.
+- ``publisher``: leases and locks (``lease``: who builds an id now), staging directories
+  and the atomic rename into place.
 
 ``ArtifactStore`` here is the reader plus the one decision that needs all three: ``build``
 serves the artifact if it is there and not stale, else makes and publishes it; whether it is
@@ -43,6 +44,7 @@ from perp_cli.manifest import (
     sha256_file,
 )
 from perp_cli.manifest_rules import check_id
+from perp_cli.store.lease import Holder
 from perp_cli.store.publisher import Publisher
 from perp_cli.store.reader import StoreReader, new_store
 from perp_cli.store.staleness import stale_reasons
@@ -167,7 +169,15 @@ class ArtifactStore(StoreReader):
             return found.artifact, True
         if found is not None and log is not None:
             log(f"rebuilding {artifact_id}: {found.stale[0]}")
-        with self.publisher.lock(artifact_id):
+
+        def waiting(holder: Holder) -> None:
+            if log is not None:
+                log(
+                    f"waiting for {kind} {artifact_id}: {holder.says()} is building it "
+                    f"(its lease lasts {holder.seconds:g} s unrenewed); then it is served"
+                )
+
+        with self.publisher.lease(artifact_id, waiting), self.publisher.lock(artifact_id):
             # Another process may have published the same id while we waited: look again
             # only then (its manifest is another file), not for every build.
             if not force and self._stamp(kind, artifact_id) != stamp:

@@ -1,12 +1,14 @@
-"""Writing a store: per-id locks, staging directories, publishing (design §8.3).
+"""Writing a store: per-id leases and locks, staging directories, publishing (design §8.3).
 
-An artifact is made in a private staging directory inside the store (``.tmp/``, on the
-same filesystem so that the final rename is atomic), its manifest written last, everything
-fsynced, then renamed into place under a per-id lock: a crash, a Ctrl-C or a concurrent
-build never leaves half an artifact. Staging directories that a killed build (SIGKILL,
-power loss) left are *orphaned* and removed by the next build (``clean_orphaned_staging``).
-Resume checkpoints live apart (``.resume/<id>/``), outliving a failed build. This module
-reads no artifact and decides nothing about what to build: ``ArtifactStore.build`` does.
+A build holds its id's lease (``perp_cli.store.lease``: which process builds it, renewed
+while it runs, dead when its holder is) and, inside it, the id's flock. An artifact is
+made in a private staging directory inside the store (``.tmp/``, on the same filesystem so
+that the final rename is atomic), its manifest written last, everything fsynced, then
+renamed into place: a crash, a Ctrl-C or a concurrent build never leaves half an artifact.
+Staging directories that a killed build (SIGKILL, power loss) left are *orphaned* and
+removed by the next build (``clean_orphaned_staging``). Resume checkpoints live apart
+(``.resume/<id>/``), outliving a failed build. This module reads no artifact and decides
+nothing about what to build: ``ArtifactStore.build`` does.
 """
 
 from __future__ import annotations
@@ -36,11 +38,13 @@ from perp_cli.manifest import (
     sha256_file,
 )
 from perp_cli.manifest_rules import is_any_artifact_id
+from perp_cli.store.lease import Holder, Leases
 from perp_cli.versions import code_versions
 
 #: Staging directories, named ``<id>-<random>`` so that cleaning finds the lock of each.
 _STAGING = ".tmp"
 _LOCKS = ".locks"
+_LEASES = ".leases"
 #: Resume checkpoints of interrupted trainings, one directory per artifact id: apart from
 #: the staging directories, which a failure or a Ctrl-C removes.
 _RESUME = ".resume"
@@ -49,14 +53,16 @@ _RESUME = ".resume"
 class Publisher:
     """Puts finished artifacts into the store at ``root``; see the module docstring."""
 
-    def __init__(self, root: Path) -> None:
+    def __init__(self, root: Path, lease_seconds: float | None = None) -> None:
         self.root = root
+        self.leases = Leases(root / _LEASES, lease_seconds)
 
     def ensure_writable(self) -> None:
         try:
             self.root.mkdir(parents=True, exist_ok=True)
             (self.root / _STAGING).mkdir(exist_ok=True)
             (self.root / _LOCKS).mkdir(exist_ok=True)
+            (self.root / _LEASES).mkdir(exist_ok=True)
             probe = tempfile.NamedTemporaryFile(dir=self.root / _STAGING, delete=True)
             probe.close()
         except (NotADirectoryError, FileExistsError):
@@ -79,6 +85,13 @@ class Publisher:
                 "made of it."
             )
         return self.root / _RESUME / artifact_id
+
+    def lease(
+        self, artifact_id: str, on_wait: Callable[[Holder], None] | None = None
+    ) -> contextlib.AbstractContextManager[Holder]:
+        """Held while ``artifact_id`` is built: which process builds it, across hosts; a
+        holder that dies frees it within the lease's length (``perp_cli.store.lease``)."""
+        return self.leases.hold(artifact_id, on_wait)
 
     @contextlib.contextmanager
     def lock(self, artifact_id: str) -> Iterator[None]:
