@@ -7,7 +7,9 @@ where each rollout starts its own SUMO (libsumo runs one simulation per process)
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
+import os
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
@@ -172,10 +174,35 @@ def _iterate(tasks: list[RolloutTask], jobs: int) -> Iterator:
     # forkserver: workers never inherit a live libsumo or torch's thread pools. Workers
     # ignore Ctrl-C: the parent alone is interrupted, and leaving the `with` ends the pool,
     # instead of every worker printing a KeyboardInterrupt traceback.
-    with mp.get_context("forkserver").Pool(
-        jobs, initializer=_ignore_interrupts, maxtasksperchild=50
-    ) as pool:
+    with (
+        _one_thread_each(),
+        mp.get_context("forkserver").Pool(
+            jobs, initializer=_ignore_interrupts, maxtasksperchild=50
+        ) as pool,
+    ):
         yield from pool.imap(run_rollout, tasks, chunksize=1)
+
+
+#: The thread counts of torch (OpenMP, MKL), numpy's BLAS and numba.
+_THREADS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def _one_thread_each() -> Iterator[None]:
+    """Rollout workers started meanwhile run one thread each: the pool is the rollouts'
+    parallelism, sized to the cores (``eval.jobs``, a sweep lane's share), and a worker's
+    own thread pools would only make more busy threads than cores. The libraries read
+    these once, when a worker (or the forkserver it is forked from) loads them."""
+    saved = {name: os.environ.get(name) for name in _THREADS}
+    os.environ.update(dict.fromkeys(_THREADS, "1"))
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
 
 
 def _ignore_interrupts() -> None:

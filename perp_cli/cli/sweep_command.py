@@ -27,19 +27,28 @@ from perp_cli.errors import UserError
 from perp_cli.names import POLICIES, VARIANTS
 
 ExecutorOpt = Annotated[str, typer.Option(help="local (processes) | ray.")]
-JobsOpt = Annotated[int, typer.Option(min=1, help="Jobs at a time (Ray: CPUs).")]
+JobsOpt = Annotated[
+    int,
+    typer.Option(
+        min=1,
+        help="Jobs at a time, each in a lane with its share of the cores (Ray: CPUs).",
+    ),
+]
 RayAddressOpt = Annotated[
     str | None, typer.Option("--ray-address", help="An existing Ray cluster [a local Ray].")
 ]
 
 
 def _executor(executor: str, ray_address: str | None, jobs: int):
-    """The executor's ``(submit, close)`` (``perp_cli.sweep``): Ray's or local processes."""
-    from perp_cli import sweep as grid
+    """The executor's ``(submit, close)`` (``perp_cli.lanes``): Ray's, or local processes
+    in lanes that split this machine's cores (said on stderr)."""
+    from perp_cli import lanes
 
     if executor == "ray":
-        return grid.ray_executor(ray_address, jobs)
-    return grid.local_executor(jobs)
+        return lanes.ray_executor(ray_address, jobs)
+    cores = lanes.machine_cores()
+    typer.echo(lanes.describe(lanes.split(cores, jobs), cores), err=True)
+    return lanes.local_executor(jobs, cores)
 
 
 @stage_command("sweep")
