@@ -152,8 +152,17 @@ def _clock(seconds: float) -> str:
     return f"{hours}h{minutes:02d}m" if hours else f"{minutes}m{secs:02d}s"
 
 
+#: What a grid's jobs skip: an eval's own report (tables, figures and the report artifact,
+#: 2 s of a quick eval job's 9), which the grid, reading its evals itself, never shows.
+_NO_REPORT = {"eval": ("--no-report",)}
 #: Seconds between looks at the leases of jobs another process is building.
 LEASE_POLL_SECONDS = 1.0
+
+
+def job_argv(job: Job, shared: Sequence[str], force: bool = False) -> list[str]:
+    """The command line a grid runs for ``job``: its own, what the grid's jobs skip, the
+    grid's shared options (store, flags), ``--force`` if the grid was forced."""
+    return [*job.argv, *_NO_REPORT.get(job.kind, ()), *shared, *(["--force"] if force else [])]
 
 
 def execute(
@@ -191,7 +200,7 @@ def execute(
             if grid.served(job):
                 served = True  # the jobs that need it may be ready now
                 continue
-            argv = [*job.argv, *shared, *(["--force"] if run.force else [])]
+            argv = job_argv(job, shared, run.force)
             grid.say_new_store()
             futures[submit(job, argv, str(logs / f"{job.key}.log"))] = (job, time.monotonic())
             progress.running.add(job.key)

@@ -99,3 +99,22 @@ def test_rollout_workers_start_with_one_thread_each(monkeypatch):
     with evaluation._one_thread_each():
         assert os.environ["OMP_NUM_THREADS"] == os.environ["NUMBA_NUM_THREADS"] == "1"
     assert os.environ["OMP_NUM_THREADS"] == "2" and "NUMBA_NUM_THREADS" not in os.environ
+
+
+def test_a_grids_evals_skip_their_own_report(make_run):
+    """The grid reads its evals itself: an eval job draws no report nobody sees."""
+    import concurrent.futures as cf
+
+    run, jobs = _jobs(make_run)
+    argvs = {}
+
+    def submit(job, argv, log):
+        argvs[job.kind] = argv
+        done: cf.Future[lanes.Outcome] = cf.Future()
+        done.set_result(lanes.Outcome(0))
+        return done
+
+    sweep.execute(run, jobs, ["--artifacts", "/s"], submit, 2, run.store.root / "logs", print)
+    evaluation = next(j for j in jobs if j.kind == "eval")
+    assert argvs["eval"] == [*evaluation.argv, "--no-report", "--artifacts", "/s"]
+    assert "--no-report" not in argvs["pcp"]

@@ -243,6 +243,14 @@ def evaluate(
         ),
     ] = None,
     compare_paper: ComparePaperOpt = True,
+    draw_report: Annotated[
+        bool,
+        typer.Option(
+            "--report/--no-report",
+            help="Then print the tables and draw the figures (the report artifact); a sweep's "
+            "or study's evals, which it reads itself, skip it.",
+        ),
+    ] = True,
     force: ForceOpt = False,
     build_missing: BuildMissingOpt = False,
 ) -> None:
@@ -268,6 +276,8 @@ def evaluate(
             for d in deltas or list(run.cfg.eval.deltas or []):
                 plan.announce(run, plan.steps(run, pipeline.evaluation(d, names)))
         evals = stage.evaluate_deltas(run, deltas, names, plan.need(run))
+        if not draw_report:
+            return
         # The report of what was just evaluated: its own artifact, never forced.
         again = dataclasses.replace(run, force=False)
         report.run(again, evals, fmt="rich", compare_paper=compare_paper)
