@@ -31,6 +31,7 @@ import numpy as np
 
 from perp_cli.manifest import InputRecord
 from perp_cli.manifest_rules import is_artifact_id
+from perp_cli.store.publisher import fsync_dir
 
 #: Pending drives, beside the store's ``.tmp`` (which every build cleans: not here).
 PENDING = ".drives"
@@ -88,15 +89,7 @@ def write_table(table, path: Path, artifact_id: str | None = None) -> None:
     with temporary.open("rb") as handle:
         os.fsync(handle.fileno())
     os.replace(temporary, path)
-    _fsync_dir(path.parent)
-
-
-def _fsync_dir(directory: Path) -> None:
-    fd = os.open(directory, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
+    fsync_dir(path.parent)
 
 
 @dataclass
@@ -123,7 +116,7 @@ class PendingDrive:
         with temporary.open("rb") as file:
             os.fsync(file.fileno())
         os.replace(temporary, directory / _DESCRIPTION)
-        _fsync_dir(directory)
+        fsync_dir(directory)
         return cls(directory, handle)
 
     def write_part(self, steps: dict[str, list], ring: dict[str, list]) -> None:

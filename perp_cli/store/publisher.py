@@ -147,7 +147,7 @@ class Publisher:
             shutil.rmtree(trash, ignore_errors=True)
         else:
             staging.rename(target)
-        _fsync_dir(target.parent)
+        fsync_dir(target.parent)
 
     def clean_orphaned_staging(self) -> None:
         """Remove staging directories left by builds that were killed (SIGKILL, power loss)."""
@@ -220,10 +220,11 @@ def _fsync_tree(directory: Path) -> None:
         if path.is_file():
             with path.open("rb") as handle:
                 os.fsync(handle.fileno())
-    _fsync_dir(directory)
+    fsync_dir(directory)
 
 
-def _fsync_dir(directory: Path) -> None:
+def fsync_dir(directory: Path) -> None:
+    """Make a rename or a new entry in ``directory`` durable (the directory's own fsync)."""
     fd = os.open(directory, os.O_RDONLY)
     try:
         os.fsync(fd)
