@@ -9,7 +9,7 @@ change results: every id built on it changes, and the old artifacts are never se
 
 The JSON also records, per component, the fingerprints of the source that a version was
 accepted for: a hash of each module's syntax tree with docstrings removed, so that comments,
-docstrings and formatting never count. ``tests/test_code_versions.py`` fails when a
+docstrings and formatting never count. ``tests/store/test_code_versions.py`` fails when a
 component's source no longer matches any fingerprint of its version. A change that keeps
 results exactly (a refactor, checked by rerunning ``perp eval --quick``) is recorded with
 ``python -m perp_cli.versions accept COMPONENT``; any other with ``bump``.

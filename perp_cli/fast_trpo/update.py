@@ -19,8 +19,8 @@ about 0.06 s with 128 rings. This update computes the same quantities another wa
   as SB3's buffer) and the same Adam steps, in one compiled call (``critic.py``).
 
 The same hyperparameters and random draws (the CG's torch noise, the permutations) in the
-same order, so the same algorithm: ``tests/test_fast_trpo.py`` holds every parameter's step
-to sb3-contrib's on one real batch. Not the same bits: float32 sums in
+same order, so the same algorithm: ``tests/fast_trpo/test_fast_trpo.py`` holds every
+parameter's step to sb3-contrib's on one real batch. Not the same bits: float32 sums in
 another order, so a training drifts apart from sb3-contrib's over iterations, and "fast" is
 its own artifact id.
 """

@@ -9,7 +9,7 @@ same per-vehicle HBEFA values in C++ (the ring has no internal lanes, so every f
 is on one of the four arcs), in four calls instead of forty: the per-vehicle reads were a
 fifth of an eval step (``bench/sim_throughput.py``). Only the order of the additions
 differs: the two totals agreed to 6e-16 relative over 3,000 steps of stop-and-go, and
-``tests/test_sim_env.py`` holds them within 1e-13.
+``tests/sim/test_sim_env.py`` holds them within 1e-13.
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """The twin against SUMO, run for run: the same start, speed factors and ego commands in
-both, every vehicle's speed after every sim step (``tests/test_twin.py`` and
+both, every vehicle's speed after every sim step (``tests/twin/test_twin.py`` and
 ``bench/twin_fidelity.py``). SUMO is started only when ``sumo_trace`` is called.
 """
 

@@ -172,7 +172,7 @@ def test_registered_id_makes_the_env(ring):
 
 
 def _readme_env_snippet() -> str:
-    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text(encoding="utf-8")
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text(encoding="utf-8")
     section = readme.split("### The gymnasium env (`perp/Ring-v0`)", 1)[1]
     return section.split("```python\n", 1)[1].split("```", 1)[0]
 
@@ -184,7 +184,7 @@ def test_the_readmes_env_snippet_runs_as_pasted_without_a_display(tmp_path):
     assert "import perp_cli\n" in snippet.replace("  # registers perp/Ring-v0", "")
     assert "perp_cli.sim" not in snippet and "skip_render_check=True" in snippet
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
-    env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parent.parent),
+    env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parents[2]),
                                           env.get("PYTHONPATH", "")])  # fmt: skip
     ran = subprocess.run(
         [sys.executable, "-c", snippet], cwd=tmp_path, env=env, capture_output=True, text=True

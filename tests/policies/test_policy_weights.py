@@ -15,7 +15,7 @@ from perp_cli.policies.mlp import MLPActor
 from perp_cli.store import ArtifactStore
 
 pytestmark = pytest.mark.slow  # about 30 TRPO.loads, no SUMO
-RESULTS = Path(__file__).resolve().parent.parent / "experiments" / "results"
+RESULTS = Path(__file__).resolve().parents[2] / "experiments" / "results"
 
 
 def _shipped():

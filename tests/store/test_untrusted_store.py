@@ -30,7 +30,7 @@ from perp_cli.manifest import KINDS, Manifest, content_sha256
 
 pytestmark = [pytest.mark.sumo, pytest.mark.slow]
 runner = CliRunner()
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 #: The eval every test here stands on: the PCP, V-RP and OSL at δ = 20 (no DTI: quicker).
 EVAL = ["--delta", "20", "--policy", "vrp", "--baselines", "osl,pcp"]
 

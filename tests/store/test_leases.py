@@ -26,7 +26,7 @@ from perp_cli.store.lease import Holder, Leases, lease_seconds
 
 CONFIG = {"delta": 20, "seed": 0, "scenario": {}, "pcp": {"iterations": 1}}
 PCP_ID = artifact_id("pcp", CONFIG, [], "pcp-d20")
-CLAIMS = Path(__file__).resolve().parent.parent / "experiments" / "claims.toml"
+CLAIMS = Path(__file__).resolve().parents[2] / "experiments" / "claims.toml"
 
 #: A process that takes the lease of PCP_ID in STORE (as host HOST), says so, and sleeps.
 HOLDER = textwrap.dedent(

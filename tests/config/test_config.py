@@ -128,7 +128,7 @@ def test_each_marker_says_how_its_key_enters_the_id():
 
 def test_the_keys_each_section_hashes_at_its_defaults():
     """What the markers add up to (design §8.2): a marker changed by mistake shows here, and
-    in tests/test_shipped_configs.py as changed ids."""
+    in tests/stages/test_shipped_configs.py as changed ids."""
     cfg = PerpConfig()
     hashed = {name: set(stage_config(cfg, name)[name]) for name in ("pcp", "residual", "eval")}
     trpo = {"iterations", "warmup_steps", "horizon", "gamma", "learning_rate", "net_arch"}

@@ -150,7 +150,7 @@ def test_colliding_rollouts_are_counted_and_left_out():
 
 def test_report_needs_evals(store_root):
     # An empty store: run perp eval. Over the shipped store, whose evals are of its own
-    # config: the flag that finds them (tests/test_shipped_configs.py has the details).
+    # config: the flag that finds them (tests/stages/test_shipped_configs.py has the details).
     result = runner.invoke(app, ["report", "--latest", "--no-shipped"])
     assert result.exit_code == 2 and "run `perp eval` first" in result.output
     result = runner.invoke(app, ["report", "--latest"])

@@ -199,7 +199,8 @@ def test_on_epoch_reports_every_epoch(small_data) -> None:
 
 
 def test_latent_separates_standin_traits_better_than_chance() -> None:
-    # 10 rollouts per trait, as the real-rollout check in test_collect_dti.py; chance is 0.2.
+    # 10 rollouts per trait, as the real-rollout check in tests/stages/test_collect_dti.py;
+    # chance is 0.2.
     data = standin_dataset(per_trait=10, steps=100, stride=4, seed=0)
     result = train_vae(*data, cfg=FAST, seed=0)
     assert result.metrics["knn_accuracy"] > 0.4
@@ -293,5 +294,5 @@ def test_weights_that_do_not_fit_the_config_are_an_artifact_error(
 
 def test_importing_the_package_does_not_import_torch() -> None:
     code = "import sys, perp_cli.dti; assert 'torch' not in sys.modules, 'torch imported'"
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     subprocess.run([sys.executable, "-c", code], check=True, cwd=root)

@@ -69,7 +69,7 @@ def test_manifest_records_the_code_versions(quick_eval):
         assert manifest.code_versions == versions.code_versions(manifest.kind), path
         assert set(manifest.code_versions) == set(versions.KIND_COMPONENTS[manifest.kind])
         seen.add(manifest.kind)
-    # A drive is recorded from a person, not in the chain (tests/test_drive.py builds one).
+    # A drive is recorded from a person, not in the chain (tests/drive/test_drive.py builds one).
     assert seen == set(versions.KIND_COMPONENTS) - {"drive"}
 
 

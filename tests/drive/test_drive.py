@@ -23,7 +23,7 @@ from typer.testing import CliRunner
 
 from perp_cli.cli import app
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 PAPER_CONFIG = REPO / "experiments" / "results" / "paper" / "config.toml"
 runner = CliRunner()
 pytestmark = pytest.mark.sumo

@@ -22,7 +22,7 @@ from perp_cli.policies import checkpoint
 from perp_cli.report import export
 from perp_cli.store import ArtifactStore
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 SHIPPED = [ROOT / "experiments" / "results" / "paper", ROOT / "experiments" / "results" / "twin"]
 
 

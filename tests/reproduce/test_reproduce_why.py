@@ -17,7 +17,7 @@ from perp_cli.manifest import Environment, GitInfo, Manifest
 from perp_cli.reproduce import BEHAVES_DIFFERENTLY, BEHAVES_SAME, behaviour, why
 from perp_cli.store import ArtifactStore
 
-RESULTS = Path(__file__).resolve().parent.parent / "experiments" / "results"
+RESULTS = Path(__file__).resolve().parents[2] / "experiments" / "results"
 
 _HOST = dict(
     python="3.11.7",
