@@ -1,6 +1,7 @@
 """The rules a store from elsewhere is held to, one by one on real files (no SUMO): ids and
 file paths of manifests, strictly parsed configs, resume checkpoints that are data only,
-weights checked against the config, and ``report --out``'s ledger."""
+and weights checked against the config; ``report --out``'s ledger is in
+tests/report/test_report_export.py."""
 
 from __future__ import annotations
 
@@ -19,7 +20,6 @@ from perp_cli import manifest_rules
 from perp_cli.errors import ArtifactError, ArtifactValueError, UserError
 from perp_cli.manifest import Manifest, check_manifest
 from perp_cli.policies import checkpoint
-from perp_cli.report import export
 from perp_cli.store import ArtifactStore
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -321,58 +321,3 @@ def test_a_planted_checkpoint_is_unusable_and_runs_nothing(tmp_path, planted, sa
     assert not marker.exists()
     pickle.loads(live)
     assert marker.exists(), "the planted payload was live"
-
-
-# --------------------------------------------------------------------------- report --out
-
-
-def _report_files(tmp_path: Path, text: str) -> list[tuple[str, Path]]:
-    source = tmp_path / f"report-{len(text)}"
-    source.mkdir(exist_ok=True)
-    files = []
-    for name in ("tables.md", "time_space_d20.png", "conftest.py", "sub/.bashrc"):
-        path = source / name
-        path.parent.mkdir(exist_ok=True)
-        path.write_text(f"{text} {name}")
-        files.append((name, path))
-    return files
-
-
-def test_export_writes_only_report_names_and_records_them(tmp_path):
-    out = tmp_path / "out"
-    left_out = export.export(_report_files(tmp_path, "one"), out)
-    assert left_out == ["conftest.py", "sub/.bashrc"]
-    assert sorted(p.name for p in out.iterdir()) == [
-        ".perp-report.json",
-        "tables.md",
-        "time_space_d20.png",
-    ]
-    ledger = json.loads((out / export.LEDGER).read_text())["files"]
-    assert set(ledger) == {"tables.md", "time_space_d20.png"}
-    # A report may replace what a report wrote there and nobody changed.
-    export.export(_report_files(tmp_path, "second"), out)
-    assert (out / "tables.md").read_text() == "second tables.md"
-
-
-def test_export_refuses_a_file_it_did_not_write_unless_overwrite(tmp_path):
-    out = tmp_path / "out"
-    out.mkdir()
-    (out / "tables.md").write_text("mine")
-    with pytest.raises(UserError, match=r"tables\.md, which no perp report wrote there"):
-        export.export(_report_files(tmp_path, "one"), out)
-    assert sorted(p.name for p in out.iterdir()) == ["tables.md"]
-    export.export(_report_files(tmp_path, "one"), out, overwrite=True)
-    assert (out / "tables.md").read_text() == "one tables.md"
-
-
-def test_export_replaces_a_link_never_writes_through_it(tmp_path):
-    out = tmp_path / "out"
-    out.mkdir()
-    victim = tmp_path / "victim.txt"
-    victim.write_text("precious")
-    (out / "tables.md").symlink_to(victim)
-    with pytest.raises(UserError, match="--overwrite"):
-        export.export(_report_files(tmp_path, "one"), out)
-    export.export(_report_files(tmp_path, "one"), out, overwrite=True)
-    assert victim.read_text() == "precious"
-    assert not (out / "tables.md").is_symlink()
