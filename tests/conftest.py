@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import shutil
+
 import pytest
 
 
@@ -144,3 +146,34 @@ def ring():
     yield make
     for env in made:
         env.close()
+
+
+@pytest.fixture
+def chromium(monkeypatch):
+    """``chromium(window_size="1280,900")`` → a headless Debian chromium under selenium (quit
+    after the test), or a skip saying what is missing: the HTML report's and the driving
+    page's browser tests share it."""
+    monkeypatch.setenv("SE_OFFLINE", "true")  # selenium must never look for a driver online
+    webdriver = pytest.importorskip("selenium.webdriver", reason="selenium is not installed")
+    names = ("chromium", "chromium-browser", "google-chrome")
+    browser = next((shutil.which(n) for n in names if shutil.which(n)), None)
+    driver = shutil.which("chromedriver")
+    if browser is None or driver is None:
+        pytest.skip("no browser: apt-get install chromium chromium-driver (CI installs both)")
+    from selenium.webdriver.chrome.service import Service
+
+    made = []
+
+    def make(window_size: str = "1280,900"):
+        options = webdriver.ChromeOptions()
+        options.binary_location = browser
+        for flag in ("--headless=new", "--no-sandbox", "--disable-gpu",
+                     "--disable-dev-shm-usage", f"--window-size={window_size}"):  # fmt: skip
+            options.add_argument(flag)
+        options.set_capability("goog:loggingPrefs", {"browser": "ALL"})
+        made.append(webdriver.Chrome(service=Service(executable_path=driver), options=options))
+        return made[-1]
+
+    yield make
+    for each in made:
+        each.quit()

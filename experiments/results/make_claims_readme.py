@@ -43,11 +43,14 @@ STUDY_FILE = RESULTS.parent / "claims.toml"
 FIGURE_DELTA = 20
 
 
-def claims_markdown() -> str:
+def study_markdown(study_file: Path, quick: bool = False, store: Path | None = None) -> str:
+    """``perp report --claims STUDY --format markdown`` as a user runs it: the shipped stores
+    as read-only layers under an empty store of the user's (or ``store``, a try's). Every
+    store README of this folder prints its tables with it, so they are the command's bytes."""
     with tempfile.TemporaryDirectory() as empty:
         done = subprocess.run(
-            ["perp", "report", "--claims", str(STUDY_FILE), "--format", "markdown",
-             "--artifacts", empty],
+            ["perp", "report", "--claims", str(study_file), "--format", "markdown",
+             "--artifacts", str(store or empty), *(["--quick"] if quick else [])],
             check=True, capture_output=True, text=True,
         )  # fmt: skip
     return done.stdout
@@ -177,7 +180,7 @@ def main() -> None:
         "",
         "`perp report --claims experiments/claims.toml --format markdown` prints exactly this:",
         "",
-        claims_markdown(),
+        study_markdown(STUDY_FILE),
         "## Per ego, over training seeds",
         "",
         study.ego_tables(run, spec, jobs),

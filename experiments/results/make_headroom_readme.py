@@ -18,13 +18,11 @@ from __future__ import annotations
 
 import argparse
 import shutil
-import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
 import pandas as pd
-from make_claims_readme import size_of  # this folder's: the same measure of a store
+from make_claims_readme import size_of, study_markdown  # this folder's, shared
 
 from perp_cli import headroom, study
 from perp_cli.config import resolve_config
@@ -42,18 +40,12 @@ SHIPPED = ("eval", "logs", "figures", "README.md")
 
 
 def tables_markdown(quick: bool, store: Path) -> str:
-    """The report as a user gets it: the shipped store as a read-only layer (a try's store,
-    not shipped, as the user's)."""
-    with tempfile.TemporaryDirectory() as empty:
-        user = empty if store == RESULTS / "headroom" else str(store)
-        done = subprocess.run(
-            ["perp", "report", "--claims", str(STUDY_FILE), "--format", "markdown",
-             "--artifacts", user, *(["--quick"] if quick else [])],
-            check=True, capture_output=True, text=True,
-        )  # fmt: skip
-    if "Headroom: what advice could do" not in done.stdout:  # never ship a README without them
-        raise SystemExit(f"perp report --claims printed no headroom table: {done.stderr}")
-    return done.stdout
+    """The headroom tables as a user gets them (a try's store, not shipped, as the user's)."""
+    shipped = store == RESULTS / "headroom"
+    tables = study_markdown(STUDY_FILE, quick, None if shipped else store)
+    if "Headroom: what advice could do" not in tables:  # never ship a README without them
+        raise SystemExit("perp report --claims printed no headroom table")
+    return tables
 
 
 def keep_shipped(jobs: list, log: Path | None) -> list[str]:

@@ -21,13 +21,11 @@ from __future__ import annotations
 import argparse
 import functools
 import shutil
-import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
 import pandas as pd
-from make_claims_readme import size_of  # this folder's: the same measure of a store
+from make_claims_readme import size_of, study_markdown  # this folder's, shared
 
 from perp_cli import study
 from perp_cli.config import resolve_config
@@ -45,16 +43,6 @@ RESULTS = Path(__file__).resolve().parent
 STORE = RESULTS / "penetration"
 STUDY_FILE = RESULTS.parent / "penetration.toml"
 SHIPPED_KINDS = ("pcp", "dti", "residual", "eval")
-
-
-def tables_markdown(quick: bool) -> str:
-    with tempfile.TemporaryDirectory() as empty:
-        done = subprocess.run(
-            ["perp", "report", "--claims", str(STUDY_FILE), "--format", "markdown",
-             "--artifacts", empty, *(["--quick"] if quick else [])],
-            check=True, capture_output=True, text=True,
-        )  # fmt: skip
-    return done.stdout
 
 
 @functools.cache
@@ -271,7 +259,7 @@ def main() -> None:
         "`perp report --claims experiments/penetration.toml --format markdown` prints exactly "
         "this:",
         "",
-        tables_markdown(args.quick),
+        study_markdown(STUDY_FILE, args.quick),
         "## What grows with k",
         "",
         *per_ego,

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import signal
 import socket
 import subprocess
@@ -68,36 +67,6 @@ def _serve(root: Path, *argv: str) -> tuple[subprocess.Popen, str]:
 def _finish(process: subprocess.Popen, timeout: float = 60) -> tuple[str, str]:
     out, err = process.communicate(timeout=timeout)
     return out, err
-
-
-@pytest.fixture
-def chromium(monkeypatch):
-    """``chromium()`` → a headless Debian chromium under selenium (quit after the test), or a
-    skip saying what is missing."""
-    monkeypatch.setenv("SE_OFFLINE", "true")  # selenium must never look for a driver online
-    webdriver = pytest.importorskip("selenium.webdriver", reason="selenium is not installed")
-    names = ("chromium", "chromium-browser", "google-chrome")
-    browser = next((shutil.which(n) for n in names if shutil.which(n)), None)
-    driver = shutil.which("chromedriver")
-    if browser is None or driver is None:
-        pytest.skip("no browser: apt-get install chromium chromium-driver (CI installs both)")
-    from selenium.webdriver.chrome.service import Service
-
-    made = []
-
-    def make():
-        options = webdriver.ChromeOptions()
-        options.binary_location = browser
-        for flag in ("--headless=new", "--no-sandbox", "--disable-gpu",
-                     "--disable-dev-shm-usage", "--window-size=1280,900"):  # fmt: skip
-            options.add_argument(flag)
-        options.set_capability("goog:loggingPrefs", {"browser": "ALL"})
-        made.append(webdriver.Chrome(service=Service(executable_path=driver), options=options))
-        return made[-1]
-
-    yield make
-    for browser_ in made:
-        browser_.quit()
 
 
 def _wait(browser, script: str, timeout: float = 30):

@@ -133,28 +133,8 @@ def test_a_report_made_before_html_is_rendered_again(quick_eval, tmp_path):
 # --------------------------------------------------------------------------- a real browser
 
 
-def _chromium():
-    """A headless Debian chromium under selenium, or a skip saying what is missing."""
-    webdriver = pytest.importorskip("selenium.webdriver", reason="selenium is not installed")
-    names = ("chromium", "chromium-browser", "google-chrome")
-    browser = next((shutil.which(n) for n in names if shutil.which(n)), None)
-    driver = shutil.which("chromedriver")
-    if browser is None or driver is None:
-        pytest.skip("no browser: apt-get install chromium chromium-driver (CI installs both)")
-    options = webdriver.ChromeOptions()
-    options.binary_location = browser
-    for flag in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
-                 "--window-size=1280,1600"):  # fmt: skip
-        options.add_argument(flag)
-    options.set_capability("goog:loggingPrefs", {"browser": "ALL"})
-    from selenium.webdriver.chrome.service import Service
-
-    return webdriver.Chrome(service=Service(executable_path=driver), options=options)
-
-
 @pytest.mark.sumo
-def test_the_page_opens_whole_in_a_real_browser(quick_eval, tmp_path, monkeypatch):
-    monkeypatch.setenv("SE_OFFLINE", "true")  # selenium must never look for a driver online
+def test_the_page_opens_whole_in_a_real_browser(quick_eval, tmp_path, chromium):
     root, _ = quick_eval
     out = tmp_path / "html"
     argv = ["report", "--latest", "--quick", "--compare-paper", "--format", "html", "--out",
@@ -162,31 +142,28 @@ def test_the_page_opens_whole_in_a_real_browser(quick_eval, tmp_path, monkeypatc
     assert runner.invoke(app, argv).exit_code == 0
     expected_tables = len(json.loads((out / "tables.json").read_text()))
     expected_figures = len(list(out.glob("*.png")))
-    browser = _chromium()
-    try:
-        browser.get((out / "index.html").as_uri())
-        found = browser.execute_script(
-            """
-            const images = [...document.images];
-            return {
-              title: document.title,
-              tables: document.querySelectorAll("table").length,
-              captions: [...document.querySelectorAll("table caption")].map(c => c.textContent),
-              figures: document.querySelectorAll("figure img").length,
-              loaded: images.filter(i => i.complete && i.naturalWidth > 0).length,
-              fetched: performance.getEntriesByType("resource")
-                .map(e => e.name).filter(n => !n.startsWith("data:")),
-              banner: document.querySelector(".banner").textContent,
-              height: document.body.scrollHeight,
-            };
-            """
-        )
-        errors = [e for e in browser.get_log("browser") if e["level"] == "SEVERE"]
-        screenshot = tmp_path / "report.png"
-        browser.set_window_size(1280, min(int(found["height"]) + 100, 16000))
-        assert browser.save_screenshot(str(screenshot))
-    finally:
-        browser.quit()
+    browser = chromium(window_size="1280,1600")
+    browser.get((out / "index.html").as_uri())
+    found = browser.execute_script(
+        """
+        const images = [...document.images];
+        return {
+          title: document.title,
+          tables: document.querySelectorAll("table").length,
+          captions: [...document.querySelectorAll("table caption")].map(c => c.textContent),
+          figures: document.querySelectorAll("figure img").length,
+          loaded: images.filter(i => i.complete && i.naturalWidth > 0).length,
+          fetched: performance.getEntriesByType("resource")
+            .map(e => e.name).filter(n => !n.startsWith("data:")),
+          banner: document.querySelector(".banner").textContent,
+          height: document.body.scrollHeight,
+        };
+        """
+    )
+    errors = [e for e in browser.get_log("browser") if e["level"] == "SEVERE"]
+    screenshot = tmp_path / "report.png"
+    browser.set_window_size(1280, min(int(found["height"]) + 100, 16000))
+    assert browser.save_screenshot(str(screenshot))
     assert found["title"] == "perp report: δ = 20"
     assert found["tables"] == expected_tables and found["captions"][0].startswith("Table I")
     assert found["figures"] == expected_figures >= 4
