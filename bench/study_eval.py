@@ -5,7 +5,7 @@ Prints, measured in one run:
 1. The claims study's eval job (``perp study experiments/claims.toml``'s ``human-gap/
    eval-d20-s0``: seed 0's PCP, V-RP, TA-RP and PeRP from the shipped claims store, SUMO
    rollouts of 600 + 4,000 steps, ``--rollouts`` of the 50 per policy) run as the study runs
-   it, ``perp eval`` in a lane's process with the lane's environment (``perp_cli.lanes``):
+   it, ``perp eval`` in a lane's process with the lane's environment (``perp_cli.runs.lanes``):
    alone; beside the other lane's eval (δ = 50), as late in a study; beside the other lane's
    PCP training (the twin and the fast update), as early in one; and beside that training
    without the lanes' thread pins (how studies ran before them). Per rollout, split by phase:
@@ -96,19 +96,19 @@ class Phases:
         setattr(owner, name, timed)
 
     def install(self) -> None:
-        from perp_cli import evaluation
+        from perp_cli.pipeline import rollouts
         from perp_cli.sim import metrics, network, ring_env, sumo, sumo_ring
         from perp_cli.stages import evaluate
 
-        run_rollout = evaluation.run_rollout
+        run_rollout = rollouts.run_rollout
 
         def first(*args, **kwargs):
             if self.first_rollout is None:
                 self.first_rollout = time.time()
             return run_rollout(*args, **kwargs)
 
-        evaluation.run_rollout = first
-        self.wrap(evaluation, "run_rollout", "env, other")
+        rollouts.run_rollout = first
+        self.wrap(rollouts, "run_rollout", "env, other")
         self.wrap(sumo.Simulation, "start", "SUMO start")
         self.wrap(sumo_ring.SumoRing, "_warm_up", "warm-up")
         self.wrap(network, "populate", "warm-up")
@@ -117,7 +117,7 @@ class Phases:
         self.wrap(metrics.FleetRecorder, "record", "recorders (speeds, CO2, metrics)")
         self.wrap(metrics.FleetRecorder, "episode", "recorders (speeds, CO2, metrics)")
         self.wrap(evaluate, "_trajectory_frame", "trajectories")
-        self.wrap(evaluation.PolicySpec, "action", "policy + DTI inference")
+        self.wrap(rollouts.PolicySpec, "action", "policy + DTI inference")
         self.wrap(ring_env.RingEnv, "_decide", "policy + DTI inference")
         self.wrap(evaluate, "_write_parquet", "Parquet write")
 
@@ -164,7 +164,7 @@ def child(out: Path, profile: str, argv: list[str]) -> None:
 
 def eval_argv(delta: int, rollouts: int, store: Path) -> list[str]:
     """The study's command of seed 0's eval at ``delta`` (ego human-gap), on ``store``."""
-    from perp_cli.sweep import job_argv
+    from perp_cli.runs.sweep import job_argv
 
     job = _study_job(f"human-gap/eval-d{delta}-s0")
     shared = ["--artifacts", str(store), "--no-progress", "--set", f"eval.rollouts={rollouts}"]
@@ -174,7 +174,7 @@ def eval_argv(delta: int, rollouts: int, store: Path) -> list[str]:
 def train_argv(kind: str, store: Path) -> list[str]:
     """The study's training of seed 0's PCP or PeRP at δ = 20 (its inputs shipped), with more
     iterations than it ever finishes: it trains for as long as the eval beside it runs."""
-    from perp_cli.sweep import job_argv
+    from perp_cli.runs.sweep import job_argv
 
     job = _study_job(f"human-gap/{kind}-d20-s0")
     more = "pcp.iterations" if kind == "pcp" else "residual.iterations"
@@ -182,9 +182,9 @@ def train_argv(kind: str, store: Path) -> list[str]:
 
 
 def _study_job(key: str):
-    from perp_cli import study
     from perp_cli.config import resolve_config
-    from perp_cli.runtime import Run, open_store
+    from perp_cli.pipeline.runtime import Run, open_store
+    from perp_cli.runs import study
 
     spec = study.load(CLAIMS)
     run = Run(cfg=resolve_config([], []), store=open_store(Path(tempfile.gettempdir())), command=[])
@@ -194,7 +194,7 @@ def _study_job(key: str):
 def lane_env(pinned: bool) -> dict[str, str]:
     """Each lane's environment with two lanes on this machine: the lanes' pins, or (not
     ``pinned``) this process's own, as lanes ran before them."""
-    from perp_cli import lanes
+    from perp_cli.runs import lanes
 
     share = lanes.split(lanes.machine_cores(), 2)[0].threads
     return lanes.lane_environment(share) if pinned else dict(os.environ)
@@ -368,7 +368,7 @@ def main() -> None:
 
 
 def _cores() -> tuple[int, ...]:
-    from perp_cli.lanes import machine_cores
+    from perp_cli.runs.lanes import machine_cores
 
     return machine_cores()
 

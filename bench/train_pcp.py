@@ -25,11 +25,11 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from perp_cli.config import PAPER_DELTAS, TRAITS, resolve_config
-from perp_cli.evaluation import PolicySpec, RolloutTask, run_rollouts
 from perp_cli.names import PCP_LEVELS
+from perp_cli.pipeline.rollouts import PolicySpec, RolloutTask, run_rollouts
+from perp_cli.pipeline.runtime import Run
 from perp_cli.policies import pcp as pcp_policy
 from perp_cli.policies.osl import equilibrium_speed
-from perp_cli.runtime import Run
 from perp_cli.seeding import episode_seeds
 from perp_cli.stages import train_pcp
 from perp_cli.store import ArtifactStore

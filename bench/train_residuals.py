@@ -18,8 +18,8 @@ import numpy as np
 
 from perp_cli import pipeline
 from perp_cli.config import TRAITS, resolve_config
-from perp_cli.evaluation import RolloutTask, run_rollouts
-from perp_cli.runtime import Run
+from perp_cli.pipeline.rollouts import RolloutTask, run_rollouts
+from perp_cli.pipeline.runtime import Run
 from perp_cli.seeding import episode_seeds
 from perp_cli.stages import evaluate, plan
 from perp_cli.store import ArtifactStore

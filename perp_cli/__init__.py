@@ -6,6 +6,8 @@ Importing perp_cli registers the gymnasium env ``perp/Ring-v0`` (entry point
 for that: every ``perp`` command starts here, and gymnasium alone costs a third of a second.
 So the env is registered at once where gymnasium is loaded already, and else the moment it
 is (a one-shot import hook); libsumo is loaded only by ``gymnasium.make``.
+
+``LAYERS`` is the package's shape (design §11): which part may import which.
 """
 
 from __future__ import annotations
@@ -16,6 +18,28 @@ __version__ = "0.1.0"
 
 ENV_ID = "perp/Ring-v0"
 ENV_ENTRY_POINT = "perp_cli.sim.ring_env:RingEnv"
+
+#: The layers, lowest first, as module paths under ``perp_cli`` ("" is this module alone): a
+#: module imports its own layer and those below, never one above; the longest matching path
+#: places it. The simulator, the twin and the DTI know nothing of policies, stages or the
+#: store's manifests; the report nothing of the simulator (it reads tables); the pipeline
+#: (what each kind is made from) knows the policies but no stage; the stages and the runs
+#: (``perp sweep``, ``study``, ``reproduce``: perp started again as processes) know the
+#: pipeline; the CLI is on top and nothing imports it. ``tests/test_structure.py`` holds the
+#: imports to it.
+LAYERS: tuple[tuple[str, ...], ...] = (
+    ("", "errors", "names", "progress", "seeding", "config.hashing", "config.text"),
+    ("config", "config.portable"),
+    # The tables' schemas read an artifact's Parquet files, the code versions name its
+    # components: the store's layer, as its manifests are.
+    ("store",),
+    ("report",),
+    ("sim", "twin", "fast_trpo", "dti", "viz.ring"),
+    ("policies",),
+    ("pipeline",),
+    ("stages", "runs", "viz", "drive"),
+    ("cli", "__main__"),
+)
 
 
 def register_env() -> None:

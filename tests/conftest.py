@@ -39,7 +39,7 @@ TINY = [
 def make_run(tmp_path):
     """``make_run(*overrides, build_missing=False)`` → a ``Run`` on a fresh store at TINY scale."""
     from perp_cli.config import resolve_config
-    from perp_cli.runtime import Run
+    from perp_cli.pipeline.runtime import Run
     from perp_cli.store import ArtifactStore
 
     def make(*overrides: str, build_missing: bool = False, root=None, force: bool = False):

@@ -57,7 +57,7 @@ def build(chain: str, root: Path) -> None:
 def _parquet_digest(path: Path) -> str:
     import pyarrow.parquet as pq
 
-    from perp_cli.reproduce.compare import _WALL_COLUMNS
+    from perp_cli.runs.reproduce.compare import _WALL_COLUMNS
 
     table = pq.read_table(path)
     table = table.drop_columns([c for c in table.column_names if c in _WALL_COLUMNS])

@@ -11,31 +11,18 @@ from pathlib import Path
 
 import pytest
 
+import perp_cli
+
 PACKAGE = Path(__file__).resolve().parent.parent / "perp_cli"
 MAX_MODULE_LINES = 450
 MAX_FUNCTION_LINES = 80
 
-#: The layers, lowest first: a module may import its own layer and those below, never one
-#: above (the longest matching prefix places a module). The CLI is on top; the simulator,
-#: the twin and the DTI know nothing of policies, stages or the store; the report nothing of
-#: the simulator.
-LAYERS: tuple[tuple[str, ...], ...] = (
-    # "perp_cli" is the root package alone (its version), not every module in it.
-    ("perp_cli", "perp_cli.errors", "perp_cli.names", "perp_cli.hashing", "perp_cli.config_text",
-     "perp_cli.progress", "perp_cli.seeding"),
-    ("perp_cli.config", "perp_cli.versions", "perp_cli.portable"),
-    # The tables' schemas read an artifact's Parquet files: the store's layer.
-    ("perp_cli.manifest_rules", "perp_cli.manifest", "perp_cli.store", "perp_cli.table_schemas",
-     "perp_cli.runtime"),
-    # The report reads tables and never simulates: below the simulator, so it cannot import it.
-    ("perp_cli.report",),
-    ("perp_cli.sim", "perp_cli.twin", "perp_cli.fast_trpo", "perp_cli.dti", "perp_cli.viz.ring"),
-    ("perp_cli.policies", "perp_cli.evaluation"),
-    ("perp_cli.pipeline",),
-    ("perp_cli.stages", "perp_cli.viz", "perp_cli.sweep", "perp_cli.lanes", "perp_cli.study",
-     "perp_cli.reproduce", "perp_cli.headroom", "perp_cli.drive"),
-    ("perp_cli.cli", "perp_cli.__main__"),
-)  # fmt: skip
+#: The layers as the package declares them (``perp_cli.LAYERS``), as full module names.
+LAYERS: tuple[tuple[str, ...], ...] = tuple(
+    tuple(f"perp_cli.{path}" if path else "perp_cli" for path in layer) for layer in perp_cli.LAYERS
+)
+#: The package's face and the few names every layer shares: nothing else stays loose.
+MAX_LOOSE_MODULES = 6
 
 
 def _modules() -> dict[str, Path]:
@@ -201,9 +188,11 @@ def test_a_cycle_through_a_type_or_a_package_init_counts():
     # A submodule that takes a name from its package's __init__, which imports it back.
     assert _cycle({"perp_cli.sim": {"perp_cli.sim.vec"}, "perp_cli.sim.vec": {"perp_cli.sim"}})
     typed = (
-        "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from perp_cli.manifest import M\n"
+        "from typing import TYPE_CHECKING\n"
+        "if TYPE_CHECKING:\n"
+        "    from perp_cli.store.manifest import M\n"
     )
-    assert _imports("perp_cli.manifest_rules", typed) == {"perp_cli.manifest"}
+    assert _imports("perp_cli.store.manifest_rules", typed) == {"perp_cli.store.manifest"}
     # `from package import submodule` names the submodule, not the package's own names.
     assert _imports("perp_cli.sim.vec", "from perp_cli.sim import network\n") == {
         "perp_cli.sim.network"
@@ -213,4 +202,16 @@ def test_a_cycle_through_a_type_or_a_package_init_counts():
 def test_the_graph_is_read():
     # The checks above would pass on an empty graph; this one could fail.
     assert "perp_cli.sim.options" in GRAPH["perp_cli.sim.ring_env"]
-    assert "perp_cli.manifest" in GRAPH["perp_cli.store"]
+    assert "perp_cli.store.manifest" in GRAPH["perp_cli.store"]
+
+
+def test_few_modules_are_loose_at_the_top():
+    loose = sorted(path.name for path in PACKAGE.glob("*.py"))
+    assert len(loose) <= MAX_LOOSE_MODULES, f"perp_cli/ holds {len(loose)} loose modules: {loose}"
+
+
+def test_every_package_is_in_a_layer():
+    # A new package placed in no layer would fail _layer for its modules; this names it.
+    packages = sorted(p.name for p in PACKAGE.iterdir() if (p / "__init__.py").exists())
+    placed = {path.split(".")[0] for layer in perp_cli.LAYERS for path in layer}
+    assert [p for p in packages if p not in placed] == []

@@ -5,12 +5,13 @@
 ``--from STORE`` first copies the study's artifacts from the store that ran it (every
 PCP, DTI, residual and eval of the plan, never its datasets or reports) and its job logs
 into ``claims/``; ``--log`` is the output of ``perp study`` (copied to
-``claims/logs/study.log``).
+``claims/logs/`` under its own name: ``study.log`` for the first build, ``study-*.log`` for
+a later one on top of it).
 
 The claims table is ``perp report --claims experiments/claims.toml --format markdown``,
 run as a user would (the shipped stores as read-only layers), so the README's table and the
 command's output are the same bytes. Then per ego the tables over training seeds
-(``perp_cli.study.ego_tables``), time–space diagrams of no advice, the PCP and PeRP on
+(``perp_cli.runs.study.ego_tables``), time–space diagrams of no advice, the PCP and PeRP on
 seed 0's δ = 20 rollout 0 (the same episode in all three), the study's wall time per job
 kind from its log, the store's size, which mode built it (``reproduce.why.store_mode``) and the
 hand-written account in ``claims/NOTES.md``.
@@ -29,11 +30,11 @@ from pathlib import Path
 
 import pandas as pd
 
-from perp_cli import study
 from perp_cli.config import resolve_config
+from perp_cli.pipeline.runtime import Run, open_store
 from perp_cli.report.figures import time_space, time_space_title
-from perp_cli.reproduce.why import store_mode
-from perp_cli.runtime import Run, open_store
+from perp_cli.runs import study
+from perp_cli.runs.reproduce.why import store_mode
 from perp_cli.stages.evaluate import ROLLOUTS_FILE, TRAJECTORIES_FILE
 from perp_cli.store import ArtifactStore
 
@@ -89,33 +90,73 @@ def diagrams(run: Run, spec: study.Study, jobs: list) -> list[str]:
     return out
 
 
-def job_times(log: Path, keys: set[str]) -> str:
-    """The study's wall time per job kind, from the lines `perp study` printed (the jobs of
-    the shipped grid only: a run stopped part-way may have built others)."""
-    if not log.is_file():
-        return f"(no study log at {log})"
-    text = log.read_text()
+LANES = 2
+
+
+def _walls(text: str, keys: set[str]) -> dict[str, list[float]]:
+    """Per job kind (pcp, dataset, dti, perp, …, eval), the wall seconds of each job built."""
     walls: dict[str, list[float]] = defaultdict(list)
     for key, seconds in re.findall(r"^(\S+): built \S+ in ([0-9.]+) s$", text, re.M):
-        if key not in keys:
-            continue
-        kind = re.sub(r"-d\d+.*$|-s\d+$", "", key.split("/", 1)[1])
-        walls[kind].append(float(seconds))
-    pattern = r"^study \S+: (\d+) jobs \((\d+) cached, (\d+) built\) in ([0-9.]+) s"
-    total = re.findall(pattern, text, re.M)
-    lines = ["| job | count | mean (s) | max (s) | sum (min) |", "|---|---|---|---|---|"]
-    for kind, values in sorted(walls.items()):
-        lines.append(
-            f"| {kind} | {len(values)} | {sum(values) / len(values):.1f} | {max(values):.1f} | "
-            f"{sum(values) / 60:.1f} |"
-        )
-    if total:
-        _, cached, built, seconds = total[-1]
-        lines += ["", f"Wall time of the last run: {float(seconds) / 3600:.2f} h for {built} "
-                  f"jobs built ({cached} cached) on 2 lanes of a 2-core machine."]  # fmt: skip
-    lines += ["", "Each job's wall time as `perp study` printed it, two jobs at a time; a "
-              "job's own compute is in its manifest (`metrics.wall_seconds`)."]  # fmt: skip
-    return "\n".join(lines)
+        if key in keys:
+            walls[_kind(key)].append(float(seconds))
+    return walls
+
+
+def _kind(key: str) -> str:
+    job = key.split("/", 1)[1]
+    return "eval" if job.startswith("baselines-") else re.sub(r"-d\d+.*$|-s\d+$", "", job)
+
+
+def job_times(logs: list[Path], keys: set[str]) -> str:
+    """Per build of the store (one log each, oldest first), its wall time per job kind from
+    the lines `perp study` printed (the jobs of the shipped grid only: a run stopped part-way
+    may have built others); then the whole plan from an empty store, projected from the last
+    build's mean per kind (the current code on this machine) as the plan's jobs of each kind
+    times that mean, over the lanes."""
+    out = []
+    walls: dict[str, list[float]] = {}
+    for log in logs:
+        text = log.read_text()
+        walls = _walls(text, keys)
+        lines = [f"### `logs/{log.name}`", "", "| job | count | mean (s) | max (s) | sum (min) |",
+                 "|---|---|---|---|---|"]  # fmt: skip
+        for kind, values in sorted(walls.items()):
+            lines.append(
+                f"| {kind} | {len(values)} | {sum(values) / len(values):.1f} | "
+                f"{max(values):.1f} | {sum(values) / 60:.1f} |"
+            )
+        pattern = r"^study \S+: (\d+) jobs \((\d+) cached, (\d+) built\) in ([0-9.]+) s"
+        total = re.findall(pattern, text, re.M)
+        if total:
+            _, cached, built, seconds = total[-1]
+            minutes = float(seconds) / 60
+            lines += ["", f"Wall time of this run: {minutes:.1f} min for {built} jobs built "
+                      f"({cached} cached) on {LANES} lanes of a 2-core machine."]  # fmt: skip
+        out.append("\n".join(lines))
+    if not out:
+        return "(no study log in logs/)"
+    counts: dict[str, int] = defaultdict(int)
+    for key in keys:
+        counts[_kind(key)] += 1
+    projected = sum(n * sum(walls[k]) / len(walls[k]) for k, n in counts.items() if walls.get(k))
+    unknown = sorted(k for k in counts if not walls.get(k))
+    out.append(
+        f"From an empty store, the whole plan ({len(keys)} jobs) would take about "
+        f"{projected / LANES / 60:.0f} min on {LANES} lanes: each kind's count in the plan "
+        f"times its mean in the last build, over the lanes (an upper bound on the lanes' "
+        f"idle time at the start and end is not added)"
+        + (f"; no timing for {', '.join(unknown)}." if unknown else ".")
+    )
+    out.append("Each job's wall time as `perp study` printed it, two jobs at a time; a "
+               "job's own compute is in its manifest (`metrics.wall_seconds`).")  # fmt: skip
+    return "\n\n".join(out)
+
+
+def study_logs() -> list[Path]:
+    """The builds' logs, the first build's (``study.log``) first, then by name."""
+    logs = CLAIMS / "logs"
+    later = sorted(p for p in logs.glob("study-*.log"))
+    return [p for p in (logs / "study.log", *later) if p.is_file()]
 
 
 SHIPPED_KINDS = ("pcp", "dti", "residual", "eval")
@@ -130,11 +171,17 @@ def copy_study(source: Path, jobs: list, log: Path | None) -> None:
         if not target.exists():
             shutil.copytree(source / job.kind / job.artifact_id, target)
     logs = source / "logs" / "study" / "claims"
-    if logs.is_dir():
-        shutil.copytree(logs, CLAIMS / "logs" / "jobs", dirs_exist_ok=True)
+    # A job's log from an earlier build stays: a later one that rebuilt a dataset (never
+    # shipped) does not overwrite the log of the build that shipped what stands on it.
+    for path in sorted(logs.rglob("*")) if logs.is_dir() else ():
+        target = CLAIMS / "logs" / "jobs" / path.relative_to(logs)
+        if path.is_file() and not target.exists():
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(path, target)
     if log is not None:
         (CLAIMS / "logs").mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(log, CLAIMS / "logs" / "study.log")
+        # A later build's log goes beside the first's, under its own name (study-*.log).
+        shutil.copyfile(log, CLAIMS / "logs" / log.name)
 
 
 def size_of(path: Path) -> str:
@@ -193,7 +240,7 @@ def main() -> None:
         "",
         "## Wall time",
         "",
-        job_times(CLAIMS / "logs" / "study.log", {job.key for job in jobs}),
+        job_times(study_logs(), {job.key for job in jobs}),
         "",
     ]
     (CLAIMS / "README.md").write_text("\n".join(parts))

@@ -24,12 +24,12 @@ from pathlib import Path
 import pandas as pd
 from make_claims_readme import size_of, study_markdown  # this folder's, shared
 
-from perp_cli import headroom, study
 from perp_cli.config import resolve_config
+from perp_cli.pipeline.runtime import Run, open_store
 from perp_cli.report.figures import headroom_heatmap
 from perp_cli.report.tables import display_name, policy_rank
-from perp_cli.reproduce.why import store_mode
-from perp_cli.runtime import Run, open_store
+from perp_cli.runs import headroom, study
+from perp_cli.runs.reproduce.why import store_mode
 from perp_cli.store import ArtifactStore
 
 RESULTS = Path(__file__).resolve().parent

@@ -27,15 +27,15 @@ from pathlib import Path
 import pandas as pd
 from make_claims_readme import size_of, study_markdown  # this folder's, shared
 
-from perp_cli import study
 from perp_cli.config import resolve_config
+from perp_cli.pipeline.runtime import Run, open_store
 from perp_cli.policies.osl import equilibrium_speed
 from perp_cli.report.builders import bootstrap_resamples
 from perp_cli.report.figures import speed_vs_advised, time_space, time_space_title
 from perp_cli.report.penetration import penetration_summary
 from perp_cli.report.tables import display_name, paired_differences, policy_rank
-from perp_cli.reproduce.why import store_mode
-from perp_cli.runtime import Run, open_store
+from perp_cli.runs import study
+from perp_cli.runs.reproduce.why import store_mode
 from perp_cli.stages.evaluate import ROLLOUTS_FILE, TRAJECTORIES_FILE
 from perp_cli.store import ArtifactStore
 

@@ -19,7 +19,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from perp_cli.reproduce.why import store_mode
+from perp_cli.runs.reproduce.why import store_mode
 from perp_cli.store import ArtifactStore
 
 RESULTS = Path(__file__).resolve().parent

@@ -19,10 +19,10 @@ import argparse
 import numpy as np
 import pandas as pd
 
-from perp_cli import study
 from perp_cli.config import resolve_config
-from perp_cli.evaluation import PolicySpec, run_rollouts
-from perp_cli.runtime import EXPERIMENTS_DIR, Run, open_store
+from perp_cli.pipeline.rollouts import PolicySpec, run_rollouts
+from perp_cli.pipeline.runtime import EXPERIMENTS_DIR, Run, open_store
+from perp_cli.runs import study
 from perp_cli.stages.evaluate import ROLLOUTS_FILE, rollout_tasks
 
 STUDY_FILE = EXPERIMENTS_DIR / "penetration.toml"

@@ -250,7 +250,7 @@ def _make_run(
     build_missing: bool = False,
 ):
     from perp_cli.config import resolve_config
-    from perp_cli.runtime import EXPERIMENTS_DIR, Run, open_store
+    from perp_cli.pipeline.runtime import EXPERIMENTS_DIR, Run, open_store
 
     parent = _parent(ctx)
     files: list[Path] = []
@@ -294,11 +294,11 @@ def _given_flags(parent: dict, common: Common) -> tuple[str, ...]:
 
 def _run_portable() -> None:
     """In portable mode, run this very command again in a child process whose environment
-    pins every float kernel (``perp_cli.portable``), and exit with its code; in the child
+    pins every float kernel (``perp_cli.config.portable``), and exit with its code; in the child
     itself, carry on."""
     import sys
 
-    from perp_cli import portable
+    from perp_cli.config import portable
 
     if portable.active():
         return
@@ -342,14 +342,14 @@ def _one_of(raw: str, option: str, valid: tuple[str, ...]) -> str:
 
 def _study_plan(run, spec):
     """The jobs of a study: a headroom study's (driver cells) or any other's."""
-    from perp_cli import headroom, study
+    from perp_cli.runs import headroom, study
 
     return headroom.plan(run, spec) if spec.drivers else study.plan(run, spec)
 
 
 def _study_report(run, spec, jobs, fmt: str) -> str:
     """What a built study prints: its headroom, penetration or claims tables."""
-    from perp_cli import headroom, study
+    from perp_cli.runs import headroom, study
 
     if spec.drivers:
         return headroom.report(run, spec, jobs, fmt)

@@ -38,7 +38,7 @@ def replay(
     ] = False,
 ) -> None:
     """Draw a stored eval rollout on the ring, frame by frame, as a GIF or an MP4."""
-    from perp_cli.runtime import open_store
+    from perp_cli.pipeline.runtime import open_store
     from perp_cli.viz.replay import replay as write_replay
 
     with _user_errors():

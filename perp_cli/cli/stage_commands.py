@@ -163,7 +163,7 @@ def train_dti(
 def _drive_ids(ctx: typer.Context, common: Common, given: list[str]) -> list[str]:
     """Whole drive ids, sorted, from ids or unique prefixes (repeated or comma-separated):
     the DTI's id names them."""
-    from perp_cli.manifest_rules import is_artifact_id
+    from perp_cli.store.manifest_rules import is_artifact_id
 
     store = _make_run(ctx, common).store
     ids = set()
@@ -342,7 +342,7 @@ def report(
             drive_report.run(run, drive, fmt=fmt, out=out, overwrite=overwrite)
             return
         if claims is not None:
-            from perp_cli import study
+            from perp_cli.runs import study
 
             if eval_ids or latest or out is not None:
                 raise UserError(

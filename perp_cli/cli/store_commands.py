@@ -20,6 +20,7 @@ from perp_cli.cli.common import (
     _parent,
     _store_root,
     _user_errors,
+    app,
     artifacts_app,
     config_app,
 )
@@ -44,8 +45,8 @@ def config_show(
 ) -> None:
     """Every config key with its value and what it means (the keys `--set` takes)."""
     from perp_cli.config import resolve_config
-    from perp_cli.config_text import describe
-    from perp_cli.runtime import EXPERIMENTS_DIR
+    from perp_cli.config.text import describe
+    from perp_cli.pipeline.runtime import EXPERIMENTS_DIR
 
     if env:
         _env_arguments()
@@ -87,7 +88,7 @@ def _env_arguments() -> None:
 
 
 def _open_store(ctx: typer.Context, artifacts: Path | None, no_shipped: bool):
-    from perp_cli.runtime import open_store
+    from perp_cli.pipeline.runtime import open_store
     from perp_cli.store.reader import missing_store
 
     root = _store_root(ctx, artifacts)
@@ -166,7 +167,7 @@ def artifacts_show(
     from rich.console import Console
     from rich.json import JSON
 
-    from perp_cli.reproduce import why
+    from perp_cli.runs.reproduce import why
 
     with _user_errors():
         artifact = _open_store(ctx, artifacts, no_shipped).get(artifact_id, verify=False)
@@ -256,7 +257,7 @@ def artifacts_reproduce(
     identical (exit 0), within float tolerance (exit 3) or diverged (exit 4), and why it
     differs. With --behaviour, "behaves differently" exits 5. The episodes of a policy are
     an eval's protocol: --quick and --set eval.KEY=VALUE choose it."""
-    from perp_cli import reproduce
+    from perp_cli.runs import reproduce
 
     with _user_errors():
         episodes = _episodes(quick, set_ or [], rollouts) if behaviour else None
@@ -274,7 +275,7 @@ def _episodes(quick: bool, sets: list[str], rollouts: int | None):
     """The eval protocol a policy's behaviour is judged on: only its ``eval`` section is read
     (the policy's own scenario and config come from its manifest)."""
     from perp_cli.config import resolve_config
-    from perp_cli.runtime import EXPERIMENTS_DIR
+    from perp_cli.pipeline.runtime import EXPERIMENTS_DIR
 
     others = [item for item in sets if not item.startswith("eval.")]
     if others:
@@ -287,3 +288,17 @@ def _episodes(quick: bool, sets: list[str], rollouts: int | None):
     if rollouts is not None:
         protocol = protocol.model_copy(update={"rollouts": rollouts})
     return protocol
+
+
+@app.command("versions")
+def versions(
+    action: Annotated[str, typer.Argument(help="check | bump | accept")],
+    component: Annotated[
+        str | None, typer.Argument(help="the component to bump or accept (env, eval, …)")
+    ] = None,
+) -> None:
+    """The code versions in artifact ids: check that the code matches them, bump a
+    component whose change can change results, or accept a change that cannot."""
+    from perp_cli.store import versions as code_versions
+
+    raise typer.Exit(code_versions.main([action, *([component] if component else [])]))

@@ -1,5 +1,5 @@
 """``perp sweep`` and ``perp study``: the grid commands; the scheduling lives in
-``perp_cli.sweep``, a study's plan and claims in ``perp_cli.study``."""
+``perp_cli.runs.sweep``, a study's plan and claims in ``perp_cli.runs.study``."""
 
 from __future__ import annotations
 
@@ -40,9 +40,9 @@ RayAddressOpt = Annotated[
 
 
 def _executor(executor: str, ray_address: str | None, jobs: int):
-    """The executor's ``(submit, close)`` (``perp_cli.lanes``): Ray's, or local processes
+    """The executor's ``(submit, close)`` (``perp_cli.runs.lanes``): Ray's, or local processes
     in lanes that split this machine's cores (said on stderr)."""
-    from perp_cli import lanes
+    from perp_cli.runs import lanes
 
     if executor == "ray":
         return lanes.ray_executor(ray_address, jobs)
@@ -72,7 +72,7 @@ def sweep(
 ) -> None:
     """Build every missing artifact of a δ × training seed × variant grid, then report over
     the seeds (mean and CI over seeds, paired differences, best of the seeds)."""
-    from perp_cli import sweep as grid
+    from perp_cli.runs import sweep as grid
 
     with _user_errors():
         if common.seed is not None:
@@ -124,9 +124,9 @@ def study(
     eval of the baselines per ego and δ), then print its claims table."""
     import time
 
-    from perp_cli import study as studies
-    from perp_cli import sweep as grid
     from perp_cli.names import FORMATS
+    from perp_cli.runs import study as studies
+    from perp_cli.runs import sweep as grid
 
     with _user_errors():
         if common.seed is not None:

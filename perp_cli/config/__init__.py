@@ -2,7 +2,7 @@
 
 Resolution order is defaults ← TOML file ← ``--set key=value``. Every model forbids
 unknown keys so that a typo is an error, never a silently ignored setting. Each key says
-how it enters an artifact id in its own type (``perp_cli.hashing``): ``Hashed[T]`` at every
+how it enters an artifact id in its own type (``perp_cli.config.hashing``): ``Hashed[T]`` at every
 value, ``NotHashed[T]`` never, unmarked only away from its default. A new key is added to
 its section (in ``scenario`` or ``stages``) with a description, and unmarked it changes no
 id already made. This package must stay import-light (no torch, no libsumo). The sections
@@ -17,6 +17,9 @@ from typing import Any
 
 from pydantic import Field, ValidationError, field_validator
 
+from perp_cli.config.hashing import canonical_json as canonical_json  # re-exported: where callers
+from perp_cli.config.hashing import sha256_of as sha256_of  # have always found them
+from perp_cli.config.hashing import stage_config as stage_config
 from perp_cli.config.scenario import (
     DRIVER_PARAMETERS,
     EPISODE_HORIZON,
@@ -42,11 +45,8 @@ from perp_cli.config.stages import (
     RuntimeConfig,
     TRPOConfig,
 )
-from perp_cli.config_text import describe_error, merge, parse_value, read_toml, set_dotted
+from perp_cli.config.text import describe_error, merge, parse_value, read_toml, set_dotted
 from perp_cli.errors import UserError
-from perp_cli.hashing import canonical_json as canonical_json  # re-exported: where callers
-from perp_cli.hashing import sha256_of as sha256_of  # have always found them
-from perp_cli.hashing import stage_config as stage_config
 
 __all__ = [
     "DRIVER_PARAMETERS", "EPISODE_HORIZON", "EPISODE_WARMUP_STEPS", "PAPER_DELTAS", "TRAITS",

@@ -9,7 +9,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from perp_cli.hashing import Hashed
+from perp_cli.config.hashing import Hashed
 from perp_cli.names import DRIVER_MODELS
 
 #: The five driver traits of the paper (§III-A): the mean offset from the advised speed.

@@ -9,6 +9,7 @@ from typing import Annotated, Literal
 
 from pydantic import Field, field_validator
 
+from perp_cli.config.hashing import Hashed, HashedUnlessDefault, HashedWith, NotHashed
 from perp_cli.config.scenario import (
     EPISODE_HORIZON,
     EPISODE_WARMUP_STEPS,
@@ -20,7 +21,6 @@ from perp_cli.config.scenario import (
     WarmupSteps,
     _Model,
 )
-from perp_cli.hashing import Hashed, HashedUnlessDefault, HashedWith, NotHashed
 
 
 class TRPOConfig(_Model):
@@ -295,6 +295,6 @@ class RuntimeConfig(_Model):
         description=(
             "pin every float kernel (torch, MKL, numpy, OpenBLAS, numba, libm) to x86-64-v2 "
             "and one thread, in a child process, so an id names the same bytes on any "
-            "x86-64 host (perp_cli/portable.py); slower"
+            "x86-64 host (perp_cli/config/portable.py); slower"
         ),
     )

@@ -29,8 +29,8 @@ from typing import Any
 
 import numpy as np
 
-from perp_cli.manifest import InputRecord
-from perp_cli.manifest_rules import is_artifact_id
+from perp_cli.store.manifest import InputRecord
+from perp_cli.store.manifest_rules import is_artifact_id
 from perp_cli.store.publisher import fsync_dir
 
 #: Pending drives, beside the store's ``.tmp`` (which every build cleans: not here).

@@ -25,8 +25,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from perp_cli.manifest_rules import file_path_problem, inside
 from perp_cli.policies import checkpoint
+from perp_cli.store.manifest_rules import file_path_problem, inside
 
 if TYPE_CHECKING:
     from perp_cli.config import TRPOConfig
@@ -42,7 +42,7 @@ class Checkpoints:
     """Resume checkpoints of one training: ``path`` is rewritten atomically every ``every``
     iterations (and once at the end); ``label`` names the training in log lines ("pcp
     pcp-d20-…"); ``code`` is a fingerprint of the code a checkpoint must have been written
-    by to be resumed (``perp_cli.versions.fingerprint``)."""
+    by to be resumed (``perp_cli.store.versions.fingerprint``)."""
 
     path: Path
     every: int

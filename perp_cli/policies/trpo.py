@@ -54,7 +54,7 @@ class TrainingRun:
 def training_code(settings: TRPOConfig) -> dict[str, int]:
     """What a training's id adds to its components' versions: the twin's code version when
     it trained on the twin, perp's TRPO update's when it used that (nothing by default)."""
-    from perp_cli.versions import component_version
+    from perp_cli.store.versions import component_version
 
     code = {}
     if settings.backend == "twin":

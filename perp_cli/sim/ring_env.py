@@ -175,7 +175,7 @@ class RingEnv(gymnasium.Env):
 
     ## Version History
     * v0 (``perp/Ring-v0``): the ring of design §1; results change only with a bump of
-      the ``env`` code version (``perp_cli/code_versions.json``), which is in every
+      the ``env`` code version (``perp_cli/store/code_versions.json``), which is in every
       artifact id made with the env. The fleet's CO2 and fuel (``record="all"``) follow
       the ``emissions`` code version instead, which only evals hold: since emissions v1
       the CO2 rate is SUMO's per-arc sum (design §6.2).

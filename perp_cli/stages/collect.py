@@ -15,8 +15,8 @@ import numpy as np
 from perp_cli import pipeline
 from perp_cli.config import TRAITS
 from perp_cli.pipeline import Need, dataset_config
+from perp_cli.pipeline.runtime import Run
 from perp_cli.progress import progress_bar
-from perp_cli.runtime import Run
 from perp_cli.seeding import derive_seed, episode_seeds
 from perp_cli.stages.common import build
 from perp_cli.store import Artifact

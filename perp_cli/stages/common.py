@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from perp_cli.errors import UserError
-from perp_cli.runtime import Run
+from perp_cli.pipeline.runtime import Run
 from perp_cli.store import Artifact, Kind
 
 if TYPE_CHECKING:
@@ -85,7 +85,7 @@ def checkpoints(
     """Resume checkpoints of one training of ``artifact_id`` (design §8.3): the file ``name``
     in the id's resume directory, usable only by the same code (the components of ``kind``)."""
     from perp_cli.policies.trpo import Checkpoints
-    from perp_cli.versions import KIND_COMPONENTS, fingerprint
+    from perp_cli.store.versions import KIND_COMPONENTS, fingerprint
 
     return Checkpoints(
         path=run.store.resume_dir(artifact_id) / name,

@@ -26,11 +26,11 @@ from perp_cli.drive.advice import TRAINED, DriveAdvisor, make_advisor
 from perp_cli.drive.server import DriveServer, Outcome, page_version
 from perp_cli.drive.session import DriveSession, DriveSettings, simulate
 from perp_cli.errors import UserError
-from perp_cli.manifest import artifact_id
 from perp_cli.pipeline import Need, driver_tag
-from perp_cli.runtime import Run
+from perp_cli.pipeline.runtime import Run
 from perp_cli.seeding import derive_seed
 from perp_cli.store import Artifact
+from perp_cli.store.manifest import artifact_id
 from perp_cli.viz.ring import drawing
 
 #: What the page shows instead of a number when the policy gives no advice.

@@ -12,13 +12,12 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
-from perp_cli import table_schemas
 from perp_cli.errors import UserError
+from perp_cli.pipeline.runtime import Run
 from perp_cli.report.files import FORMAT_FILES, LATEX_DOCUMENT, figure_name
-from perp_cli.runtime import Run
 from perp_cli.stages.common import build
 from perp_cli.stages.report import report_config
-from perp_cli.store import Artifact, artifact_id
+from perp_cli.store import Artifact, artifact_id, table_schemas
 
 _REBUILD = "perp drive (a drive is recorded, never rebuilt)"
 

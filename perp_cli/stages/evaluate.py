@@ -15,10 +15,10 @@ from pathlib import Path
 from perp_cli import pipeline
 from perp_cli.config import TRAITS
 from perp_cli.errors import UserError
-from perp_cli.evaluation import PolicySpec, RolloutTask, run_rollouts
 from perp_cli.pipeline import Need, eval_config, ordered_policies
+from perp_cli.pipeline.rollouts import PolicySpec, RolloutTask, run_rollouts
+from perp_cli.pipeline.runtime import Run
 from perp_cli.progress import progress_bar
-from perp_cli.runtime import Run
 from perp_cli.seeding import episode_seeds
 from perp_cli.stages import train_perp
 from perp_cli.stages.common import build, existing

@@ -18,7 +18,7 @@ import shutil
 from pathlib import Path
 
 from perp_cli.errors import UserError
-from perp_cli.runtime import Run
+from perp_cli.pipeline.runtime import Run
 from perp_cli.stages import train_pcp
 from perp_cli.stages.common import build
 from perp_cli.store import Artifact

@@ -22,7 +22,7 @@ import shlex
 from pathlib import Path
 
 from perp_cli.errors import UserError
-from perp_cli.runtime import Run
+from perp_cli.pipeline.runtime import Run
 from perp_cli.stages import evaluate
 from perp_cli.store import Artifact
 
@@ -132,8 +132,8 @@ def _matching_flags(run: Run) -> list[tuple[str, dict[int, str]]]:
     """(the flag to add, {δ: eval id}) for each nearby config whose evals the store holds:
     this config with ``--quick``, and each shipped store's own ``config.toml``."""
     from perp_cli.config import PerpConfig, read_toml, resolve_config
-    from perp_cli.config_text import merge
-    from perp_cli.runtime import EXPERIMENTS_DIR, shipped_stores
+    from perp_cli.config.text import merge
+    from perp_cli.pipeline.runtime import EXPERIMENTS_DIR, shipped_stores
 
     candidates = []
     quick = EXPERIMENTS_DIR / "quick.toml"

@@ -18,9 +18,10 @@ from collections.abc import Callable
 from perp_cli import pipeline
 from perp_cli.errors import UserError
 from perp_cli.pipeline import Need, Node
-from perp_cli.runtime import Run
+from perp_cli.pipeline.runtime import Run
 from perp_cli.stages import collect, common, evaluate, train_dti, train_pcp, train_perp
 from perp_cli.store import Artifact
+from perp_cli.store.kinds import check_covers, computed
 
 
 class StageInputsError(RuntimeError):
@@ -40,6 +41,7 @@ BUILDERS: dict[str, Callable[[Run, Node, Need], Artifact]] = {
     ),
     "eval": lambda run, node, need: evaluate.evaluate_delta(run, node.delta, node.policies, need),
 }
+check_covers("perp_cli.stages.plan.BUILDERS", BUILDERS, computed())
 
 
 def need(run: Run) -> Need:

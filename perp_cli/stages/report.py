@@ -18,8 +18,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from perp_cli.errors import ArtifactValueError, UserError
+from perp_cli.pipeline.runtime import Run
 from perp_cli.report.files import FORMAT_FILES, LATEX_DOCUMENT, SUMMARY, figure_name, page_order
-from perp_cli.runtime import Run
 from perp_cli.stages.common import build
 from perp_cli.stages.evaluate import ROLLOUTS_FILE, TRAJECTORIES_FILE
 from perp_cli.stages.latest import advised_of
@@ -146,7 +146,7 @@ def _print(artifact: Artifact, fmt: str) -> None:
 
 def _load_table(artifact: Artifact, name: str):
     """An eval's rollouts or trajectories, their columns checked before any is used."""
-    from perp_cli import table_schemas
+    from perp_cli.store import table_schemas
 
     schema = table_schemas.ROLLOUTS if name == ROLLOUTS_FILE else table_schemas.TRAJECTORIES
     delta = artifact.settings.delta
@@ -155,7 +155,7 @@ def _load_table(artifact: Artifact, name: str):
 
 def _load_curve(upstream: Artifact, name: str):
     """A policy's training curve, its columns checked before the figure draws them."""
-    from perp_cli import table_schemas
+    from perp_cli.store import table_schemas
 
     config = upstream.settings
     rebuild = (

@@ -17,8 +17,8 @@ import numpy as np
 from perp_cli import pipeline
 from perp_cli.config import TRAITS
 from perp_cli.pipeline import Need, dti_config
+from perp_cli.pipeline.runtime import Run
 from perp_cli.progress import progress_bar
-from perp_cli.runtime import Run
 from perp_cli.seeding import derive_seed
 from perp_cli.stages.collect import DATASET_FILE
 from perp_cli.stages.common import build
@@ -126,8 +126,8 @@ def _train(
 def drive_states(drive: Artifact) -> np.ndarray:
     """A drive's ego state after every sim step, scaled as the DTI's windows are (speeds by
     ``max_speed``, the gap by the circumference, clipped to [0, 1]), (steps, 3) float32."""
-    from perp_cli import table_schemas
     from perp_cli.config import ScenarioConfig
+    from perp_cli.store import table_schemas
 
     steps = table_schemas.read(
         drive, "steps.parquet", table_schemas.DRIVE_STEPS, "perp drive (a drive is not rebuilt)"

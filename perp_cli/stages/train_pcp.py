@@ -14,8 +14,8 @@ import numpy as np
 from perp_cli import pipeline
 from perp_cli.errors import UserError
 from perp_cli.pipeline import pcp_config
+from perp_cli.pipeline.runtime import Run
 from perp_cli.policies.trpo import decisions_per_iteration
-from perp_cli.runtime import Run
 from perp_cli.stages import trials
 from perp_cli.stages.common import build, checkpoints, existing
 from perp_cli.stages.trials import CURVE_FILE as CURVE_FILE

@@ -13,8 +13,8 @@ from perp_cli import pipeline
 from perp_cli.errors import UserError
 from perp_cli.names import VARIANTS
 from perp_cli.pipeline import Need, residual_config
+from perp_cli.pipeline.runtime import Run
 from perp_cli.policies.residual import OBSERVE
-from perp_cli.runtime import Run
 from perp_cli.seeding import derive_seed
 from perp_cli.stages import trials
 from perp_cli.stages.common import build, checkpoints, existing

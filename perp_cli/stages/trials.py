@@ -3,7 +3,7 @@ rollouts with the five traits, keep the best (design §4.2, §4.3).
 
 ``perp train-pcp`` and ``perp train-perp`` differ only in what ``Trials`` holds (the env,
 the seed stream, the score), so a change to how trials are run, scored or kept is made once
-and re-ids both kinds (this module is in the code versions of both, ``perp_cli.versions``).
+and re-ids both kinds (this module is in the code versions of both, ``perp_cli.store.versions``).
 """
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ from typing import Any
 import numpy as np
 
 from perp_cli.config import TRAITS
+from perp_cli.pipeline.runtime import Run
 from perp_cli.progress import progress_bar
-from perp_cli.runtime import Run
 from perp_cli.seeding import derive_seed, episode_seeds
 
 #: What both trainers write beside the model: the training curve a report draws.

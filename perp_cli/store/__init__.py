@@ -3,8 +3,8 @@
 Every stage's result is an artifact: ``<root>/<kind>/<id>/`` holding ``manifest.json`` and
 the files it lists. The id is a hash of what made it (kind, resolved config, code versions,
 input ids), so the same inputs find the same artifact and nothing is rebuilt. What a
-manifest holds and how an id is made: ``perp_cli.manifest``; what it may say:
-``perp_cli.manifest_rules``. The store is three concerns, one module each:
+manifest holds and how an id is made: ``perp_cli.store.manifest``; what it may say:
+``perp_cli.store.manifest_rules``. The store is three concerns, one module each:
 
 - ``reader``: the layers, ``open`` and ``verify`` (every read checks the files' sha256);
 - ``staleness``: whether an input was rebuilt since, a pure function of manifests;
@@ -26,7 +26,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from perp_cli.manifest import (
+from perp_cli.store.lease import Holder
+from perp_cli.store.manifest import (
     KINDS,
     MANIFEST,
     SCHEMA_VERSION,
@@ -43,8 +44,7 @@ from perp_cli.manifest import (
     git_info,
     sha256_file,
 )
-from perp_cli.manifest_rules import check_id
-from perp_cli.store.lease import Holder
+from perp_cli.store.manifest_rules import check_id
 from perp_cli.store.publisher import Publisher
 from perp_cli.store.reader import StoreReader, new_store
 from perp_cli.store.staleness import stale_reasons

@@ -28,7 +28,8 @@ from typing import Any
 from perp_cli import __version__
 from perp_cli.config import canonical_json, sha256_of
 from perp_cli.errors import ArtifactValueError, UserError
-from perp_cli.manifest import (
+from perp_cli.store.lease import Holder, Leases
+from perp_cli.store.manifest import (
     MANIFEST,
     Artifact,
     FileRecord,
@@ -37,9 +38,8 @@ from perp_cli.manifest import (
     git_info,
     sha256_file,
 )
-from perp_cli.manifest_rules import is_any_artifact_id
-from perp_cli.store.lease import Holder, Leases
-from perp_cli.versions import code_versions
+from perp_cli.store.manifest_rules import is_any_artifact_id
+from perp_cli.store.versions import code_versions
 
 #: Staging directories, named ``<id>-<random>`` so that cleaning finds the lock of each.
 _STAGING = ".tmp"

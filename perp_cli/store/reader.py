@@ -2,7 +2,7 @@
 
 A store is ``<root>/<kind>/<id>/`` directories, each a ``manifest.json`` and the files it
 lists, with read-only layers under the root (the shipped stores). Every read checks the
-manifest against ``perp_cli.manifest_rules`` before any path is made of an id or a file
+manifest against ``perp_cli.store.manifest_rules`` before any path is made of an id or a file
 name, and ``open`` checks each file's size and sha256. This module writes nothing (the
 publisher does) and decides no staleness (``staleness.stale_reasons`` does, over the
 manifests this reader hands it).
@@ -16,7 +16,7 @@ from pathlib import Path
 from pydantic import ValidationError
 
 from perp_cli.errors import ArtifactError, ArtifactValueError, UserError
-from perp_cli.manifest import (
+from perp_cli.store.manifest import (
     KINDS,
     MANIFEST,
     Artifact,
@@ -25,7 +25,7 @@ from perp_cli.manifest import (
     check_manifest,
     sha256_file,
 )
-from perp_cli.manifest_rules import (
+from perp_cli.store.manifest_rules import (
     check_id,
     id_prefix_error,
     inside,

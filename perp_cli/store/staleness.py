@@ -13,7 +13,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from perp_cli.errors import ArtifactError
-from perp_cli.manifest import InputRecord, Manifest, content_sha256
+from perp_cli.store.manifest import InputRecord, Manifest, content_sha256
 
 
 @dataclass(frozen=True)

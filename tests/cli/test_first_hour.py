@@ -82,7 +82,7 @@ def test_a_sweep_into_a_new_store_says_so_once(make_run, tmp_path):
     (their logs are in it): the grid says "new store at …" itself, once."""
     import concurrent.futures as cf
 
-    from perp_cli import sweep
+    from perp_cli.runs import sweep
 
     run = make_run(root=tmp_path / "new")
     jobs = sweep.plan(run, [20], [0], ["vrp"], [])
@@ -147,7 +147,7 @@ def test_a_store_on_a_read_only_filesystem_is_one_sentence(tmp_path, monkeypatch
 
 
 def test_report_out_through_a_file_is_one_sentence(tmp_path):
-    from perp_cli.runtime import Run
+    from perp_cli.pipeline.runtime import Run
     from perp_cli.stages import report
 
     blocker = tmp_path / "file"
@@ -162,7 +162,7 @@ def test_report_out_through_a_file_is_one_sentence(tmp_path):
 def test_rollout_workers_ignore_ctrl_c():
     parent = signal.getsignal(signal.SIGINT)  # SIG_IGN already where pytest runs in a job
     code = (
-        "import signal\nfrom perp_cli.evaluation import _ignore_interrupts\n"
+        "import signal\nfrom perp_cli.pipeline.rollouts import _ignore_interrupts\n"
         "_ignore_interrupts()\nprint(signal.getsignal(signal.SIGINT) == signal.SIG_IGN)\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
@@ -269,7 +269,7 @@ def test_reproduce_inputs_too_compares_each_rebuilt_input(tmp_path, monkeypatch)
     input it rebuilt is compared too, and a diverged input makes the verdict diverged."""
     import shutil
 
-    from perp_cli import reproduce
+    from perp_cli.runs import reproduce
 
     store = ArtifactStore(tmp_path / "store")
 

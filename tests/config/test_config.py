@@ -6,7 +6,7 @@ import pytest
 
 from perp_cli.config import PerpConfig, canonical_json, resolve_config, sha256_of, stage_config
 from perp_cli.errors import UserError
-from perp_cli.runtime import EXPERIMENTS_DIR
+from perp_cli.pipeline.runtime import EXPERIMENTS_DIR
 
 
 def test_defaults_are_the_papers():
@@ -106,7 +106,7 @@ def test_each_marker_says_how_its_key_enters_the_id():
     from pydantic import Field
 
     from perp_cli.config import _Model
-    from perp_cli.hashing import Hashed, HashedWith, NotHashed
+    from perp_cli.config.hashing import Hashed, HashedWith, NotHashed
 
     class Section(_Model):
         always: Hashed[int] = Field(1)

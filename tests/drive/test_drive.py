@@ -260,7 +260,7 @@ def test_bad_input_is_one_sentence_and_exit_2(tmp_path):
 
 def _run(root: Path, *overrides: str, config: Path | None = None, shipped: bool = False):
     from perp_cli.config import resolve_config
-    from perp_cli.runtime import Run, open_store
+    from perp_cli.pipeline.runtime import Run, open_store
 
     cfg = resolve_config([config] if config else [], list(overrides))
     return Run(cfg=cfg, store=open_store(root, shipped=shipped), command=["pytest"])
@@ -296,8 +296,8 @@ def _record(run, policy: str = "osl", steps: int = 300):
 
 def test_drive_ids_are_drawn_and_no_default_id_moves(tmp_path):
     from perp_cli import pipeline
-    from perp_cli.manifest_rules import parse_config
     from perp_cli.stages import drive as stage
+    from perp_cli.store.manifest_rules import parse_config
 
     run = _run(tmp_path)
     first, second = (stage.drive_config(run, stage.DriveOptions()) for _ in range(2))

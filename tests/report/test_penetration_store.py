@@ -7,10 +7,10 @@ from __future__ import annotations
 import pytest
 from typer.testing import CliRunner
 
-from perp_cli import study
 from perp_cli.cli import app
 from perp_cli.config import resolve_config
-from perp_cli.runtime import EXPERIMENTS_DIR, Run, open_store
+from perp_cli.pipeline.runtime import EXPERIMENTS_DIR, Run, open_store
+from perp_cli.runs import study
 
 runner = CliRunner()
 STORE = EXPERIMENTS_DIR / "results" / "penetration"

@@ -9,8 +9,8 @@ import pytest
 from typer.testing import CliRunner
 
 from perp_cli.cli import app
+from perp_cli.pipeline.runtime import EXPERIMENTS_DIR
 from perp_cli.report import export, files
-from perp_cli.runtime import EXPERIMENTS_DIR
 
 runner = CliRunner()
 PENETRATION = EXPERIMENTS_DIR / "results" / "penetration"

@@ -21,6 +21,7 @@ from rich.console import Console
 from perp_cli.config import resolve_config
 from perp_cli.errors import UserError
 from perp_cli.names import DISPLAY_NAMES, ORACLE_POLICIES, POLICIES
+from perp_cli.pipeline.runtime import EXPERIMENTS_DIR, Run
 from perp_cli.report import figures
 from perp_cli.report.render import (
     CSV_COLUMNS,
@@ -38,7 +39,6 @@ from perp_cli.report.tables import (
     paired_comparisons,
     summarize,
 )
-from perp_cli.runtime import EXPERIMENTS_DIR, Run
 from perp_cli.stages import evaluate, train_pcp, train_perp
 from perp_cli.store import ArtifactStore
 

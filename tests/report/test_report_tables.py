@@ -361,7 +361,7 @@ def test_every_declared_metric_is_computed_stored_and_summarised():
     table stores it, and the summary and its direction follow from the declaration."""
     from perp_cli.report.tables import HIGHER_IS_BETTER, summary_columns
     from perp_cli.sim.metrics import ROLLOUT_METRICS, rollout_metrics
-    from perp_cli.table_schemas import ROLLOUTS
+    from perp_cli.store.table_schemas import ROLLOUTS
 
     computed = rollout_metrics(np.ones((3, 2)), np.ones(3), step_length=0.1, fuel_per_co2=0.3)
     stored = {column.name for column in ROLLOUTS.columns}

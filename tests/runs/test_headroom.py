@@ -7,11 +7,11 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from perp_cli import headroom, study
 from perp_cli.cli import app
 from perp_cli.config import resolve_config
 from perp_cli.errors import UserError
-from perp_cli.runtime import EXPERIMENTS_DIR, Run, open_store
+from perp_cli.pipeline.runtime import EXPERIMENTS_DIR, Run, open_store
+from perp_cli.runs import headroom, study
 
 runner = CliRunner()
 STUDY = EXPERIMENTS_DIR / "headroom.toml"

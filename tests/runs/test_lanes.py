@@ -8,8 +8,8 @@ import os
 
 import pytest
 
-from perp_cli import lanes, sweep
-from perp_cli.lanes import Lane, lane_argv, lane_environment, split
+from perp_cli.runs import lanes, sweep
+from perp_cli.runs.lanes import Lane, lane_argv, lane_environment, split
 
 
 @pytest.mark.parametrize(
@@ -92,11 +92,11 @@ def test_the_sweep_says_the_cores_its_lanes_use(capsys):
 
 
 def test_rollout_workers_start_with_one_thread_each(monkeypatch):
-    from perp_cli import evaluation
+    from perp_cli.pipeline import rollouts
 
     monkeypatch.setenv("OMP_NUM_THREADS", "2")
     monkeypatch.delenv("NUMBA_NUM_THREADS", raising=False)
-    with evaluation._one_thread_each():
+    with rollouts._one_thread_each():
         assert os.environ["OMP_NUM_THREADS"] == os.environ["NUMBA_NUM_THREADS"] == "1"
     assert os.environ["OMP_NUM_THREADS"] == "2" and "NUMBA_NUM_THREADS" not in os.environ
 

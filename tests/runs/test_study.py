@@ -15,12 +15,12 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from perp_cli import study
 from perp_cli.cli import app
 from perp_cli.config import resolve_config
 from perp_cli.errors import UserError
+from perp_cli.pipeline.runtime import EXPERIMENTS_DIR, Run
 from perp_cli.report import claims
-from perp_cli.runtime import EXPERIMENTS_DIR, Run
+from perp_cli.runs import study
 from perp_cli.stages import evaluate, train_pcp
 from perp_cli.store import ArtifactStore
 

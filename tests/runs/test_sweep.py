@@ -17,10 +17,10 @@ import pytest
 from scipy import stats
 from typer.testing import CliRunner
 
-from perp_cli import sweep
 from perp_cli.cli import app
 from perp_cli.errors import UserError
 from perp_cli.report import seeds as over
+from perp_cli.runs import sweep
 from perp_cli.stages import evaluate, train_dti, train_pcp, train_perp
 from perp_cli.store import ArtifactStore
 
@@ -155,7 +155,7 @@ def local_sweep(tmp_path_factory):
 def test_a_local_sweep_builds_the_grid_and_reports_over_seeds(local_sweep):
     root, result = local_sweep
     assert "6/6 done (0 cached)" in result.stderr
-    assert "| 20 | PCP | 2 |" in result.stdout and "| 20 | V-RP | 2 |" in result.stdout
+    assert "| PCP | 20 | 2 |" in result.stdout and "| V-RP | 20 | 2 |" in result.stdout
     assert "Best of the seeds" in result.stdout
     verify = runner.invoke(app, ["artifacts", "verify", "--artifacts", str(root), "--no-shipped"])
     assert verify.exit_code == 0 and "STALE" not in verify.stderr

@@ -107,7 +107,7 @@ def test_a_collision_of_an_advised_car_ends_the_episode_and_names_it():
 
 def test_an_evals_rollout_with_several_advised_cars_names_the_cars_in_its_crash():
     # The eval's row of a rollout that crashed: one row, its collision flag and the cars.
-    from perp_cli.evaluation import PolicySpec, RolloutTask, run_rollout
+    from perp_cli.pipeline.rollouts import PolicySpec, RolloutTask, run_rollout
 
     scenario = ScenarioConfig(advised=2, ego_safety="off")
     spec = PolicySpec("osl", "constant", env_kwargs={"scenario": scenario}, advice=30.0)

@@ -25,7 +25,7 @@ def dataset_run(tmp_path_factory):
     from conftest import TINY
 
     from perp_cli.config import resolve_config
-    from perp_cli.runtime import Run
+    from perp_cli.pipeline.runtime import Run
     from perp_cli.store import ArtifactStore
 
     root = tmp_path_factory.mktemp("store")
@@ -156,7 +156,7 @@ def test_latent_separates_traits_on_a_small_real_dataset(tmp_path):
     start with the early stop, too, where the bound was measured: on the platoon start this
     small setting reached 0.37 (more of the rollout is free flow, where traits hide)."""
     from perp_cli.config import resolve_config
-    from perp_cli.runtime import EXPERIMENTS_DIR, Run
+    from perp_cli.pipeline.runtime import EXPERIMENTS_DIR, Run
     from perp_cli.store import ArtifactStore
 
     cfg = resolve_config(

@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 from perp_cli.cli import app
 from perp_cli.config import ScenarioConfig
 from perp_cli.errors import UserError
-from perp_cli.evaluation import PolicySpec, RolloutTask, run_rollouts
+from perp_cli.pipeline.rollouts import PolicySpec, RolloutTask, run_rollouts
 from perp_cli.policies.osl import equilibrium_speed
 from perp_cli.report.tables import summarize
 from perp_cli.stages import evaluate, plan

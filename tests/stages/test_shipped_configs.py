@@ -15,7 +15,7 @@ from perp_cli import pipeline
 from perp_cli.cli import app
 from perp_cli.config import resolve_config
 from perp_cli.names import VARIANTS
-from perp_cli.runtime import EXPERIMENTS_DIR, Run
+from perp_cli.pipeline.runtime import EXPERIMENTS_DIR, Run
 from perp_cli.stages import evaluate, train_dti, train_pcp, train_perp
 from perp_cli.store import ArtifactStore
 

@@ -24,7 +24,7 @@ def trained(tmp_path_factory):
     from conftest import TINY
 
     from perp_cli.config import resolve_config
-    from perp_cli.runtime import Run
+    from perp_cli.pipeline.runtime import Run
     from perp_cli.store import ArtifactStore
 
     cfg = resolve_config([], TINY)

@@ -8,13 +8,12 @@ import json
 
 import pytest
 
-from perp_cli import versions
-from perp_cli.manifest import Manifest
-from perp_cli.store import artifact_id
+from perp_cli.store import artifact_id, versions
+from perp_cli.store.manifest import Manifest
 
 
 def test_every_component_matches_its_recorded_version():
-    """Fails when a result-changing module changed without `python -m perp_cli.versions bump`
+    """Fails when a result-changing module changed without `perp versions bump`
     (results can change) or `accept` (they cannot): the message says which."""
     assert versions.unrecorded() == []
 

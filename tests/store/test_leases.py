@@ -169,7 +169,7 @@ def test_a_sweep_gives_a_lane_to_other_jobs_and_serves_one_another_process_build
     """Another sweep's process holds the lease of seed 0's PCP: this sweep builds seed 1's
     grid meanwhile, never starts a process of its own for that PCP, and serves it once
     published."""
-    from perp_cli import sweep
+    from perp_cli.runs import sweep
 
     run = make_run()
     jobs = sweep.plan(run, [20], [0, 1], [], [])

@@ -284,7 +284,7 @@ def test_a_stale_input_built_under_build_missing_is_walked_once(tmp_path, monkey
     """require finds it stale, the stage's build rebuilds it: one walk over its inputs,
     where there were three (require, common.build, store.build)."""
     from perp_cli.config import resolve_config
-    from perp_cli.runtime import Run
+    from perp_cli.pipeline.runtime import Run
     from perp_cli.stages import common
     from perp_cli.store import reader
 

@@ -41,7 +41,7 @@ def _run(root, *overrides: str, **kwargs):
     from conftest import TINY
 
     from perp_cli.config import resolve_config
-    from perp_cli.runtime import Run
+    from perp_cli.pipeline.runtime import Run
     from perp_cli.store import ArtifactStore
 
     cfg = resolve_config([], [*TINY, *overrides])

@@ -16,11 +16,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from perp_cli import manifest_rules
 from perp_cli.errors import ArtifactError, ArtifactValueError, UserError
-from perp_cli.manifest import Manifest, check_manifest
 from perp_cli.policies import checkpoint
-from perp_cli.store import ArtifactStore
+from perp_cli.store import ArtifactStore, manifest_rules
+from perp_cli.store.manifest import Manifest, check_manifest
 
 ROOT = Path(__file__).resolve().parents[2]
 SHIPPED = [ROOT / "experiments" / "results" / "paper", ROOT / "experiments" / "results" / "twin"]

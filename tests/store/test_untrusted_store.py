@@ -26,7 +26,7 @@ import pytest
 from typer.testing import CliRunner
 
 from perp_cli.cli import app
-from perp_cli.manifest import KINDS, Manifest, content_sha256
+from perp_cli.store.manifest import KINDS, Manifest, content_sha256
 
 pytestmark = [pytest.mark.sumo, pytest.mark.slow]
 runner = CliRunner()
@@ -225,7 +225,7 @@ def test_a_planted_pickle_checkpoint_is_discarded_not_run(clean, tmp_path):
     from conftest import TINY
 
     from perp_cli.config import resolve_config
-    from perp_cli.runtime import Run
+    from perp_cli.pipeline.runtime import Run
     from perp_cli.stages import train_pcp
     from perp_cli.store import ArtifactStore
 

@@ -227,7 +227,7 @@ def test_each_named_ego_is_copied_by_the_twin(ego):
     # SUMO's speeds after the advice starts (noise-free), and a crash at SUMO's step (under
     # mode 32 this advice rear-ends the platoon within 40 steps).
     from perp_cli.config import resolve_config
-    from perp_cli.runtime import EXPERIMENTS_DIR
+    from perp_cli.pipeline.runtime import EXPERIMENTS_DIR
     from perp_cli.sim.options import SPEED_MODES
 
     scenario = resolve_config([EXPERIMENTS_DIR / "egos" / f"{ego}.toml"]).scenario

@@ -18,7 +18,7 @@ import zipfile
 import pytest
 import torch
 
-from perp_cli import reproduce
+from perp_cli.runs import reproduce
 
 pytestmark = [pytest.mark.slow, pytest.mark.sumo]
 TWIN = ["--set", "pcp.backend=twin", "--set", "pcp.update=fast"]
@@ -152,8 +152,8 @@ def test_edited_weights_are_reported_as_diverged(quick_store, tmp_path):
 def test_another_recorded_simd_level_is_named(quick_store, tmp_path):
     # The manifest says another level than this host's (its hash is no input's record: what
     # stood on the PCP was left out of the copy); whichever host runs it, both are printed.
-    from perp_cli.manifest import environment
-    from perp_cli.reproduce.why import simd_level
+    from perp_cli.runs.reproduce.why import simd_level
+    from perp_cli.store.manifest import environment
 
     root, _ = quick_store
     edited, aid, _ = _edited_store(root, tmp_path)

@@ -1,5 +1,5 @@
 """The config an artifact was built under, and the command that builds it, from its manifest
-(step 1 of ``perp_cli.reproduce``).
+(step 1 of ``perp_cli.runs.reproduce``).
 
 A manifest keeps the config sections its stage hashes; its inputs' manifests keep theirs (a
 residual's PCP section lives in its PCP's manifest). Walking the inputs and merging their
@@ -15,6 +15,7 @@ from typing import Any
 from perp_cli.config import PerpConfig, resolve_config
 from perp_cli.errors import UserError
 from perp_cli.store import Artifact, ArtifactStore
+from perp_cli.store.kinds import KINDS
 
 
 def _sections(store: ArtifactStore, artifact: Artifact, seen: set[str]) -> dict[str, Any]:
@@ -34,7 +35,7 @@ def _sections(store: ArtifactStore, artifact: Artifact, seen: set[str]) -> dict[
 
 
 def _render(value: Any) -> str:
-    """A ``--set`` value (``perp_cli.config_text.parse_value`` reads it back)."""
+    """A ``--set`` value (``perp_cli.config.text.parse_value`` reads it back)."""
     if value is None:
         return "none"
     return json.dumps(value)
@@ -54,8 +55,6 @@ def config_of(store: ArtifactStore, artifact: Artifact) -> tuple[PerpConfig, lis
 def refuse_what_is_not_computed(artifact: Artifact) -> None:
     """One sentence for an artifact no stage computes from its config: the authors' imported
     PCP, a drive (recorded from a person) and a report (a rendering of evals)."""
-    from perp_cli import pipeline
-
     if artifact.kind == "pcp" and artifact.config.get("pcp", {}).get("source") == "authors":
         raise UserError(
             f"{artifact.id} is the authors' imported PCP, not a computation: there is "
@@ -66,7 +65,7 @@ def refuse_what_is_not_computed(artifact: Artifact) -> None:
             f"{artifact.id} is a drive: a person's drive, recorded, not computed, so there is "
             "nothing to rebuild it from; `perp artifacts verify` checks its files."
         )
-    if artifact.kind not in pipeline.STAGES:  # no stage makes it: a report
+    if not KINDS[artifact.kind].rebuilt:  # no stage computes it: a report
         raise UserError(
             f"{artifact.id} is a {artifact.kind}: a rendering of evals, not a computation; "
             "rerun `perp report` on its evals instead."
@@ -77,7 +76,7 @@ def stage_argv(cfg: PerpConfig, store: ArtifactStore, artifact: Artifact) -> lis
     """The ``perp`` command that builds ``artifact`` under ``cfg``: the stage graph's own
     (``pipeline.argv`` of its node), as a plan line or a sweep runs it."""
     from perp_cli import pipeline
-    from perp_cli.runtime import Run
+    from perp_cli.pipeline.runtime import Run
 
     node = pipeline.node_of(artifact.kind, artifact.config)
     return list(pipeline.argv(Run(cfg=cfg, store=store), node))
@@ -87,7 +86,7 @@ def expected_id(cfg: PerpConfig, store: ArtifactStore, artifact: Artifact) -> st
     """The id the stage computes for ``artifact``'s node under ``cfg``: the artifact's own
     when ``cfg`` is the config it was built under."""
     from perp_cli import pipeline
-    from perp_cli.runtime import Run
+    from perp_cli.pipeline.runtime import Run
 
     node = pipeline.node_of(artifact.kind, artifact.config)
     return pipeline.artifact_id(Run(cfg=cfg, store=store), node)

@@ -18,14 +18,14 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from perp_cli import portable
-from perp_cli.config import driver_parameters, stage_config
-from perp_cli.manifest import artifact_id as hashed_id
+from perp_cli.config import driver_parameters, portable, stage_config
 from perp_cli.names import POLICIES, VARIANTS
+from perp_cli.pipeline.runtime import Run
 from perp_cli.policies.residual import OBSERVE
 from perp_cli.policies.trpo import training_code
-from perp_cli.runtime import Run
-from perp_cli.versions import component_version
+from perp_cli.store.kinds import KINDS, check_covers
+from perp_cli.store.manifest import artifact_id as hashed_id
+from perp_cli.store.versions import component_version
 
 if TYPE_CHECKING:
     from perp_cli.store import Artifact
@@ -269,6 +269,10 @@ STAGES: dict[str, Stage] = {
         what=lambda run, node: f"drive {node.recorded}",
     ),
 }
+
+
+# Every kind other artifacts are made from has its stage here, and no other kind.
+check_covers("perp_cli.pipeline.STAGES", STAGES, [k for k, spec in KINDS.items() if spec.node])
 
 
 def inputs(run: Run, node: Node) -> list[Node]:

@@ -4,7 +4,7 @@ The store is content-addressed, so the stages already form a graph of pure funct
 (config, input ids): ``plan`` lists it as jobs, each the ``perp`` command that builds one
 artifact, with the id that command will build (computed by the stage's own id function, so
 the sweep and a hand-typed command always agree) and the jobs it needs. ``execute`` runs
-the jobs whose inputs are done, ``lanes`` at a time, on an executor (``perp_cli.lanes``):
+the jobs whose inputs are done, ``lanes`` at a time, on an executor (``perp_cli.runs.lanes``):
 local subprocesses or one Ray task per job.
 
 Either way a job is the same ``perp`` command, so the ids, weights and metrics cannot
@@ -24,14 +24,16 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from perp_cli.errors import UserError
-from perp_cli.lanes import EXECUTORS, Outcome, Submit, local_executor, ray_executor
-from perp_cli.runtime import Run
+from perp_cli.pipeline.runtime import Run
+from perp_cli.report.seed_tables import ONE_EVAL
+from perp_cli.runs.lanes import EXECUTORS, Outcome, Submit, local_executor, ray_executor
+from perp_cli.store.kinds import KINDS
 
 #: The ``seed`` of a job that trains nothing (a study's eval of the baselines, one for every
 #: training seed: they pair with each on the same episodes), and the ``training_seed`` of its
 #: rollouts where they count once. Below every training seed (those are ≥ 0), so a plan
 #: sorted by seed builds it first; it is no root seed, so no id or command holds it.
-BASELINES_SEED = -1
+BASELINES_SEED = ONE_EVAL
 
 __all__ = [
     "BASELINES_SEED",
@@ -114,9 +116,8 @@ def plan(
 def _training_first(node) -> tuple[int, int]:
     """A seed's PCPs (by δ), then the DTI's datasets and the DTI, then each δ's residuals and
     eval in the grid's order (a stable sort keeps the rest as the graph lists them)."""
-    if node.kind == "pcp":
-        return (0, node.delta)
-    return (1, 0) if node.kind in ("dataset", "dti") else (2, 0)
+    order = KINDS[node.kind].training_order
+    return (order, node.delta) if node.kind == "pcp" else (order, 0)
 
 
 @dataclass
@@ -308,8 +309,8 @@ def grid_rollouts(run: Run, jobs: Sequence[Job]):
     """The rollouts of every eval of the grid, with a ``training_seed`` column."""
     import pandas as pd
 
-    from perp_cli import table_schemas
     from perp_cli.stages.evaluate import ROLLOUTS_FILE
+    from perp_cli.store import table_schemas
 
     frames = []
     for job in jobs:
@@ -336,54 +337,31 @@ def summary_of(rollouts, evals: Sequence[str], confidence: float = 0.95, paired=
     """``summary`` of rollouts already read (a ``training_seed`` column), from ``evals``;
     the paired table from ``paired`` where given (a study's baselines, evaluated once,
     repeated under every seed they pair with)."""
-    from perp_cli.report import seeds
-    from perp_cli.report.tables import display_name
+    from perp_cli.report.formats import render
+    from perp_cli.report.seed_tables import best_of_seeds_table, over_seeds_table, paired_table
 
     pct = f"{confidence:.0%}"
-    lines = [
-        "## Over training seeds: average speed of all vehicles (m/s), mean of per-seed means "
-        f"[{pct} t CI]",
-        "",
-        "| δ | policy | seeds | mean | CI | std over seeds | worst–best seed | collisions |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
-    for r in seeds.over_seeds(rollouts, confidence=confidence).itertuples():
-        ci = "–" if r.n_seeds < 2 else f"[{r.ci_low:.3f}, {r.ci_high:.3f}]"
-        std = "–" if r.n_seeds < 2 else f"{r.std_over_seeds:.3f}"
-        lines.append(
-            f"| {r.delta} | {display_name(r.policy)} | {r.n_seeds} | {r.mean:.3f} | {ci} | "
-            f"{std} | {r.seed_min_mean:.3f}–{r.seed_max_mean:.3f} | "
-            f"{r.collisions}/{r.n_rollouts} |"
-        )
-    paired = seeds.paired_over_seeds(rollouts if paired is None else paired, confidence=confidence)
-    lines += [
-        "",
-        f"## Policy − PCP, paired within each seed's eval, mean over seeds [{pct} t CI]",
-        "",
-        "| δ | policy | seeds | pairs | mean difference | CI | verdict |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    for r in paired.itertuples():
-        ci = "–" if r.n_seeds < 2 else f"[{r.ci_low:+.3f}, {r.ci_high:+.3f}]"
-        lines.append(
-            f"| {r.delta} | {display_name(r.policy)} | {r.n_seeds} | {r.n_pairs} | "
-            f"{r.mean_diff:+.3f} | {ci} | {r.verdict} |"
-        )
-    lines += [
-        "",
-        "## Best of the seeds (the paper's view; chosen on this evaluation, so optimistic)",
-        "",
-        "| δ | policy | best seed | its mean | collisions |",
-        "|---|---|---|---|---|",
-    ]
-    for r in seeds.best_of_seeds(rollouts).itertuples():
-        seed = "one eval" if r.training_seed == BASELINES_SEED else r.training_seed
-        lines.append(
-            f"| {r.delta} | {display_name(r.policy)} | {seed} | {r.mean:.3f} | "
-            f"{r.collisions}/{r.n_rollouts} |"
-        )
-    lines += ["", f"From {', '.join(evals)}."]
-    return "\n".join(lines) + "\n"
+    tables = (
+        over_seeds_table(
+            rollouts,
+            "over-seeds",
+            "Over training seeds: average speed of all vehicles (m/s), mean of per-seed means "
+            f"[{pct} t CI]",
+            confidence=confidence,
+        ),
+        paired_table(
+            rollouts if paired is None else paired,
+            "paired-over-seeds",
+            f"Policy − PCP, paired within each seed's eval, mean over seeds [{pct} t CI]",
+            confidence,
+        ),
+        best_of_seeds_table(
+            rollouts,
+            "best-of-seeds",
+            "Best of the seeds (the paper's view; chosen on this evaluation, so optimistic)",
+        ),
+    )
+    return render(tables, "markdown") + f"\nFrom {', '.join(evals)}.\n"
 
 
 def parse_seeds(raw: str) -> list[int]:

@@ -18,9 +18,8 @@ from pathlib import Path
 
 import pytest
 
-from perp_cli import portable
-from perp_cli.config import resolve_config
-from perp_cli.runtime import EXPERIMENTS_DIR, Run
+from perp_cli.config import portable, resolve_config
+from perp_cli.pipeline.runtime import EXPERIMENTS_DIR, Run
 from perp_cli.stages import evaluate, train_dti, train_pcp, train_perp
 from perp_cli.store import ArtifactStore
 

@@ -12,7 +12,7 @@
 Every executor runs ``run_command``, so a job's artifact cannot depend on where it ran; the
 lanes' settings are no part of any id (``eval.jobs`` is ``NotHashed``, and every trainer
 pins torch to one thread itself). This module knows no stage and no artifact:
-``perp_cli.sweep`` schedules the jobs.
+``perp_cli.runs.sweep`` schedules the jobs.
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ THREAD_VARIABLES = (
 
 
 class Job(Protocol):
-    """What an executor reads of a grid's job (``perp_cli.sweep.Job``, which imports this
+    """What an executor reads of a grid's job (``perp_cli.runs.sweep.Job``, which imports this
     module): the artifact it builds and its inputs' jobs."""
 
     @property

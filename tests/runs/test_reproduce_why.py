@@ -13,9 +13,9 @@ import pytest
 from typer.testing import CliRunner
 
 from perp_cli.cli import app
-from perp_cli.manifest import Environment, GitInfo, Manifest
-from perp_cli.reproduce import BEHAVES_DIFFERENTLY, BEHAVES_SAME, behaviour, why
+from perp_cli.runs.reproduce import BEHAVES_DIFFERENTLY, BEHAVES_SAME, behaviour, why
 from perp_cli.store import ArtifactStore
+from perp_cli.store.manifest import Environment, GitInfo, Manifest
 
 RESULTS = Path(__file__).resolve().parents[2] / "experiments" / "results"
 
@@ -179,7 +179,7 @@ def test_more_collisions_behave_differently():
 
 
 def test_behaving_differently_exits_5_and_is_in_the_last_line():
-    from perp_cli.reproduce import DIVERGED, EXIT_CODES, Outcome
+    from perp_cli.runs.reproduce import DIVERGED, EXIT_CODES, Outcome
 
     outcome = Outcome("pcp-d20-000000000000", "pcp", DIVERGED, [], reasons=["built natively"])
     assert outcome.exit_code == EXIT_CODES[DIVERGED]

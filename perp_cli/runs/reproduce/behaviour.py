@@ -33,8 +33,8 @@ from typing import TYPE_CHECKING
 from perp_cli.errors import UserError
 from perp_cli.names import ROLLOUT_METRICS
 from perp_cli.report.intervals import bootstrap_mean_ci, cell_rng, t_interval
-from perp_cli.reproduce.compare import BEHAVES_DIFFERENTLY, BEHAVES_SAME
-from perp_cli.reproduce.config import config_of
+from perp_cli.runs.reproduce.compare import BEHAVES_DIFFERENTLY, BEHAVES_SAME
+from perp_cli.runs.reproduce.config import config_of
 from perp_cli.store import Artifact, ArtifactStore
 
 if TYPE_CHECKING:
@@ -165,10 +165,10 @@ def _policy(
 ) -> tuple[str, list[str]]:
     import pandas as pd
 
-    from perp_cli.evaluation import run_rollouts
     from perp_cli.pipeline import node_of
+    from perp_cli.pipeline.rollouts import run_rollouts
+    from perp_cli.pipeline.runtime import Run
     from perp_cli.progress import progress_bar
-    from perp_cli.runtime import Run
     from perp_cli.stages import evaluate, plan
 
     delta = int(artifact.config["delta"])

@@ -15,9 +15,9 @@ from collections.abc import Sequence
 
 from perp_cli.errors import UserError
 from perp_cli.names import POLICIES
-from perp_cli.runtime import Run
-from perp_cli.study import Ego, Study, config_args, ego_run, prefix
-from perp_cli.sweep import BASELINES_SEED, Job
+from perp_cli.pipeline.runtime import Run
+from perp_cli.runs.study import Ego, Study, config_args, ego_run, prefix
+from perp_cli.runs.sweep import BASELINES_SEED, Job
 
 #: The key of a no-advice eval's cell in the job keys.
 NO_ADVICE = "no-advice"
@@ -58,7 +58,7 @@ def gains(run: Run, study: Study, jobs: Sequence[Job], ego: Ego, delta: int):
     from perp_cli.policies.osl import equilibrium_speed
     from perp_cli.report.builders import bootstrap_resamples
     from perp_cli.report.headroom import headroom_gains, uniform_flow_bound
-    from perp_cli.study import _rollouts
+    from perp_cli.runs.study import _rollouts
 
     by_key = {job.key: job for job in jobs}
 

@@ -24,39 +24,20 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError
 
-from perp_cli.config import (
-    CollectConfig,
-    DriverConfig,
-    DTIConfig,
-    EvalConfig,
-    FollowerStopperConfig,
-    PCPConfig,
-    PISaturationConfig,
-    ResidualConfig,
-    RuntimeConfig,
-    ScenarioConfig,
-    canonical_json,
-)
+from perp_cli import config
+from perp_cli.config import ScenarioConfig, canonical_json
 from perp_cli.errors import ArtifactValueError
 from perp_cli.names import DRIVER_MODELS, POLICIES, VARIANTS
+from perp_cli.store.kinds import HEX_PATTERN, KINDS, check_covers
 
-#: Every artifact's manifest (``perp_cli.manifest`` re-exports it).
+#: Every artifact's manifest (``perp_cli.store.manifest`` re-exports it).
 MANIFEST = "manifest.json"
 
 # --------------------------------------------------------------------------- ids
 
-_HEX = r"[0-9a-f]{12}"
-_DELTA = r"d[1-9][0-9]*"
-#: The ids perp writes, per kind (``artifact_id`` with each stage's prefix).
+#: The ids perp writes, per kind: its prefix (``perp_cli.store.kinds``), then 12 hex.
 ID_PATTERNS: dict[str, re.Pattern[str]] = {
-    "pcp": re.compile(rf"pcp-{_DELTA}(?:-authors)?-{_HEX}"),
-    "dataset": re.compile(rf"dataset-{_DELTA}-{_HEX}"),
-    "dti": re.compile(rf"dti-{_HEX}"),
-    "residual": re.compile(rf"(?:{'|'.join(VARIANTS)})-{_DELTA}-{_HEX}"),
-    "eval": re.compile(rf"eval-{_DELTA}-{_HEX}"),
-    "report": re.compile(rf"report-{_HEX}"),
-    # A drive's hex is drawn, not hashed from a config: each drive is a person's own data.
-    "drive": re.compile(rf"drive-(?:none|osl|(?:pcp|perp)-{_DELTA})-{_HEX}"),
+    name: re.compile(f"{spec.prefix_pattern}-{HEX_PATTERN}") for name, spec in KINDS.items()
 }
 #: What a user may type for an id or the start of one: the characters ids are made of.
 _ID_PREFIX = re.compile(r"[a-z0-9][a-z0-9-]*")
@@ -134,20 +115,20 @@ DriveId = Annotated[str, StringConstraints(pattern=f"^{ID_PATTERNS['drive'].patt
 
 class _Computed(_Strict):
     """What every computed artifact's config may also hold: portable mode's tag
-    (``perp_cli.portable.tag``), present only when the artifact was computed pinned, and the
+    (``perp_cli.config.portable.tag``), present only when the artifact was computed pinned, and the
     ``[driver]`` keys its driver model reads, present only away from their defaults
     (``config.driver_parameters``)."""
 
-    runtime: RuntimeConfig | None = None
+    runtime: config.RuntimeConfig | None = None
     portable_level: str | None = None
-    driver: DriverConfig | None = None
+    driver: config.DriverConfig | None = None
 
 
 class TrainedPCPConfig(_Computed):
     delta: Delta
     seed: Seed
     scenario: ScenarioConfig
-    pcp: PCPConfig
+    pcp: config.PCPConfig
     #: ``training_code``: present only when the PCP trained on the twin or the fast update.
     twin_code: int | None = None
     fast_trpo_code: int | None = None
@@ -162,12 +143,12 @@ class DatasetArtifactConfig(_Computed):
     delta: Delta
     seed: Seed
     scenario: ScenarioConfig
-    collect: CollectConfig
+    collect: config.CollectConfig
 
 
 class DTIArtifactConfig(_Computed):
     seed: Seed
-    dti: DTIConfig
+    dti: config.DTIConfig
 
 
 class ResidualArtifactConfig(_Computed):
@@ -175,7 +156,7 @@ class ResidualArtifactConfig(_Computed):
     variant: Literal[VARIANTS]
     seed: Seed
     scenario: ScenarioConfig
-    residual: ResidualConfig
+    residual: config.ResidualConfig
     twin_code: int | None = None
     fast_trpo_code: int | None = None
 
@@ -186,9 +167,9 @@ class EvalArtifactConfig(_Computed):
     seed: Seed | None = None
     policies: tuple[Literal[POLICIES], ...] = Field(min_length=1)
     scenario: ScenarioConfig
-    eval: EvalConfig
-    fs: FollowerStopperConfig | None = None
-    pi: PISaturationConfig | None = None
+    eval: config.EvalConfig
+    fs: config.FollowerStopperConfig | None = None
+    pi: config.PISaturationConfig | None = None
     #: Present only with several advised cars (``pipeline.eval_config``).
     advised_eval_code: int | None = None
 
@@ -234,6 +215,7 @@ _CONFIGS: dict[str, type[BaseModel]] = {
     "report": ReportArtifactConfig,
     "drive": DriveArtifactConfig,
 }
+check_covers("manifest_rules' config models", _CONFIGS)
 
 
 def config_model(kind: str, config: dict[str, Any]) -> type[BaseModel]:

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import re
 
-from perp_cli.manifest import Environment, Manifest
+from perp_cli.store.manifest import Environment, Manifest
 
 #: The libraries whose versions can change an artifact's floats or its files' bytes
 #: (pyarrow writes the Parquet files, its version in their footer).
@@ -62,7 +62,7 @@ def cpu_model(cpu: str | None) -> str | None:
 def mode(manifest: Manifest) -> str:
     """Which mode built an artifact and where it rebuilds bit for bit, in a sentence
     (``perp artifacts show`` prints it)."""
-    from perp_cli.portable import LEVEL
+    from perp_cli.config.portable import LEVEL
 
     if portable(manifest):
         return (
@@ -155,7 +155,7 @@ def differences(built: Manifest, rebuilt: Environment) -> list[str]:
             "the manifest records no CPU (it predates the field): another instruction set "
             "on this host cannot be ruled out"
         )
-    # Portable mode pins the kernels to one level (``perp_cli.portable``): there another
+    # Portable mode pins the kernels to one level (``perp_cli.config.portable``): there another
     # CPU of that level or above explains nothing, so it is not named.
     level, level_here = simd_level(recorded.cpu), simd_level(rebuilt.cpu)
     if level and level_here and level != level_here and not portable(built):
@@ -202,6 +202,6 @@ def explain(built: Manifest, rebuilt: Environment) -> list[str]:
         f"nothing the manifest records {what} differs from this host: the difference is "
         "in the code (built at "
         f"{commit}{' with uncommitted changes' if built.git.dirty else ''}; a change that "
-        "`python -m perp_cli.versions check` does not see) or in the artifact's files, "
+        "`perp versions check` does not see) or in the artifact's files, "
         "changed after it was built"
     ]

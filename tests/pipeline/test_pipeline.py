@@ -79,7 +79,7 @@ def test_the_input_guard_holds_under_python_O(tmp_path):
     # An assert would vanish under `python -O`; the guard is a real check.
     code = (
         "import sys; from types import SimpleNamespace as N; from perp_cli import pipeline; "
-        "from perp_cli.config import resolve_config; from perp_cli.runtime import Run; "
+        "from perp_cli.config import resolve_config; from perp_cli.pipeline.runtime import Run; "
         "from perp_cli.stages import plan; from perp_cli.store import ArtifactStore\n"
         "assert False, 'asserts are on'\n"
         "fake = N(id='dataset-d20-000000000000', manifest=N(inputs=[]))\n"
@@ -116,9 +116,9 @@ def test_the_one_car_quick_eval_keeps_todays_ids():
     # the same eval and report as before several advised cars existed. A change that means
     # to move them bumps a code version, says so in the CHANGELOG and updates these.
     from perp_cli.config import resolve_config
-    from perp_cli.manifest import artifact_id
-    from perp_cli.runtime import EXPERIMENTS_DIR, Run
+    from perp_cli.pipeline.runtime import EXPERIMENTS_DIR, Run
     from perp_cli.stages.report import report_config
+    from perp_cli.store.manifest import artifact_id
 
     run = Run(cfg=resolve_config([EXPERIMENTS_DIR / "quick.toml"], []), store=None)
     policies = ["perp", "osl", "pcp", "vrp", "tarp"]  # `perp eval`'s default policy and baselines
@@ -137,8 +137,8 @@ def test_reproduce_rebuilds_with_the_stage_graphs_own_command(tmp_path):
     # `perp artifacts reproduce` runs the command the pipeline declares for the artifact's
     # node, as a plan line and a sweep do: the shipped claims store's artifacts, by kind.
     from perp_cli.config import resolve_config
-    from perp_cli.reproduce.config import refuse_what_is_not_computed, stage_argv
-    from perp_cli.runtime import EXPERIMENTS_DIR
+    from perp_cli.pipeline.runtime import EXPERIMENTS_DIR
+    from perp_cli.runs.reproduce.config import refuse_what_is_not_computed, stage_argv
     from perp_cli.store import ArtifactStore
 
     store = ArtifactStore(EXPERIMENTS_DIR / "results" / "claims")

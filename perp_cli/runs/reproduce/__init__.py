@@ -37,7 +37,7 @@ from pathlib import Path
 
 from perp_cli.config import EvalConfig
 from perp_cli.errors import UserError
-from perp_cli.reproduce.compare import (  # noqa: F401  (the verdicts, for the package's users)
+from perp_cli.runs.reproduce.compare import (  # noqa: F401  (the verdicts, for the package's users)
     BEHAVES_DIFFERENTLY,
     BEHAVES_SAME,
     DIVERGED,
@@ -52,7 +52,7 @@ from perp_cli.reproduce.compare import (  # noqa: F401  (the verdicts, for the p
     compare_tensors,
     eval_differences,
 )
-from perp_cli.reproduce.config import (
+from perp_cli.runs.reproduce.config import (
     config_of,
     expected_id,
     refuse_what_is_not_computed,
@@ -136,7 +136,7 @@ def rebuild(
         raise UserError(
             f"{artifact.id} cannot be rebuilt from its manifest: its config and inputs give "
             f"{expected} under this code (another code version made it, or an input is "
-            "missing); check `python -m perp_cli.versions check` and the store."
+            "missing); check `perp versions check` and the store."
         )
     command = stage_argv(cfg, store, artifact)
     argv = [*command, "--artifacts", str(scratch), "--no-progress", "--force"]
@@ -183,11 +183,11 @@ def reproduce(
     """Rebuild ``artifact_id`` and compare it with the store's (see the module); with
     ``behaviour``, judge it on ``episodes`` too (a policy's: an eval's protocol, None: the
     config's)."""
-    from perp_cli.reproduce import why
+    from perp_cli.runs.reproduce import why
 
     artifact = store.get(artifact_id)
     if behaviour:
-        from perp_cli.reproduce import behaviour as judging
+        from perp_cli.runs.reproduce import behaviour as judging
 
         judging.check_kind(artifact)  # before minutes of rebuilding
     with tempfile.TemporaryDirectory(prefix="perp-reproduce-") as scratch:

@@ -2,7 +2,7 @@
 
 A study file names config files (the *egos*: what drives the advised car), the hold lengths,
 the training seeds and the policies, plus config files every ego shares (how to train, the
-eval's scale). Each ego is a ``perp sweep`` of its own (``perp_cli.sweep.plan``: the same
+eval's scale). Each ego is a ``perp sweep`` of its own (``perp_cli.runs.sweep.plan``: the same
 jobs, ids and commands), with one change that makes the evaluation affordable: the
 baselines that learn nothing (``human``, ``osl``, ``fs``, ``pi``) depend on no training
 seed, so they are evaluated once per ego and δ, and every training seed's policies are
@@ -25,8 +25,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from perp_cli.errors import UserError
 from perp_cli.names import POLICIES, RESIDUAL_POLICIES, UNLEARNED_POLICIES, VARIANTS
-from perp_cli.runtime import EXPERIMENTS_DIR, Run
-from perp_cli.sweep import BASELINES_SEED, Job, parse_seeds
+from perp_cli.pipeline.runtime import EXPERIMENTS_DIR, Run
+from perp_cli.runs.sweep import BASELINES_SEED, Job, parse_seeds
 
 #: The policies that learn nothing need no training seed: evaluated once per ego and δ.
 UNTRAINED = UNLEARNED_POLICIES
@@ -209,10 +209,11 @@ def ego_jobs(jobs: Sequence[Job], ego: Ego, advised: int = 1) -> list[Job]:
 
 def plan(run: Run, study: Study) -> list[Job]:
     """Every job of the study, each after the jobs it needs (keys prefixed by the ego)."""
-    from perp_cli import pipeline, sweep
+    from perp_cli import pipeline
+    from perp_cli.runs import sweep
 
     if study.drivers:
-        raise UserError(f"study {study.name} is a headroom study: perp_cli.headroom plans it.")
+        raise UserError(f"study {study.name} is a headroom study: perp_cli.runs.headroom plans it.")
     jobs: list[Job] = []
     trained = [v for v in study.variants if v in RESIDUAL_POLICIES]
     for ego, advised in ((e, k) for e in study.egos for k in study.advised):
@@ -277,8 +278,8 @@ def evidence(run: Run, study: Study, jobs: Sequence[Job]) -> dict[str, object]:
 
 def _rollouts(artifact):
     """An eval's rollouts table, checked against its schema first (one sentence if not)."""
-    from perp_cli import table_schemas
     from perp_cli.stages.evaluate import ROLLOUTS_FILE
+    from perp_cli.store import table_schemas
 
     return table_schemas.read(
         artifact, ROLLOUTS_FILE, table_schemas.ROLLOUTS, f"perp eval --force ({artifact.id})"
@@ -290,7 +291,7 @@ def _hold_lengths(run: Run, study: Study, ego: Ego, rollouts):
     shipped paper store's (one eval per δ, unless --no-shipped left it out) where its
     scenario is this ego's."""
     from perp_cli.config import PAPER_DELTAS
-    from perp_cli.runtime import SHIPPED_STORE
+    from perp_cli.pipeline.runtime import SHIPPED_STORE
     from perp_cli.store import ArtifactStore
 
     if set(PAPER_DELTAS) <= set(study.deltas):
@@ -400,9 +401,9 @@ def penetration_report(run: Run, study: Study, jobs: Sequence[Job], fmt: str) ->
 def ego_tables(run: Run, study: Study, jobs: Sequence[Job], confidence: float = 0.95) -> str:
     """Per ego, as markdown: ``perp sweep``'s tables over the seeds (the baselines' one eval
     paired with every seed's), then the ego's speed std over seeds."""
-    from perp_cli import sweep
-    from perp_cli.report import seeds
-    from perp_cli.report.tables import display_name
+    from perp_cli.report.formats import render
+    from perp_cli.report.seed_tables import over_seeds_table
+    from perp_cli.runs import sweep
 
     found = evidence(run, study, jobs)
     parts = []
@@ -416,18 +417,15 @@ def ego_tables(run: Run, study: Study, jobs: Sequence[Job], confidence: float = 
         evals = [j.artifact_id for j in ego_jobs(jobs, ego) if j.kind == "eval"]
         summary = sweep.summary_of(rollouts, evals, confidence, paired=paired)
         parts += [f"### Ego {ego.name}", "", summary]
-        parts += [
-            f"Ego speed std (m/s, lower is smoother), mean of per-seed means "
-            f"[{confidence:.0%} t CI]:",
-            "",
-            "| δ | policy | seeds | mean | CI |",
-            "|---|---|---|---|---|",
-        ]
-        for r in seeds.over_seeds(rollouts, "speed_std", confidence).itertuples():
-            ci = "–" if r.n_seeds < 2 else f"[{r.ci_low:.3f}, {r.ci_high:.3f}]"
-            parts.append(
-                f"| {r.delta} | {display_name(r.policy)} | {r.n_seeds} | {r.mean:.3f} | {ci} |"
-            )
+        smoothness = over_seeds_table(
+            rollouts,
+            f"speed-std-{ego.name}",
+            "Ego speed std (m/s, lower is smoother), mean of per-seed means "
+            f"[{confidence:.0%} t CI]",
+            "speed_std",
+            confidence,
+        )
+        parts.append(render([smoothness], "markdown"))
         knn = found[ego.name].knn_accuracy
         parts += [
             "",

@@ -4,7 +4,7 @@ An id hashes the stage's config and its inputs' ids; that alone cannot see a cha
 code that turns config into results (a new way to place cars, a fixed reward). So each
 *component* of the package has an integer version in ``code_versions.json``, and an artifact's
 id also hashes the versions of the components its kind runs (``KIND_COMPONENTS``). Bump a
-component (``python -m perp_cli.versions bump env``, plus a CHANGELOG line) when a change can
+component (``perp versions bump env``, plus a CHANGELOG line) when a change can
 change results: every id built on it changes, and the old artifacts are never served again.
 
 The JSON also records, per component, the fingerprints of the source that a version was
@@ -12,7 +12,7 @@ accepted for: a hash of each module's syntax tree with docstrings removed, so th
 docstrings and formatting never count. ``tests/store/test_code_versions.py`` fails when a
 component's source no longer matches any fingerprint of its version. A change that keeps
 results exactly (a refactor, checked by rerunning ``perp eval --quick``) is recorded with
-``python -m perp_cli.versions accept COMPONENT``; any other with ``bump``.
+``perp versions accept COMPONENT``; any other with ``bump``.
 
 Reading the versions is cheap (one small JSON) and imports nothing heavy; fingerprints are
 computed only by the test and this module's command line.
@@ -27,8 +27,11 @@ import json
 import sys
 from pathlib import Path
 
-PACKAGE_DIR = Path(__file__).resolve().parent
-VERSIONS_FILE = PACKAGE_DIR / "code_versions.json"
+from perp_cli.store.kinds import KINDS
+
+# The components' globs are relative to the package; the versions live beside this module.
+PACKAGE_DIR = Path(__file__).resolve().parent.parent
+VERSIONS_FILE = Path(__file__).resolve().parent / "code_versions.json"
 
 #: The modules of each component, as globs relative to the package directory.
 COMPONENTS: dict[str, tuple[str, ...]] = {
@@ -46,10 +49,10 @@ COMPONENTS: dict[str, tuple[str, ...]] = {
     "dataset": ("stages/collect.py",),
     "train_dti": ("stages/train_dti.py",),
     "residual": ("stages/train_perp.py", "stages/trials.py"),
-    "eval": ("stages/evaluate.py", "evaluation.py"),
+    "eval": ("stages/evaluate.py", "pipeline/rollouts.py"),
     # The rollouts of several advised cars (``scenario.advised`` > 1): in the id of such an
     # eval only (``pipeline.eval_config``), so a change to them never touches a one-car eval.
-    "advised_eval": ("evaluation.py",),
+    "advised_eval": ("pipeline/rollouts.py",),
     # ``names.py``: the display names and the metrics' labels and decimals a table prints.
     "report": (
         "stages/report.py",
@@ -67,16 +70,9 @@ COMPONENTS: dict[str, tuple[str, ...]] = {
     "drive": ("drive/*.py", "drive/page.html", "stages/drive.py"),
 }
 
-#: The components whose code makes an artifact of each kind.
+#: The components whose code makes an artifact of each kind (``perp_cli.store.kinds``).
 KIND_COMPONENTS: dict[str, tuple[str, ...]] = {
-    "pcp": ("env", "policies", "pcp"),
-    "dataset": ("env", "policies", "dti", "dataset"),
-    "dti": ("dti", "train_dti"),
-    "residual": ("env", "policies", "dti", "residual"),
-    "eval": ("env", "emissions", "policies", "dti", "eval"),
-    "report": ("report",),
-    # What a drive's rows depend on besides the person: the ring, the advice, the DTI.
-    "drive": ("env", "policies", "dti", "drive"),
+    name: spec.components for name, spec in KINDS.items()
 }
 
 
@@ -154,9 +150,8 @@ def unrecorded() -> list[str]:
         elif fingerprint(component) not in entry["fingerprints"]:
             problems.append(
                 f"{component}: its code changed since version {entry['version']} was recorded: "
-                f"`python -m perp_cli.versions bump {component}` if results can change (and a "
-                f"CHANGELOG line), `python -m perp_cli.versions accept {component}` if they "
-                f"cannot"
+                f"`perp versions bump {component}` if results can change (and a CHANGELOG "
+                f"line), `perp versions accept {component}` if they cannot"
             )
     return problems
 
@@ -166,7 +161,7 @@ def _write(recorded: dict) -> None:
 
 
 def main(argv: list[str]) -> int:
-    usage = "usage: python -m perp_cli.versions check | bump COMPONENT | accept COMPONENT"
+    usage = "usage: perp versions check | bump COMPONENT | accept COMPONENT"
     if not argv or argv[0] not in ("check", "bump", "accept"):
         print(usage, file=sys.stderr)
         return 2

@@ -4,7 +4,7 @@ The manifest is plain JSON validated by pydantic on every read: the kind and id,
 resolved config and its hash, the seed, the inputs (each by id, manifest hash and content
 hash), every file with its sha256, the code versions, the commit, the packages and the
 machine. ``artifact_id`` is the one rule that names an artifact (design §8); what a manifest
-read from disk may say is ``perp_cli.manifest_rules``. This module must not import torch,
+read from disk may say is ``perp_cli.store.manifest_rules``. This module must not import torch,
 libsumo or stable-baselines3.
 """
 
@@ -25,14 +25,20 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from perp_cli.config import sha256_of
 from perp_cli.errors import ArtifactError, ArtifactValueError
-from perp_cli.manifest_rules import MANIFEST, check_id, file_path_problem, inside, parse_config
-from perp_cli.versions import code_versions
+from perp_cli.store.kinds import KIND_NAMES
+from perp_cli.store.manifest_rules import (
+    MANIFEST,
+    check_id,
+    file_path_problem,
+    inside,
+    parse_config,
+)
+from perp_cli.store.versions import code_versions
 
 SCHEMA_VERSION = 1
-#: In dependency order, but for ``drive``: a drive (``perp drive``, design §12) is recorded from a
-#: person, not computed; it may stand on a residual and a DTI may read it (``dti.drives``).
-KINDS: tuple[str, ...] = ("pcp", "dataset", "dti", "residual", "eval", "report", "drive")
-Kind = Literal["pcp", "dataset", "dti", "residual", "eval", "report", "drive"]
+#: The kinds, in dependency order but for ``drive`` (``perp_cli.store.kinds``).
+KINDS: tuple[str, ...] = KIND_NAMES
+Kind = Literal[KIND_NAMES]
 
 
 class FileRecord(BaseModel):
@@ -152,7 +158,7 @@ class Artifact:
 
 
 def check_manifest(manifest: Manifest) -> None:
-    """Every rule of ``perp_cli.manifest_rules`` that the manifest alone can be held to: its
+    """Every rule of ``perp_cli.store.manifest_rules`` that the manifest alone can be held to: its
     id, its files' paths, its inputs' ids and its config (here, beside ``Manifest``, so that
     the rules never import the manifest)."""
     label = f"{manifest.kind} artifact {manifest.id}"
@@ -180,7 +186,7 @@ def artifact_id(
     kind: str, config: dict[str, Any], inputs: Sequence[Artifact | str], prefix: str
 ) -> str:
     """``<prefix>-<12 hex>``: a hash of the kind, the resolved config, the versions of the
-    code that makes this kind (``perp_cli.versions``) and the input ids.
+    code that makes this kind (``perp_cli.store.versions``) and the input ids.
 
     Inputs may be given as ids, so that every stage can compute the id it would build, and
     find it, without opening (or even having) its inputs. Paths, times and machine facts are
@@ -250,7 +256,7 @@ def _cpu() -> str | None:
 
 def git_info() -> GitInfo:
     """The commit of the perp source tree, and whether it had uncommitted changes."""
-    source = Path(__file__).resolve().parent.parent
+    source = Path(__file__).resolve().parents[2]
     try:
         commit = subprocess.run(
             ["git", "-C", str(source), "rev-parse", "HEAD"],
