@@ -95,7 +95,10 @@ def _train(train_x, train_y, val_x, val_y, cfg, seed, on_epoch, window, input_di
     with torch.random.fork_rng(devices=[]), _deterministic_algorithms():
         torch.manual_seed(seed)
         model = TraitVAE(input_dim, cfg.hidden_size, cfg.latent_dim, window)
-        optimiser = torch.optim.Adam(model.parameters(), lr=cfg.learning_rate)
+        # One multi-tensor update of all ten parameters per step instead of a Python loop over
+        # them (torch's default on the CPU): the same arithmetic, so the same weights to the
+        # bit (bench/dti_training.py checks), and a few per cent less time.
+        optimiser = torch.optim.Adam(model.parameters(), lr=cfg.learning_rate, foreach=True)
         batches = torch.Generator().manual_seed(seed)
         train_t = torch.from_numpy(train_x)
         val_t = torch.from_numpy(val_x)
