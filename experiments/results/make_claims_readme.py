@@ -143,8 +143,8 @@ def job_times(logs: list[Path], keys: set[str]) -> str:
     out.append(
         f"From an empty store, the whole plan ({len(keys)} jobs) would take about "
         f"{projected / LANES / 60:.0f} min on {LANES} lanes: each kind's count in the plan "
-        f"times its mean in the last build, over the lanes (an upper bound on the lanes' "
-        f"idle time at the start and end is not added)"
+        f"times its mean in the last build, over the lanes (a lane's wait for the other's "
+        f"inputs is not counted: the plan starts each seed's PCPs first, so there is little)"
         + (f"; no timing for {', '.join(unknown)}." if unknown else ".")
     )
     out.append("Each job's wall time as `perp study` printed it, two jobs at a time; a "

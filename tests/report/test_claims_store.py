@@ -3,6 +3,8 @@ claims table is what `perp report --claims` prints from it today, byte for byte.
 
 from __future__ import annotations
 
+import re
+
 from typer.testing import CliRunner
 
 from perp_cli.cli import app
@@ -47,8 +49,13 @@ def test_in_a_terminal_the_claims_table_is_compact_and_fits(tmp_path):
     assert result.exit_code == 0, result.output
     lines = result.stdout.splitlines()
     assert lines and max(len(line) for line in lines) <= 100
-    assert "holds +1.320" in result.stdout  # claim 1 on authors-code: verdict and mean
-    assert (
-        "[+1.201, +1.440]" not in result.stdout and "Where the paper says it" not in result.stdout
-    )
+    # Claim 1 on authors-code, as the README's full table has it: the verdict and the mean
+    # stay, the interval and the paper's quote go.
+    readme = (STORE / "README.md").read_text()
+    row = next(line for line in readme.splitlines() if line.startswith("| 1. "))
+    verdict, mean, interval = re.match(
+        r"(\w[\w ]*): ([+-][0-9.]+) (\[[^]]+\])", row.split(" | ")[2]
+    ).groups()
+    assert f"{verdict} {mean}" in result.stdout
+    assert interval not in result.stdout and "Where the paper says it" not in result.stdout
     assert "--format markdown or html" in result.stdout
