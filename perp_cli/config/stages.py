@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 
 from perp_cli.config.hashing import Hashed, HashedUnlessDefault, HashedWith, NotHashed
 from perp_cli.config.scenario import (
@@ -31,7 +31,9 @@ class TRPOConfig(_Model):
     warmup_steps: WarmupSteps = 1000
     horizon: Horizon = 2000
     gamma: Hashed[float] = Field(0.99, gt=0, le=1, description="TRPO discount factor per decision")
-    learning_rate: Hashed[float] = Field(1e-4, gt=0, description="critic learning rate")
+    learning_rate: Hashed[float] = Field(
+        1e-4, gt=0, description="critic learning rate (TRPO); with PPO, actor and critic alike"
+    )
     net_arch: Hashed[tuple[int, ...]] = Field(
         (64, 64), description="hidden layers of actor and critic"
     )
@@ -65,6 +67,23 @@ class TRPOConfig(_Model):
             "up to float32 rounding on one batch but not bit for bit"
         ),
     )
+    algorithm: HashedUnlessDefault[Literal["trpo", "ppo"]] = Field(
+        "trpo",
+        description=(
+            "'trpo': the paper's (sb3-contrib's, or perp's fast update); 'ppo': Stable-"
+            "Baselines3's PPO, its clipped objective optimised by Adam at learning_rate for "
+            "actor and critic alike, on either backend"
+        ),
+    )
+    clip_range: Annotated[float, HashedWith("algorithm", "ppo")] = Field(
+        0.2, gt=0, description="with algorithm 'ppo': the clipped objective's range"
+    )
+    n_epochs: Annotated[int, HashedWith("algorithm", "ppo")] = Field(
+        10, ge=1, description="with algorithm 'ppo': passes over each iteration's decisions"
+    )
+    ent_coef: Annotated[float, HashedWith("algorithm", "ppo")] = Field(
+        0.0, ge=0, description="with algorithm 'ppo': weight of the entropy bonus"
+    )
     # How a training runs, not what it makes.
     checkpoint_every: NotHashed[int] = Field(
         50,
@@ -74,6 +93,16 @@ class TRPOConfig(_Model):
             "(not part of the artifact id)"
         ),
     )
+
+    @model_validator(mode="after")
+    def _update_of_its_algorithm(self) -> TRPOConfig:
+        # The fast update computes TRPO's natural-gradient step: PPO has no such step.
+        if self.algorithm == "ppo" and self.update == "fast":
+            raise ValueError(
+                "update 'fast' is perp's computation of TRPO's update, and algorithm 'ppo' has "
+                "none: set update = 'sb3-contrib' (the default) to train PPO"
+            )
+        return self
 
 
 class PCPConfig(TRPOConfig):

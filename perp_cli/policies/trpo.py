@@ -119,7 +119,7 @@ def train_trpo(
         model.learn(
             total_timesteps=(iterations - done) * n_steps * n_envs,
             callback=curve,
-            tb_log_name="trpo",
+            tb_log_name=settings.algorithm,
             reset_num_timesteps=done == 0,
             progress_bar=False,
         )

@@ -21,7 +21,12 @@ MODEL_FILE = "model.zip"
 
 
 def trpo_class(settings: TRPOConfig):
-    """sb3-contrib's TRPO, or perp's computation of its update (``update = "fast"``)."""
+    """The class that trains it: sb3-contrib's TRPO, perp's computation of its update
+    (``update = "fast"``), or Stable-Baselines3's PPO (``algorithm = "ppo"``)."""
+    if settings.algorithm == "ppo":
+        from stable_baselines3 import PPO
+
+        return PPO
     if settings.update == "fast":
         from perp_cli.fast_trpo import FastTRPO
 
@@ -35,14 +40,20 @@ def new_model(
     trpo, venv, settings: TRPOConfig, n_steps: int, tensorboard_dir: Path | None = None,
     seed: int | None = None,
 ):  # fmt: skip
-    """A fresh TRPO on ``venv`` with ``settings``: what a training starts from, what a
-    resumed one is rebuilt as, and what an artifact's weights are set into."""
+    """A fresh model of class ``trpo`` on ``venv`` with ``settings``: what a training starts
+    from, what a resumed one is rebuilt as, and what an artifact's weights are set into."""
     import torch
 
     activation_fn = torch.nn.Tanh if settings.activation == "tanh" else torch.nn.ReLU
+    if settings.algorithm == "ppo":
+        # No KL stop: PPO's clip is its trust region, as SB3's defaults have it.
+        algorithm = {"n_epochs": settings.n_epochs, "clip_range": settings.clip_range,
+                     "ent_coef": settings.ent_coef}  # fmt: skip
+    else:
+        algorithm = {"target_kl": settings.target_kl}
     with warnings.catch_warnings():
-        # SB3 warns when the critic's minibatch (128) does not divide the rollout; the last
-        # minibatch is then smaller, which is what the paper's setup did too.
+        # SB3 warns when the minibatch (128) does not divide the rollout; the last minibatch
+        # is then smaller, which is what the paper's setup did too.
         warnings.filterwarnings("ignore", message="You have specified a mini-batch size")
         return trpo(
             "MlpPolicy",
@@ -51,12 +62,12 @@ def new_model(
             n_steps=n_steps,
             batch_size=min(128, n_steps * venv.num_envs),
             gamma=settings.gamma,
-            target_kl=settings.target_kl,
             policy_kwargs={"net_arch": list(settings.net_arch), "activation_fn": activation_fn},
             tensorboard_log=str(tensorboard_dir) if tensorboard_dir is not None else None,
             seed=seed,
             device="cpu",
             verbose=0,
+            **algorithm,
         )
 
 
