@@ -37,7 +37,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("sim", "twin", "fast_trpo", "dti", "viz.ring"),
     ("policies",),
     ("pipeline",),
-    ("stages", "runs", "viz", "drive"),
+    ("stages", "runs", "tune", "viz", "drive"),
     ("cli", "__main__"),
 )
 

@@ -163,3 +163,49 @@ def study(
                 "which builds only what is missing."
             )
         typer.echo(_study_report(run, spec, plan, fmt), nl=False)
+
+
+@stage_command("tune")
+def tune(
+    ctx: typer.Context,
+    common: Common,
+    tune_file: Annotated[
+        Path, typer.Argument(help="A tune file, e.g. experiments/tune/quick.toml.")
+    ],
+    force: ForceOpt = False,
+) -> None:
+    """Search a PCP's recipe with Optuna: each trial's PCP trained by the pipeline, scored by
+    a twin eval on held-out episodes; prints the trials, writes the best as a config layer."""
+    from perp_cli.config import resolve_config
+    from perp_cli.pipeline.runtime import EXPERIMENTS_DIR
+    from perp_cli.tune import search, space
+
+    with _user_errors():
+        if common.config or common.set_ or _parent(ctx)["config"] or _parent(ctx)["set"]:
+            raise UserError(
+                "perp tune takes its configs from the tune file (tune.configs): put --config/"
+                "--set values in one of those files, or search them in tune.space."
+            )
+        spec = space.load(tune_file, quick=common.quick)
+        # The tune's configs, then (--quick) the tiny scale, which wins, as in a study.
+        files = [*spec.configs, *([EXPERIMENTS_DIR / "quick.toml"] if common.quick else [])]
+
+        def config_of(sets: list[str]):
+            return resolve_config(files, sets, common.seed)
+
+        search.check(config_of, spec)  # before the store is opened: bad input writes nothing
+        run = _make_run(ctx, dataclasses.replace(common, quick=False, config=files), force=force)
+
+        def run_of(sets: list[str]):
+            return dataclasses.replace(run, cfg=config_of(sets), force=False)
+
+        artifact, cached = search.tune(run, spec, run_of)
+        m = artifact.manifest.metrics
+        if cached:
+            run.log(f"cached: tune {artifact.id} (every one of its {m['trials']} trials is done)")
+        typer.echo(
+            f"{artifact.id}: {m['complete']} complete and {m['pruned']} pruned trials; best "
+            f"trial {m['best_trial']}, fleet {m['best_score_fleet_speed']:.3f} m/s on the twin "
+            f"({m['best_pcp']}). Its config layer: {artifact.file(search.BEST_FILE)} (judge it "
+            "in SUMO with perp eval --config before shipping it)."
+        )

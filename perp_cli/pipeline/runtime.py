@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import os
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from perp_cli.config import PerpConfig
 from perp_cli.store import ArtifactStore
@@ -72,6 +74,9 @@ class Run:
     #: artifact of *this* config (``pipeline.command``). A command's own flags (``--rollouts``)
     #: are not among them: each sets its command's own section, which no input's id reads.
     flags: tuple[str, ...] = ()
+    #: Called with each training-curve row and the model before that iteration's update
+    #: (``perp tune``'s pruner scores it); it changes nothing trained.
+    observe_training: Callable[[dict, Any], None] | None = None
 
     def log(self, message: str) -> None:
         """A line for the user on stderr (stdout is for tables and ids)."""

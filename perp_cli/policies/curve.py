@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
@@ -39,6 +40,7 @@ class TrainingCurve(BaseCallback):
         speed_of_reward: Callable[[np.ndarray], np.ndarray] | None = None,
         on_iteration: Callable[[dict[str, float]], None] | None = None,
         writer: CheckpointWriter | None = None,
+        observe: Callable[[dict[str, float], Any], None] | None = None,
     ) -> None:
         super().__init__()
         if speed_of_reward is None and v_max is None:
@@ -46,6 +48,9 @@ class TrainingCurve(BaseCallback):
         self.iterations, self.n_envs, self.started = iterations, n_envs, started
         self.v_max, self.speed_of_reward = v_max, speed_of_reward
         self.on_iteration, self.writer = on_iteration, writer
+        #: Called with each new row and the model as it is before that iteration's update
+        #: (``perp tune``'s pruner scores it); it must not change the model or its RNG.
+        self.observe = observe
         self.rows: list[dict[str, float]] = []
         self._speeds: list[float] = []
 
@@ -91,6 +96,8 @@ class TrainingCurve(BaseCallback):
         self.rows.append(row)
         if self.on_iteration is not None:
             self.on_iteration(row)
+        if self.observe is not None:
+            self.observe(row, self.model)
 
     def _on_training_end(self) -> None:
         # The last one too: a rerun interrupted after training (scoring the trials, say)

@@ -74,6 +74,7 @@ def train_trpo(
     on_iteration: Callable[[dict[str, float]], None] | None = None,
     speed_of_reward: Callable[[np.ndarray], np.ndarray] | None = None,
     checkpoints: Checkpoints | None = None,
+    observe: Callable[[dict[str, float], Any], None] | None = None,
 ) -> TrainingRun:
     """Train TRPO for ``settings.iterations`` episodes per env; the model and its curve.
 
@@ -81,7 +82,8 @@ def train_trpo(
     (for the PCP the reward *is* v_ego/v_max); without it the ego's speed at the end of each
     hold (observation[0] · the env's ``v_max``) is averaged instead. With ``checkpoints``
     (one env only) an interrupted training resumes from its last checkpoint
-    (``perp_cli.policies.resume``).
+    (``perp_cli.policies.resume``). ``observe(row, model)`` sees each iteration's row and the
+    model before its update (``perp tune``'s pruner).
     """
     import torch
 
@@ -102,6 +104,7 @@ def train_trpo(
     curve = TrainingCurve(
         iterations=iterations, n_envs=n_envs, started=started, v_max=v_max,
         speed_of_reward=speed_of_reward, on_iteration=on_iteration, writer=writer,
+        observe=observe,
     )  # fmt: skip
     # A (64, 64) MLP gains nothing from intra-op threads, which only oversubscribe the cores
     # that SUMO needs; one thread also makes the float reductions, and so the trained

@@ -86,6 +86,7 @@ def train_best(run: Run, trials: Trials, directory: Path) -> Best:
                     seed=seed,
                     tensorboard_dir=directory / "tensorboard" / name,
                     on_iteration=lambda row: advance(mean_ego_speed=row["mean_ego_speed"]),
+                    observe=run.observe_training,
                     speed_of_reward=trials.speed_of_reward,
                     checkpoints=trials.checkpoints(f"{name or 'train'}.ckpt", of_trials),
                 )

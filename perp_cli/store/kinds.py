@@ -154,6 +154,24 @@ KINDS: dict[str, KindSpec] = {
             node=True,
             about="a person's drive, recorded, not computed",
         ),
+        KindSpec(
+            "tune",
+            r"tune",
+            inputs=("pcp",),
+            components=("policies", "twin", "tune"),
+            # A search: `perp tune FILE` again reuses every trial's PCP and its journal.
+            command=None,
+            files=(
+                "study.journal",
+                "trials.parquet",
+                "best.toml",
+                "history.png",
+                "importance.png",
+            ),
+            training_order=3,
+            node=False,
+            about="an Optuna search over a PCP's recipe, its trials' PCPs its inputs",
+        ),
     )
 }
 #: The kinds' names in dependency order (a store's folders, ``--kind``'s choices).

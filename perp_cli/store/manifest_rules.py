@@ -206,6 +206,13 @@ class DriveArtifactConfig(_Computed):
     nonce: Annotated[str, StringConstraints(pattern=r"^[0-9a-f]{32}$")]
 
 
+class TuneArtifactConfig(_Strict):
+    """A tune's search (space, trials, seed, judging) and its base PCP's id config."""
+
+    tune: dict[str, Any]
+    base: dict[str, Any]
+
+
 _CONFIGS: dict[str, type[BaseModel]] = {
     "pcp": TrainedPCPConfig,
     "dataset": DatasetArtifactConfig,
@@ -214,6 +221,7 @@ _CONFIGS: dict[str, type[BaseModel]] = {
     "eval": EvalArtifactConfig,
     "report": ReportArtifactConfig,
     "drive": DriveArtifactConfig,
+    "tune": TuneArtifactConfig,
 }
 check_covers("manifest_rules' config models", _CONFIGS)
 

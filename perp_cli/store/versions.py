@@ -68,6 +68,8 @@ COMPONENTS: dict[str, tuple[str, ...]] = {
     "fast_trpo": ("fast_trpo/*.py",),
     # A person's drive (``perp drive``): the sim loop, the advice, the page, the recording.
     "drive": ("drive/*.py", "drive/page.html", "stages/drive.py"),
+    # ``perp tune``: the search space, the loop, its twin score and its files.
+    "tune": ("tune/*.py",),
 }
 
 #: The components whose code makes an artifact of each kind (``perp_cli.store.kinds``).

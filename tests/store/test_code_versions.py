@@ -68,8 +68,9 @@ def test_manifest_records_the_code_versions(quick_eval):
         assert manifest.code_versions == versions.code_versions(manifest.kind), path
         assert set(manifest.code_versions) == set(versions.KIND_COMPONENTS[manifest.kind])
         seen.add(manifest.kind)
-    # A drive is recorded from a person, not in the chain (tests/drive/test_drive.py builds one).
-    assert seen == set(versions.KIND_COMPONENTS) - {"drive"}
+    # A drive is recorded from a person and a tune is a search, neither in the chain
+    # (tests/drive/test_drive.py and tests/tune/test_tune.py build them).
+    assert seen == set(versions.KIND_COMPONENTS) - {"drive", "tune"}
 
 
 def test_a_module_named_outright_belongs_to_that_component_alone(monkeypatch):

@@ -54,7 +54,7 @@ def config_of(store: ArtifactStore, artifact: Artifact) -> tuple[PerpConfig, lis
 
 def refuse_what_is_not_computed(artifact: Artifact) -> None:
     """One sentence for an artifact no stage computes from its config: the authors' imported
-    PCP, a drive (recorded from a person) and a report (a rendering of evals)."""
+    PCP, a drive (recorded from a person), a tune (a search) and a report (a rendering)."""
     if artifact.kind == "pcp" and artifact.config.get("pcp", {}).get("source") == "authors":
         raise UserError(
             f"{artifact.id} is the authors' imported PCP, not a computation: there is "
@@ -64,6 +64,11 @@ def refuse_what_is_not_computed(artifact: Artifact) -> None:
         raise UserError(
             f"{artifact.id} is a drive: a person's drive, recorded, not computed, so there is "
             "nothing to rebuild it from; `perp artifacts verify` checks its files."
+        )
+    if artifact.kind == "tune":
+        raise UserError(
+            f"{artifact.id} is a tune: {KINDS['tune'].about}; rerun `perp tune` on its tune file "
+            "(each trial's PCP is reused) and `perp artifacts reproduce` a trial's PCP instead."
         )
     if not KINDS[artifact.kind].rebuilt:  # no stage computes it: a report
         raise UserError(
