@@ -77,6 +77,11 @@ _UNSTABLE = ("start_time", "tensorboard_log", "ep_info_buffer", "ep_success_buff
 _ZIP_TIME = (1980, 1, 1, 0, 0, 0)
 #: A memory address in a repr (`<function f at 0x7f…>`): never in a base64 pickle.
 _ADDRESS = re.compile(rb" at 0x[0-9a-f]+")
+#: What ``copyreg`` caches on a class the first time an instance of it is pickled or deep-
+#: copied in a process (``__slotnames__``): in the listing only after such a copy, so the
+#: same training saved by a fresh ``perp train-pcp`` and inside a longer process (``perp
+#: tune``'s trials, a test session, a notebook) differed. Either place in the listing.
+_SLOTNAMES = re.compile(rb',\n *"__slotnames__": \[[^\]]*\]|\n *"__slotnames__": \[[^\]]*\],')
 
 
 def save_model(model, path: Path) -> None:
@@ -86,8 +91,9 @@ def save_model(model, path: Path) -> None:
     beside each pickled class (the policy's, the rollout buffer's) it writes a readable
     listing of the class whose functions carry their memory address (``<function
     ActorCriticPolicy.forward at 0x7f…>``), which differs from process to process. SB3's
-    ``load`` reads the pickle alone, so the addresses are dropped from the listing (perp
-    itself reads neither: only the weights, ``perp_cli.policies.weights``)."""
+    ``load`` reads the pickle alone, so the addresses are dropped from the listing, and the
+    ``__slotnames__`` an earlier copy leaves on a class (``_SLOTNAMES``); perp itself reads
+    neither: only the weights, ``perp_cli.policies.weights``."""
     import zipfile
 
     model.save(path, exclude=list(_UNSTABLE))
@@ -99,5 +105,5 @@ def save_model(model, path: Path) -> None:
             stable.compress_type = info.compress_type
             stable.external_attr = info.external_attr
             if info.filename == "data":
-                data = _ADDRESS.sub(b"", data)
+                data = _SLOTNAMES.sub(b"", _ADDRESS.sub(b"", data))
             target.writestr(stable, data)

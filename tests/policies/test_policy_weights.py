@@ -52,3 +52,24 @@ def test_a_shipped_policy_advises_what_trpo_load_advised(store, kind, artifact_i
 
 def test_every_shipped_policy_is_checked():
     assert len(list(_shipped())) >= 30
+
+
+def test_a_saved_model_is_the_same_bytes_after_its_classes_were_copied(tmp_path):
+    """copyreg leaves ``__slotnames__`` on a class the first time one of its instances is
+    copied in a process; a model saved after that (inside ``perp tune``, a test session, a
+    notebook) must be the bytes a fresh process saves."""
+    import copy
+
+    from perp_cli.policies.trpo_model import save_model
+
+    artifact = ArtifactStore(RESULTS / "claims").open("pcp", "pcp-d20-96fcf445fb3c")
+    model = pcp.load_model(artifact)
+    classes = [c for obj in (model.policy, model.rollout_buffer) for c in type(obj).__mro__]
+    for cls in classes:
+        if "__slotnames__" in cls.__dict__:
+            delattr(cls, "__slotnames__")
+    save_model(model, tmp_path / "fresh.zip")
+    copy.deepcopy(model.policy), copy.deepcopy(model.rollout_buffer)
+    assert any("__slotnames__" in c.__dict__ for c in classes)  # the copy left its mark
+    save_model(model, tmp_path / "after_copies.zip")
+    assert (tmp_path / "fresh.zip").read_bytes() == (tmp_path / "after_copies.zip").read_bytes()
