@@ -145,3 +145,21 @@ def test_bad_input_is_one_sentence_exit_2_and_nothing_written(tmp_path, space_li
     assert result.exit_code == 2, result.output
     assert said in result.output and result.output.count("\n") <= 2
     assert not list(store.rglob("manifest.json")) and not list(store.rglob("*.journal"))
+
+
+@pytest.mark.parametrize("tune_file", sorted((EXPERIMENTS_DIR / "tune").glob("pcp-*.toml")))
+def test_every_shipped_tune_file_is_a_search_perp_accepts(tune_file):
+    spec = space.load(tune_file)
+    search.check(lambda sets: resolve_config(list(spec.configs), sets), spec)
+    assert spec.trials >= 20 and spec.space
+
+
+def test_the_tuned_recipe_is_a_config_layer_of_its_searchs_keys():
+    recipe = EXPERIMENTS_DIR / "recipes" / "tuned.toml"
+    cfg = resolve_config([recipe])
+    spec = space.load(EXPERIMENTS_DIR / "tune" / "pcp-ridge.toml")
+    assert cfg.pcp.speed_range == (8.4, 9.0) and cfg.pcp.reward == "fleet"
+    searched = {p.key for p in spec.space}
+    written = {f"pcp.{line.split(' = ')[0]}" for line in recipe.read_text().splitlines()
+               if " = " in line and not line.startswith("#")}  # fmt: skip
+    assert written <= searched
