@@ -35,6 +35,20 @@ TINY = [
 ]
 
 
+def claims_markdown(study, artifacts) -> str:
+    """``perp report --claims STUDY --format markdown`` into the (empty) store ``artifacts``,
+    the shipped stores as read-only layers: what a store README's tables must be, byte for
+    byte."""
+    from typer.testing import CliRunner
+
+    from perp_cli.cli import app
+
+    argv = ["report", "--claims", str(study), "--format", "markdown", "--artifacts", str(artifacts)]
+    result = CliRunner().invoke(app, argv)
+    assert result.exit_code == 0, result.output
+    return result.stdout
+
+
 @pytest.fixture
 def make_run(tmp_path):
     """``make_run(*overrides, build_missing=False)`` → a ``Run`` on a fresh store at TINY scale."""

@@ -250,12 +250,12 @@ def _make_run(
     build_missing: bool = False,
 ):
     from perp_cli.config import resolve_config
-    from perp_cli.pipeline.runtime import EXPERIMENTS_DIR, Run, open_store
+    from perp_cli.pipeline.runtime import QUICK_CONFIG, Run, open_store
 
     parent = _parent(ctx)
     files: list[Path] = []
     if common.quick:
-        files.append(EXPERIMENTS_DIR / "quick.toml")
+        files.append(QUICK_CONFIG)
     files += [*parent["config"], *(common.config or [])]
     cfg = resolve_config(files, [*parent["set"], *(common.set_ or []), *extra_sets], common.seed)
     if cfg.runtime.portable:

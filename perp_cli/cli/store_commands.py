@@ -46,7 +46,7 @@ def config_show(
     """Every config key with its value and what it means (the keys `--set` takes)."""
     from perp_cli.config import resolve_config
     from perp_cli.config.text import describe
-    from perp_cli.pipeline.runtime import EXPERIMENTS_DIR
+    from perp_cli.pipeline.runtime import QUICK_CONFIG
 
     if env:
         _env_arguments()
@@ -57,7 +57,7 @@ def config_show(
             []
             if defaults
             else [
-                *([EXPERIMENTS_DIR / "quick.toml"] if quick else []),
+                *([QUICK_CONFIG] if quick else []),
                 *parent["config"],
                 *(config or []),
             ]
@@ -275,7 +275,7 @@ def _episodes(quick: bool, sets: list[str], rollouts: int | None):
     """The eval protocol a policy's behaviour is judged on: only its ``eval`` section is read
     (the policy's own scenario and config come from its manifest)."""
     from perp_cli.config import resolve_config
-    from perp_cli.pipeline.runtime import EXPERIMENTS_DIR
+    from perp_cli.pipeline.runtime import QUICK_CONFIG
 
     others = [item for item in sets if not item.startswith("eval.")]
     if others:
@@ -283,7 +283,7 @@ def _episodes(quick: bool, sets: list[str], rollouts: int | None):
             f"--set {others[0]}: with reproduce, --set chooses the episodes a policy is "
             "judged on (eval.KEY=VALUE); the artifact's own config comes from its manifest."
         )
-    files = [EXPERIMENTS_DIR / "quick.toml"] if quick else []
+    files = [QUICK_CONFIG] if quick else []
     protocol = resolve_config(files, sets).eval
     if rollouts is not None:
         protocol = protocol.model_copy(update={"rollouts": rollouts})

@@ -177,7 +177,7 @@ def tune(
     """Search a PCP's recipe with Optuna: each trial's PCP trained by the pipeline, scored by
     a twin eval on held-out episodes; prints the trials, writes the best as a config layer."""
     from perp_cli.config import resolve_config
-    from perp_cli.pipeline.runtime import EXPERIMENTS_DIR
+    from perp_cli.pipeline.runtime import QUICK_CONFIG
     from perp_cli.tune import search, space
 
     with _user_errors():
@@ -188,7 +188,7 @@ def tune(
             )
         spec = space.load(tune_file, quick=common.quick)
         # The tune's configs, then (--quick) the tiny scale, which wins, as in a study.
-        files = [*spec.configs, *([EXPERIMENTS_DIR / "quick.toml"] if common.quick else [])]
+        files = [*spec.configs, *([QUICK_CONFIG] if common.quick else [])]
 
         def config_of(sets: list[str]):
             return resolve_config(files, sets, common.seed)

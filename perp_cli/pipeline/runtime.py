@@ -18,6 +18,8 @@ from perp_cli.store import ArtifactStore
 
 #: Where the presets live: ``experiments/`` at the top of the source tree.
 EXPERIMENTS_DIR = Path(__file__).resolve().parents[2] / "experiments"
+#: The tiny scale every ``--quick`` layers in (CI's whole pipeline in minutes).
+QUICK_CONFIG = EXPERIMENTS_DIR / "quick.toml"
 #: The trained artifacts of the paper-scale run, shipped with the repository.
 SHIPPED_STORE = EXPERIMENTS_DIR / "results" / "paper"
 #: The claims study's artifacts (``perp study experiments/claims.toml``), shipped beside it.

@@ -15,7 +15,7 @@ from __future__ import annotations
 import pandas as pd
 
 from perp_cli.report import seeds
-from perp_cli.report.model import MISSING, Cell, Row, Table
+from perp_cli.report.model import MISSING, Cell, Row, Table, number_text
 from perp_cli.report.tables import display_name
 
 #: The training seed of an eval that no seed trained (a study's baselines, evaluated once).
@@ -44,14 +44,14 @@ def over_seeds_table(
         cells = [
             Cell(str(r.delta), r.delta),
             Cell(str(r.n_seeds), r.n_seeds),
-            Cell(f"{r.mean:.3f}", r.mean),
+            Cell(number_text(r.mean, 3), r.mean),
             Cell(_interval(r), None, r.ci_low, r.ci_high),
         ]
         if full:
-            spread = MISSING if r.n_seeds < 2 else f"{r.std_over_seeds:.3f}"
+            spread = MISSING if r.n_seeds < 2 else number_text(r.std_over_seeds, 3)
             cells += [
                 Cell(spread, None if r.n_seeds < 2 else r.std_over_seeds),
-                Cell(f"{r.seed_min_mean:.3f}–{r.seed_max_mean:.3f}"),
+                Cell(f"{number_text(r.seed_min_mean, 3)}–{number_text(r.seed_max_mean, 3)}"),
                 Cell(f"{r.collisions}/{r.n_rollouts}", r.collisions),
             ]
         rows.append(Row(display_name(r.policy), tuple(cells)))
@@ -68,7 +68,7 @@ def paired_table(rollouts: pd.DataFrame, key: str, title: str, confidence=0.95) 
                 Cell(str(r.delta), r.delta),
                 Cell(str(r.n_seeds), r.n_seeds),
                 Cell(str(r.n_pairs), r.n_pairs),
-                Cell(f"{r.mean_diff:+.3f}", r.mean_diff),
+                Cell(number_text(r.mean_diff, 3, signed=True), r.mean_diff),
                 Cell(_interval(r, signed=True), None, r.ci_low, r.ci_high),
                 Cell(r.verdict),
             ),
@@ -87,7 +87,7 @@ def best_of_seeds_table(rollouts: pd.DataFrame, key: str, title: str) -> Table:
             (
                 Cell(str(r.delta), r.delta),
                 Cell("one eval" if r.training_seed == ONE_EVAL else str(r.training_seed)),
-                Cell(f"{r.mean:.3f}", r.mean),
+                Cell(number_text(r.mean, 3), r.mean),
                 Cell(f"{r.collisions}/{r.n_rollouts}", r.collisions),
             ),
         )

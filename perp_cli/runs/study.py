@@ -25,12 +25,11 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from perp_cli.errors import UserError
 from perp_cli.names import POLICIES, RESIDUAL_POLICIES, UNLEARNED_POLICIES, VARIANTS
-from perp_cli.pipeline.runtime import EXPERIMENTS_DIR, Run
+from perp_cli.pipeline.runtime import QUICK_CONFIG, Run
 from perp_cli.runs.sweep import BASELINES_SEED, Job, parse_seeds
 
 #: The policies that learn nothing need no training seed: evaluated once per ego and δ.
 UNTRAINED = UNLEARNED_POLICIES
-QUICK_CONFIG = EXPERIMENTS_DIR / "quick.toml"
 
 
 class _Grid(BaseModel):

@@ -133,17 +133,16 @@ def _matching_flags(run: Run) -> list[tuple[str, dict[int, str]]]:
     this config with ``--quick``, and each shipped store's own ``config.toml``."""
     from perp_cli.config import PerpConfig, read_toml, resolve_config
     from perp_cli.config.text import merge
-    from perp_cli.pipeline.runtime import EXPERIMENTS_DIR, shipped_stores
+    from perp_cli.pipeline.runtime import EXPERIMENTS_DIR, QUICK_CONFIG, shipped_stores
 
     candidates = []
-    quick = EXPERIMENTS_DIR / "quick.toml"
-    if quick.is_file():
+    if QUICK_CONFIG.is_file():
         # --quick puts quick.toml under the user's files and --set: the defaults, then
         # quick.toml, then every setting where this config differs from the defaults. (With
         # --quick given already, that is this config itself, and it suggests nothing.)
         defaults = resolve_config().model_dump()
         tree = resolve_config().model_dump()
-        merge(tree, read_toml(quick))
+        merge(tree, read_toml(QUICK_CONFIG))
         _overlay(tree, run.cfg.model_dump(), defaults)
         candidates.append(("add --quick", lambda: PerpConfig.model_validate(tree)))
     stores = {*shipped_stores(), *(EXPERIMENTS_DIR / "results").glob("*")}

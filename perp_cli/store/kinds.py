@@ -14,6 +14,7 @@ Pure data and the names it needs: nothing here reads a store or imports a stage.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 from perp_cli.names import VARIANTS
@@ -46,6 +47,8 @@ class KindSpec:
     node: bool
     #: Why it is what it is: what ``perp artifacts reproduce`` and the docs say of it.
     about: str
+    #: For a kind it does not rebuild, what ``perp artifacts reproduce`` says to do instead.
+    instead: str = ""
 
     @property
     def rebuilt(self) -> bool:
@@ -140,6 +143,7 @@ KINDS: dict[str, KindSpec] = {
             training_order=3,
             node=False,
             about="a rendering of evals, not a computation",
+            instead="rerun `perp report` on its evals instead.",
         ),
         KindSpec(
             "drive",
@@ -153,6 +157,8 @@ KINDS: dict[str, KindSpec] = {
             training_order=3,
             node=True,
             about="a person's drive, recorded, not computed",
+            instead="there is nothing to rebuild it from, and `perp artifacts verify` checks its "
+            "files.",
         ),
         KindSpec(
             "tune",
@@ -171,19 +177,24 @@ KINDS: dict[str, KindSpec] = {
             training_order=3,
             node=False,
             about="an Optuna search over a PCP's recipe, its trials' PCPs its inputs",
+            instead="rerun `perp tune` on its tune file (each trial's PCP is reused) and `perp "
+            "artifacts reproduce` a trial's PCP instead.",
         ),
     )
 }
+_unsaid = [name for name, spec in KINDS.items() if not spec.rebuilt and not spec.instead]
+if _unsaid:  # a bug in perp: reproduce would refuse these without saying what to do
+    raise RuntimeError(f"perp_cli.store.kinds: {_unsaid} need an `instead` sentence.")
 #: The kinds' names in dependency order (a store's folders, ``--kind``'s choices).
 KIND_NAMES: tuple[str, ...] = tuple(KINDS)
 
 
-def check_covers(what: str, kinds: object, expected: object = None) -> None:
+def check_covers(what: str, kinds: Iterable[str], expected: Iterable[str] | None = None) -> None:
     """Raise (a bug in perp, not the user's) unless ``kinds`` names exactly the ``expected``
     kinds (every kind by default): a table keyed by kind that missed one, or kept a kind
     that is gone."""
-    want = set(KIND_NAMES if expected is None else expected)  # type: ignore[arg-type]
-    have = set(kinds)  # type: ignore[call-overload]
+    want = set(KIND_NAMES if expected is None else expected)
+    have = set(kinds)
     if have != want:
         raise RuntimeError(
             f"{what} covers the kinds {sorted(have)}, but perp_cli.store.kinds declares "

@@ -97,49 +97,46 @@ def _search(run, spec, run_of, aid, directory: Path, pcps: list) -> dict[str, An
     storage = optuna.storages.JournalStorage(
         optuna.storages.journal.JournalFileBackend(str(journal))
     )
-    name = spec.name
     pruner = optuna.pruners.MedianPruner(
         n_startup_trials=spec.prune_startup, n_warmup_steps=spec.prune_after
     )
+    study = optuna.create_study(study_name=spec.name, storage=storage, direction="maximize",
+                                pruner=pruner, load_if_exists=True)  # fmt: skip
+    from perp_cli.policies import pcp as pcp_policy
+    from perp_cli.stages.train_pcp import pcp_id, train_pcp
 
-    def study(finished: int):
-        sampler = optuna.samplers.TPESampler(seed=derive_seed(spec.seed, "tune", finished))
-        return optuna.create_study(study_name=name, storage=storage, direction="maximize",
-                                   sampler=sampler, pruner=pruner, load_if_exists=True)  # fmt: skip
-
-    for stale in study(0).get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
-        study(0).tell(stale.number, state=optuna.trial.TrialState.FAIL)
+    states = optuna.trial.TrialState
+    for stale in study.get_trials(deepcopy=False, states=(states.RUNNING,)):
+        study.tell(stale.number, state=states.FAIL)
         run.log(f"trial {stale.number} was cut off by an interruption: asked again")
-    finished_states = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)
-    while (
-        finished := len(study(0).get_trials(deepcopy=False, states=finished_states))
-    ) < spec.trials:
-        current = study(finished)
-        trial = current.ask()
+    finished = len(study.get_trials(deepcopy=False, states=(states.COMPLETE, states.PRUNED)))
+    while finished < spec.trials:
+        # A sampler seeded by the count of finished trials: the values a trial is asked
+        # for depend on those trials alone, not on a sampler's state in this process.
+        study.sampler = optuna.samplers.TPESampler(seed=derive_seed(spec.seed, "tune", finished))
+        trial = study.ask()
         sets = [f"{p.key}={p.suggest(trial)}" for p in spec.space]
         trial_run = run_of(sets)
         trial_run.observe_training = _pruning(trial, trial_run, spec)
-        label = f"trial {finished + 1}/{spec.trials}"
+        finished += 1
+        label = f"trial {finished}/{spec.trials}"
+        cached = run.store.servable("pcp", pcp_id(trial_run, spec.delta)) is not None
         try:
-            from perp_cli.policies import pcp as pcp_policy
-            from perp_cli.stages.train_pcp import pcp_id, train_pcp
-
-            cached = run.store.servable("pcp", pcp_id(trial_run, spec.delta)) is not None
             pcp = train_pcp(trial_run, spec.delta)
         except optuna.TrialPruned:
-            current.tell(trial, state=optuna.trial.TrialState.PRUNED)
+            study.tell(trial, state=states.PRUNED)
             run.log(f"{label}: pruned ({', '.join(sets)})")
             continue
         score = twin_score(trial_run, spec, pcp_policy.load(pcp))
         trial.set_user_attr("pcp", pcp.id)
         trial.set_user_attr("cached", cached)
-        current.tell(trial, score)
+        study.tell(trial, score)
         run.log(f"{label}: fleet {score:.3f} m/s, {pcp.id}{' (cached)' if cached else ''} "
                 f"({', '.join(sets)})")  # fmt: skip
     # The inputs: every complete trial's PCP, those of a run before an interruption too.
-    complete = study(0).get_trials(states=(optuna.trial.TrialState.COMPLETE,))
+    complete = study.get_trials(deepcopy=False, states=(states.COMPLETE,))
     pcps[:] = [run.store.open("pcp", t.user_attrs["pcp"]) for t in complete]
-    return _write(study(0), spec, journal, directory)
+    return _write(study, spec, journal, directory)
 
 
 def _pruning(trial, run: Run, spec: TuneSpec):

@@ -33,7 +33,7 @@ is trained or written.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -110,8 +110,6 @@ class TuneSpec:
     prune_every: int
     prune_startup: int
     space: tuple[Parameter, ...]
-    quick: bool = False
-    extra: dict[str, Any] = field(default_factory=dict)
 
     def hashed(self) -> dict[str, Any]:
         """The search's part of the tune's id: its space and how trials are run and judged."""
@@ -181,7 +179,6 @@ def load(path: Path, quick: bool = False) -> TuneSpec:
         prune_every=settings["prune_every"],
         prune_startup=settings["prune_startup"],
         space=tuple(_parameter(where, key, value) for key, value in space.items()),
-        quick=quick,
     )
     missing = [str(c) for c in spec.configs if not c.is_file()]
     if missing:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import re
 
+from conftest import claims_markdown
 from typer.testing import CliRunner
 
 from perp_cli.cli import app
@@ -34,11 +35,9 @@ def test_it_holds_every_eval_and_dti_of_the_study(tmp_path):
 
 
 def test_report_claims_reproduces_the_readme_table(tmp_path):
-    argv = ["report", "--claims", str(STUDY), "--format", "markdown", "--artifacts", str(tmp_path)]
-    result = runner.invoke(app, argv)
-    assert result.exit_code == 0, result.output
-    assert "| Claim |" in result.stdout
-    assert result.stdout in (STORE / "README.md").read_text()
+    tables = claims_markdown(STUDY, tmp_path)
+    assert "| Claim |" in tables
+    assert tables in (STORE / "README.md").read_text()
 
 
 def test_in_a_terminal_the_claims_table_is_compact_and_fits(tmp_path):

@@ -5,6 +5,7 @@ it today, byte for byte."""
 from __future__ import annotations
 
 import pytest
+from conftest import claims_markdown
 from typer.testing import CliRunner
 
 from perp_cli.cli import app
@@ -48,8 +49,6 @@ def test_it_holds_every_trained_policy_and_eval_of_the_study(tmp_path):
 
 
 def test_report_reproduces_the_readme_tables(tmp_path):
-    argv = ["report", "--claims", str(STUDY), "--format", "markdown", "--artifacts", str(tmp_path)]
-    result = runner.invoke(app, argv)
-    assert result.exit_code == 0, result.output
-    assert "Penetration: several advised cars" in result.stdout
-    assert result.stdout in (STORE / "README.md").read_text()
+    tables = claims_markdown(STUDY, tmp_path)
+    assert "Penetration: several advised cars" in tables
+    assert tables in (STORE / "README.md").read_text()

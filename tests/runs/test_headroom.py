@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import pandas as pd
 import pytest
+from conftest import claims_markdown
 from typer.testing import CliRunner
 
 from perp_cli.cli import app
@@ -153,8 +154,6 @@ def test_the_shipped_headroom_store_verifies_and_holds_the_whole_plan(tmp_path):
 
 @shipped
 def test_the_headroom_readme_tables_are_the_reports(tmp_path):
-    argv = ["report", "--claims", str(STUDY), "--format", "markdown", "--artifacts", str(tmp_path)]
-    result = runner.invoke(app, argv)
-    assert result.exit_code == 0, result.output
-    assert "Headroom: what advice could do" in result.stdout
-    assert result.stdout in (STORE / "README.md").read_text()
+    tables = claims_markdown(STUDY, tmp_path)
+    assert "Headroom: what advice could do" in tables
+    assert tables in (STORE / "README.md").read_text()

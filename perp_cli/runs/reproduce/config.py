@@ -60,21 +60,9 @@ def refuse_what_is_not_computed(artifact: Artifact) -> None:
             f"{artifact.id} is the authors' imported PCP, not a computation: there is "
             "nothing to rebuild (compare its source file with `perp import-pcp`)."
         )
-    if artifact.kind == "drive":
-        raise UserError(
-            f"{artifact.id} is a drive: a person's drive, recorded, not computed, so there is "
-            "nothing to rebuild it from; `perp artifacts verify` checks its files."
-        )
-    if artifact.kind == "tune":
-        raise UserError(
-            f"{artifact.id} is a tune: {KINDS['tune'].about}; rerun `perp tune` on its tune file "
-            "(each trial's PCP is reused) and `perp artifacts reproduce` a trial's PCP instead."
-        )
-    if not KINDS[artifact.kind].rebuilt:  # no stage computes it: a report
-        raise UserError(
-            f"{artifact.id} is a {artifact.kind}: a rendering of evals, not a computation; "
-            "rerun `perp report` on its evals instead."
-        )
+    spec = KINDS[artifact.kind]
+    if not spec.rebuilt:  # recorded (a drive), a search (a tune) or a rendering (a report)
+        raise UserError(f"{artifact.id} is a {artifact.kind}: {spec.about}; {spec.instead}")
 
 
 def stage_argv(cfg: PerpConfig, store: ArtifactStore, artifact: Artifact) -> list[str]:
