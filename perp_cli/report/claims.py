@@ -8,8 +8,9 @@ policy collided; then a two-sided Student-t interval over the seeds (``report.se
 compares several pairs (every learned policy against OSL) holds only if each does, fails if
 any does, and shows its weakest comparison. With fewer than ``MIN_SEEDS`` seeds or
 ``MIN_PAIRS`` pooled pairs it says *too few* instead of a verdict. Several claims are tested
-at once at 95% each, with no correction for multiplicity: read a lone "holds" next to a
-"not significant" with that in mind.
+at once at 95% each; beside each verdict stand the verdict after Holm's correction over the
+ego's tested rows, and the probability that a seed of the policy beats a seed of the one it
+is compared with (``report.reliability``: how the field now reads a few seeds).
 
 The paper's figure beside each verdict comes from ``report.paper`` (its tables), labelled as
 the paper's; nothing here uses it as a result.
@@ -19,29 +20,32 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pandas as pd
 
 from perp_cli.config import TRAITS
 from perp_cli.names import LEARNED_POLICIES
-from perp_cli.report import paper
+from perp_cli.report import paper, reliability
 from perp_cli.report.intervals import t_interval
 from perp_cli.report.model import Cell, Row, Table
 from perp_cli.report.seeds import paired_over_seeds
 from perp_cli.report.tables import HIGHER_IS_BETTER, display_name
+from perp_cli.report.verdicts import (
+    FAILS,
+    HOLDS,
+    NOT_RUN,
+    NOT_SIGNIFICANT,
+    TOO_FEW,
+    Finding,
+    holm_verdicts,
+    reading,
+)
 
 MIN_SEEDS = 3
 MIN_PAIRS = 10
 CHANCE = 1.0 / len(TRAITS)
-HOLDS, FAILS, NOT_SIGNIFICANT, TOO_FEW, NOT_RUN = (
-    "holds",
-    "fails",
-    "not significant",
-    "too few",
-    "not run",
-)
 
 
 @dataclass(frozen=True)
@@ -54,34 +58,6 @@ class Evidence:
     knn_accuracy: dict[int, float]
     hold_lengths: pd.DataFrame | None = None
     hold_lengths_source: str = ""
-
-
-@dataclass(frozen=True)
-class Finding:
-    verdict: str
-    value: float | None = None
-    ci_low: float | None = None
-    ci_high: float | None = None
-    detail: str = ""
-
-    def text(self) -> str:
-        number = ""
-        if self.value is not None and math.isfinite(self.value):
-            number = f" {self.value:+.3f}"
-            if self.ci_low is not None and math.isfinite(self.ci_low):
-                number += f" [{self.ci_low:+.3f}, {self.ci_high:+.3f}]"
-        detail = f" ({self.detail})" if self.detail else ""
-        return f"{self.verdict}:{number}{detail}" if number or detail else self.verdict
-
-    def short(self) -> str:
-        """The verdict and the mean alone (the compact table of a terminal); where there is
-        no mean, the detail's first clause ("5 collisions", "best δ=20")."""
-        if self.value is not None and math.isfinite(self.value):
-            return f"{self.verdict} {self.value:+.3f}"
-        if self.detail:
-            headline = self.detail.split(":")[0].split(";")[0].split(",")[0]
-            return f"{self.verdict} ({headline})"
-        return self.verdict
 
 
 @dataclass(frozen=True)
@@ -119,7 +95,8 @@ def _difference(
     else:
         near, far = sorted((sign * low, sign * high))
         verdict = HOLDS if near > 0 else FAILS if far < 0 else NOT_SIGNIFICANT
-    return Finding(verdict, value, low, high, detail)
+    improvement = reliability.Improvement(r.improvement, r.improvement_low, r.improvement_high)
+    return Finding(verdict, value, low, high, detail, float(r.p_value), sign, improvement)
 
 
 def _all_of(findings: list[Finding]) -> Finding:
@@ -134,7 +111,11 @@ def _all_of(findings: list[Finding]) -> Finding:
     else:
         verdict, pick = HOLDS, run
     weakest = min(pick, key=lambda f: f.ci_low if f.ci_low is not None else -math.inf)
-    return Finding(verdict, weakest.value, weakest.ci_low, weakest.ci_high, weakest.detail)
+    tested = [f.p_value for f in run if f.p_value is not None]
+    # "Every one holds" is shown only when each is (an intersection–union test: its p is the
+    # largest); "one fails" stands on the failing comparison's own p.
+    p = weakest.p_value if verdict == FAILS or not tested else max(tested)
+    return replace(weakest, verdict=verdict, p_value=p)
 
 
 def _beats_osl(ev: Evidence, deltas: Sequence[int]) -> Finding:
@@ -162,7 +143,10 @@ def _dti_separates(ev: Evidence, deltas: Sequence[int]) -> Finding:
     if values.size < MIN_SEEDS:
         return Finding(TOO_FEW, mean, low, high, detail)
     verdict = HOLDS if low > CHANCE else FAILS if high < CHANCE else NOT_SIGNIFICANT
-    return Finding(verdict, mean, low, high, detail)
+    chance = np.full(values.size, CHANCE)
+    improvement = reliability.probability_of_improvement(values, chance, np.random.default_rng(0))
+    p = reliability.t_test_p(values, CHANCE)
+    return Finding(verdict, mean, low, high, detail, p, improvement=improvement)
 
 
 def _no_collisions(ev: Evidence, deltas: Sequence[int]) -> Finding:
@@ -357,22 +341,26 @@ def claims_table(
     and a mean per cell and no quote column, to fit a terminal (the full table is some 200
     columns wide); the markdown and HTML formats keep the full one."""
     egos = list(evidence)
+    found = {ego: [claim.test(evidence[ego], deltas) for claim in CLAIMS] for ego in egos}
+    corrected = {ego: holm_verdicts(findings) for ego, findings in found.items()}
     rows = []
-    for claim in CLAIMS:
+    for i, claim in enumerate(CLAIMS):
         cells = [] if compact else [Cell(claim.quote)]
         for ego in egos:
-            found = claim.test(evidence[ego], deltas)
-            text = found.short() if compact else found.text()
-            cells.append(Cell(text, value=found.value, ci_low=found.ci_low, ci_high=found.ci_high))
+            f = found[ego][i]
+            text = (f.short() if compact else f.text()) + reading(f, corrected[ego][i], compact)
+            cells.append(Cell(text, value=f.value, ci_low=f.ci_low, ci_high=f.ci_high))
         cells.append(Cell(claim.paper_figure))
         rows.append(Row(f"{claim.key}. {claim.statement}", tuple(cells)))
     if compact:
         note = (
             "Each cell: the verdict and the mean over training seeds of the per-seed mean "
             "paired difference (m/s; for 2c–2d the ego's speed std, lower is the claim; claim "
-            "4: the mean k-NN trait accuracy, chance 0.2). The full table, with each 95% t "
-            "interval over seeds, the pairs and where the paper says it: --format markdown "
-            "or html. The paper's column is the paper's own figure, never ours."
+            "4: the mean k-NN trait accuracy, chance 0.2), the verdict after Holm's "
+            "correction over the ego's rows and the probability of improvement over seeds. "
+            "The full table, with each 95% t interval over seeds, the pairs and where the "
+            "paper says it: --format markdown or html. The paper's column is the paper's own "
+            "figure, never ours."
         )
         return Table(
             key="claims",
@@ -388,7 +376,12 @@ def claims_table(
         f"interval over seeds. Holds / fails: the interval excludes 0 on the claimed / other "
         f"side; too few: under {MIN_SEEDS} seeds or {MIN_PAIRS} pairs. 3c–3d claim "
         "'at least equal', so only a clearly worse PeRP fails. Claim 4: the mean k-NN trait "
-        "accuracy of the seeds' DTIs (chance 0.2). The paper's column is the paper's own figure "
+        "accuracy of the seeds' DTIs (chance 0.2). Holm: the verdict again after Holm's "
+        "step-down correction over the ego's tested rows (claims 5 and 6 are counts, not "
+        "tests), so that the chance of any false verdict in the column is 5%. P(improvement): "
+        "how likely one seed of the policy beats one seed of the other on their pairs "
+        "(rliable's probability of improvement; claim 4: beats chance), with its 95% "
+        "bootstrap interval over seeds. The paper's column is the paper's own figure "
         "(its Table I difference of means, one trained policy each), never ours."
     )
     return Table(

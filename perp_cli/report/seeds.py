@@ -9,7 +9,8 @@ of replication is the seed, not the rollout:
   over seeds with a two-sided Student-t CI (n − 1 degrees of freedom; none with one seed);
 - ``paired_over_seeds``: per (policy, δ), policy − PCP on the rollouts of each seed's own
   eval (same episode seeds, neither collided), averaged per seed, then over seeds with a
-  t CI; the pooled number of pairs is reported beside it;
+  t CI; the pooled number of pairs is reported beside it, with the t test's p and the
+  probability that one seed's policy beats another's on those pairs (``reliability``);
 - ``best_of_seeds``: the paper's "best of five" view — per (policy, δ) the seed with the
   highest mean. It is chosen on the evaluation itself, so it is optimistic by construction
   (the paper chose on training), and is labelled so wherever it is shown.
@@ -23,7 +24,8 @@ import math
 
 import pandas as pd
 
-from perp_cli.report.intervals import t_interval
+from perp_cli.report import reliability
+from perp_cli.report.intervals import cell_rng, t_interval
 from perp_cli.report.tables import HIGHER_IS_BETTER, policy_rank
 
 
@@ -99,9 +101,18 @@ def paired_over_seeds(
         if pairs.empty:
             continue
         pairs = pairs.assign(diff=pairs[metric] - pairs[f"{metric}_base"])
-        per_seed = pairs.groupby("training_seed")["diff"].mean().to_numpy(dtype=float)
+        by_seed = pairs.groupby("training_seed")
+        per_seed = by_seed["diff"].mean().to_numpy(dtype=float)
         low, high = t_interval(per_seed, confidence)
         better = HIGHER_IS_BETTER[metric]
+        # Each seed's mean of either side on its pairs, oriented so that higher is better.
+        side = 1.0 if better else -1.0
+        improvement = reliability.probability_of_improvement(
+            side * by_seed[metric].mean().to_numpy(dtype=float),
+            side * by_seed[f"{metric}_base"].mean().to_numpy(dtype=float),
+            rng=cell_rng(0, "improvement", policy, delta, baseline, metric),
+            confidence=confidence,
+        )
         if math.isnan(low):
             verdict = f"one seed ({len(pairs)} pairs): no CI over seeds"
         elif low > 0:
@@ -121,6 +132,10 @@ def paired_over_seeds(
                 "ci_low": low,
                 "ci_high": high,
                 "verdict": verdict,
+                "p_value": reliability.t_test_p(per_seed),
+                "improvement": improvement.value,
+                "improvement_low": improvement.low,
+                "improvement_high": improvement.high,
             }
         )
     return _order(pd.DataFrame.from_records(records))

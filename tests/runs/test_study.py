@@ -80,6 +80,15 @@ def test_a_difference_claim_reads_the_interval_over_seeds(shift, seeds, expected
     assert found.value == pytest.approx(shift, abs=0.06)
 
 
+def test_a_difference_claim_carries_its_test_and_the_probability_of_improvement():
+    better = verdict_of("2a", synthetic_rollouts(0.3, noise=0.02))
+    assert better.p_value < 0.001 and better.improvement.value > 0.5
+    same = verdict_of("2a", synthetic_rollouts(0.0, noise=0.2))
+    assert same.p_value > 0.05
+    # 2c claims a lower std: PeRP's std equals the PCP's in the stand-in, a coin toss
+    assert verdict_of("2c", synthetic_rollouts(0.1)).improvement.value == 0.5
+
+
 def test_at_least_equal_fails_only_when_clearly_worse():
     same = synthetic_rollouts(0.0, noise=0.2).replace({"policy": {"perp": "perp", "pcp": "tarp"}})
     assert verdict_of("3c", same).verdict == claims.HOLDS
