@@ -96,7 +96,9 @@ def test_a_store_says_which_mode_built_its_artifacts():
     )
 
 
-@pytest.mark.parametrize("name", ["paper", "twin", "claims", "penetration", "headroom"])
+@pytest.mark.parametrize(
+    "name", ["paper", "twin", "claims", "penetration", "headroom", "tune", "tuned"]
+)
 def test_each_shipped_store_readme_says_which_mode_built_it(name):
     store = RESULTS / name
     expected = why.store_mode(ArtifactStore(store).manifests())
