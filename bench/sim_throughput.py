@@ -4,7 +4,10 @@ set when the env was built, design §1.6).
 Prints, measured in one run on the same scenario after the same 600-step warm-up:
 (a) bare ``libsumo.simulationStep()`` in a Python loop, (b) ``RingEnv`` with
 ``record="ego"``, (c) ``record="all"``, (d) two processes through ``make_vec_env``
-(total sim steps/s of both), and the ratios b/a, c/a, d/b (goals 0.9, 0.6, 1.7).
+(total sim steps/s of both), (e) ``record="all"`` on a ring of two lanes (the eval mode of
+``scenario.lanes = 2``: the humans change lanes, the leader is read in the ego's own lane,
+lane indices are recorded), and the ratios b/a, c/a, d/b (goals 0.9, 0.6, 1.7) and e/c (two
+lanes against one, no goal).
 Each round measures all four in turn; a ratio is the median over rounds of that round's
 ratio, so background load on a shared machine drifting between rounds cancels. Usage:
 
@@ -25,6 +28,8 @@ from perp_cli.sim import RingEnv, make_vec_env, network
 from perp_cli.sim.ring_env import libsumo
 
 WARMUP = 600
+#: The ratios printed: (name, numerator, denominator).
+PAIRS = (("b/a", "b", "a"), ("c/a", "c", "a"), ("d/b", "d", "b"), ("e/c", "e", "c"))
 #: PCP action 4 = 8.24 m/s, near the equilibrium speed: a typical advice.
 ACTION = 4
 
@@ -48,8 +53,9 @@ def bare(steps: int, seed: int) -> float:
         libsumo.close()
 
 
-def env(steps: int, hold_length: int, record: str, seed: int) -> float:
-    ring = RingEnv(hold_length=hold_length, warmup_steps=WARMUP, horizon=steps, record=record)
+def env(steps: int, hold_length: int, record: str, seed: int, lanes: int = 1) -> float:
+    ring = RingEnv(hold_length=hold_length, warmup_steps=WARMUP, horizon=steps, record=record,
+                   scenario=ScenarioConfig(lanes=lanes))  # fmt: skip
     try:
         ring.reset(seed=seed)
         done, n = False, 0
@@ -90,17 +96,18 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=5)
     args = parser.parse_args()
 
-    figures: dict[str, list[float]] = {key: [] for key in "abcd"}
+    figures: dict[str, list[float]] = {key: [] for key in "abcde"}
     for r in range(args.rounds):
         figures["a"].append(bare(args.steps, seed=r))
         figures["b"].append(env(args.steps, args.hold_length, "ego", seed=r))
         figures["c"].append(env(args.steps, args.hold_length, "all", seed=r))
         figures["d"].append(vec(2, args.steps, args.hold_length, seed=r))
+        figures["e"].append(env(args.steps, args.hold_length, "all", seed=r, lanes=2))
     med = {key: statistics.median(values) for key, values in figures.items()}
     # Ratios within each round, then their median: background load drifts between rounds.
     ratios = {
         name: statistics.median(x / y for x, y in zip(figures[top], figures[bottom], strict=True))
-        for name, top, bottom in (("b/a", "b", "a"), ("c/a", "c", "a"), ("d/b", "d", "b"))
+        for name, top, bottom in PAIRS
     }
 
     print(
@@ -113,13 +120,14 @@ def main() -> None:
         "b": "(b) RingEnv record='ego'",
         "c": "(c) RingEnv record='all'",
         "d": "(d) make_vec_env(2), both processes",
+        "e": "(e) RingEnv record='all', two lanes",
     }
     for key, label in labels.items():
         spread = ", ".join(f"{v:,.0f}" for v in figures[key])
         print(f"{label:38s} median {med[key]:>7,.0f} sim steps/s  (rounds: {spread})")
-    goals = {"b/a": 0.9, "c/a": 0.6, "d/b": 1.7}
+    goals = {"b/a": "goal ≥ 0.9", "c/a": "goal ≥ 0.6", "d/b": "goal ≥ 1.7", "e/c": "no goal"}
     for name, value in ratios.items():
-        print(f"{name} = {value:.3f}  (median of per-round ratios; goal ≥ {goals[name]})")
+        print(f"{name} = {value:.3f}  (median of per-round ratios; {goals[name]})")
 
 
 if __name__ == "__main__":

@@ -96,3 +96,7 @@ ROLLOUT_METRICS: dict[str, Metric] = {
         Metric("fuel", "fuel", "g", False, 1),
     )
 }
+#: A metric only a ring of several lanes has (``scenario.lanes``): every lane change of
+#: every vehicle over the rollout, per vehicle-hour. Outside ``ROLLOUT_METRICS``, so that a
+#: one-lane eval's tables and bytes are what they were; its own table prints it.
+LANE_CHANGES = Metric("lane_changes", "lane changes (/veh·h)", "1/(veh·h)", False, 1)

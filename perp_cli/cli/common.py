@@ -341,16 +341,21 @@ def _one_of(raw: str, option: str, valid: tuple[str, ...]) -> str:
 
 
 def _study_plan(run, spec):
-    """The jobs of a study: a headroom study's (driver cells) or any other's."""
-    from perp_cli.runs import headroom, study
+    """The jobs of a study: a headroom study's (driver cells), a robustness study's
+    (scenario cells) or any other's."""
+    from perp_cli.runs import headroom, robustness, study
 
+    if spec.scenarios:
+        return robustness.plan(run, spec)
     return headroom.plan(run, spec) if spec.drivers else study.plan(run, spec)
 
 
 def _study_report(run, spec, jobs, fmt: str) -> str:
-    """What a built study prints: its headroom, penetration or claims tables."""
-    from perp_cli.runs import headroom, study
+    """What a built study prints: its headroom, robustness, penetration or claims tables."""
+    from perp_cli.runs import headroom, robustness, study
 
+    if spec.scenarios:
+        return robustness.report(run, spec, jobs, fmt)
     if spec.drivers:
         return headroom.report(run, spec, jobs, fmt)
     return study.claims_report(run, spec, jobs, fmt)

@@ -33,6 +33,7 @@ from perp_cli.config.scenario import (
     ScenarioConfig,
     WarmupSteps,
     _Model,
+    judged_scenario,
 )
 from perp_cli.config.stages import (
     CollectConfig,
@@ -53,7 +54,8 @@ __all__ = [
     "CollectConfig", "DTIConfig", "DriverConfig", "EvalConfig", "FollowerStopperConfig",
     "Horizon", "Iterations", "PCPAction", "PCPConfig", "PISaturationConfig", "PerpConfig",
     "ResidualConfig", "RuntimeConfig", "ScenarioConfig", "TRPOConfig", "WarmupSteps",
-    "canonical_json", "driver_parameters", "resolve_config", "sha256_of", "stage_config",
+    "canonical_json", "driver_parameters", "judged_scenario", "resolve_config", "sha256_of",
+    "stage_config",
 ]  # fmt: skip
 
 

@@ -68,6 +68,29 @@ class ScenarioConfig(_Model):
         description="advised cars, spread evenly around the ring from the ego, each with its "
         "own driver and trait; the others drive IDM",
     )
+    # Added after the shipped stores, as advised: in an id only away from one lane and
+    # SUMO's lane-change defaults (design §1.10). On one lane nothing below changes a byte.
+    lanes: int = Field(
+        1, ge=1, le=4, description="lanes of the ring (SUMO only: the twin is one lane)"
+    )
+    advised_lane_change: Literal["free", "kept"] = Field(
+        "free",
+        description="with several lanes: 'free', the advised cars change lanes as SUMO's "
+        "LC2013 model decides (its default mode 1621); 'kept', never (mode 0)",
+    )
+    # LC2013's eagerness parameters (SUMO's defaults): every car's vType, with several lanes.
+    lc_strategic: float = Field(
+        1.0, ge=0, description="LC2013 lcStrategic: eagerness to change for the route"
+    )
+    lc_cooperative: float = Field(
+        1.0, ge=0, le=1, description="LC2013 lcCooperative: willingness to make room"
+    )
+    lc_speed_gain: float = Field(
+        1.0, ge=0, description="LC2013 lcSpeedGain: eagerness to change for speed"
+    )
+    lc_keep_right: float = Field(
+        1.0, ge=0, description="LC2013 lcKeepRight: eagerness to return to the right lane"
+    )
     vehicle_length: Hashed[float] = Field(5.0, gt=0, description="length of every vehicle (m)")
     lane_speed_limit: Hashed[float] = Field(
         17.88, gt=0, description="lane limit; IDM's desired speed"
@@ -179,3 +202,11 @@ DRIVER_PARAMETERS: dict[str, tuple[str, ...]] = {
     "distracted": ("offset_std", "distraction_rate", "distraction_duration"),
     "drifting": ("offset_std", "drift_within"),
 }
+
+
+def judged_scenario(scenario: ScenarioConfig, overrides: dict) -> ScenarioConfig:
+    """The ring an eval judges on: ``scenario`` (the one its policies were trained on) with
+    ``eval.scenario``'s keys over it, validated as a whole (``overrides`` empty: itself)."""
+    if not overrides:
+        return scenario
+    return ScenarioConfig.model_validate(scenario.model_dump() | dict(overrides))

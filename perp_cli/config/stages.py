@@ -5,7 +5,7 @@ residuals, the evaluation, the wave dampers and the runtime (design §4–§6, �
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import Field, field_validator, model_validator
 
@@ -18,6 +18,7 @@ from perp_cli.config.scenario import (
     Horizon,
     Iterations,
     PCPAction,
+    ScenarioConfig,
     WarmupSteps,
     _Model,
 )
@@ -278,6 +279,26 @@ class EvalConfig(_Model):
         description="the driver model every policy is judged under (design §2.2; its "
         "parameters in [driver]); 'perfect' follows the advice exactly",
     )
+    # Unmarked too: in an id only when set. The policies are still the ones trained on
+    # [scenario] (their ids read it); the eval judges them on this ring (design §6.1).
+    scenario: dict[str, Any] = Field(
+        default_factory=dict,
+        description="[scenario] keys the eval judges on instead, the policies staying those "
+        "trained on [scenario] (e.g. lanes = 2, num_vehicles = 50): a robustness matrix "
+        "without retraining",
+    )
+
+    @field_validator("scenario")
+    @classmethod
+    def _judged_on_a_ring(cls, value: dict[str, Any]) -> dict[str, Any]:
+        unknown = sorted(set(value) - set(ScenarioConfig.model_fields))
+        if unknown:
+            raise ValueError(
+                f"eval.scenario has no key {unknown[0]!r}: it takes [scenario]'s keys "
+                f"({', '.join(ScenarioConfig.model_fields)})"
+            )
+        ScenarioConfig.model_validate(value)  # each value as [scenario] would check it
+        return value
 
 
 class FollowerStopperConfig(_Model):

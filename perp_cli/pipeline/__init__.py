@@ -18,7 +18,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from perp_cli.config import driver_parameters, portable, stage_config
+from perp_cli.config import driver_parameters, judged_scenario, portable, stage_config
 from perp_cli.names import POLICIES, VARIANTS
 from perp_cli.pipeline.runtime import Run
 from perp_cli.policies.residual import OBSERVE
@@ -156,7 +156,7 @@ def eval_config(run: Run, delta: int, policies: Sequence[str]) -> dict:
         # its input's id: an eval of the baselines is one artifact for every training seed.
         del config["seed"]
     config |= driver_tag(run, run.cfg.eval.driver) | portable.tag(run.cfg)
-    if run.cfg.scenario.advised != 1:
+    if judged_scenario(run.cfg.scenario, run.cfg.eval.scenario).advised != 1:
         config["advised_eval_code"] = component_version("advised_eval")
     # A wave damper's settings change its rollouts: hashed only when it is evaluated.
     for name in ("fs", "pi"):

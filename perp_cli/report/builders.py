@@ -82,7 +82,9 @@ def off_the_papers_ring(eval_configs: Iterable[Mapping[str, Any]]) -> str | None
 
     papers = ScenarioConfig().model_dump()
     for config in eval_configs:
-        ours = ScenarioConfig.model_validate(config.get("scenario") or {}).model_dump()
+        # The ring the rollouts ran on: eval.scenario's keys over the training one's.
+        judged = (config.get("scenario") or {}) | ((config.get("eval") or {}).get("scenario") or {})
+        ours = ScenarioConfig.model_validate(judged).model_dump()
         changed = [f"scenario.{key} = {ours[key]!r}" for key in papers if ours[key] != papers[key]]
         # The paper's numbers are of its driver too: a driver model or parameter away from
         # the paper's (in an eval's config only then, design §2.1) is another experiment.

@@ -1,5 +1,6 @@
 """The report's tables with a column group per hold length: Table I (and the δ = 1 table),
-emissions, collisions and kept rollouts; and the per-trait table.
+emissions, collisions and kept rollouts; the per-trait table; and, on several lanes, the
+lane changes.
 
 Each builder decides every cell's text and which are bold; a metric's decimals, scale and
 label come from its declaration (``names.ROLLOUT_METRICS``). The paper's own numbers
@@ -13,7 +14,7 @@ from collections.abc import Sequence
 
 import pandas as pd
 
-from perp_cli.names import ROLLOUT_METRICS, Metric
+from perp_cli.names import LANE_CHANGES, ROLLOUT_METRICS, Metric
 from perp_cli.report import paper
 from perp_cli.report.common import (
     FEW_KEPT,
@@ -27,6 +28,7 @@ from perp_cli.report.common import (
     delta_label,
     policy_rows,
 )
+from perp_cli.report.intervals import bootstrap_mean_ci, cell_rng
 from perp_cli.report.model import (
     MISSING,
     Cell,
@@ -254,3 +256,35 @@ def trait_table(traits: pd.DataFrame, step_length: float) -> Table:
     )
     title = "By driver trait: average speed (m/s) and collisions"
     return Table("by_trait", title, tuple(columns), tuple(rows), footnote)
+
+
+def lane_change_table(
+    rollouts: pd.DataFrame, step_length: float, resamples: int, seed: int = 0
+) -> Table | None:
+    """On a ring of several lanes (a ``lane_changes`` column): each policy's lane changes
+    per vehicle-hour per δ, the mean over its rollouts without a collision with a bootstrap
+    CI; None on one lane, whose report keeps every byte."""
+    if LANE_CHANGES.key not in rollouts.columns:
+        return None
+    deltas = sorted({int(d) for d in rollouts["delta"]})
+    columns = ("Policy", *(delta_label(delta, step_length) for delta in deltas))
+    kept = rollouts.loc[~rollouts["collided"].astype(bool)]
+    rows: list[Row] = []
+    for policy in sorted(set(rollouts["policy"]), key=policy_rank):
+        cells = []
+        for delta in deltas:
+            values = kept.loc[(kept.policy == policy) & (kept.delta == delta), LANE_CHANGES.key]
+            if values.empty:
+                cells.append(Cell(MISSING))
+                continue
+            rng = cell_rng(seed, policy, delta, LANE_CHANGES.key)
+            low, high = bootstrap_mean_ci(values.to_numpy(float), 0.95, resamples, rng)
+            mean = float(values.mean())
+            cells.append(Cell(ci_text(mean, low, high, LANE_CHANGES.decimals), json_number(mean)))
+        rows.append(Row(display_name(policy), tuple(cells)))
+    footnote = (
+        "Lane changes of every vehicle per vehicle-hour, over the rollouts without a "
+        "collision, with a 95% bootstrap CI of the mean (scenario.lanes > 1; "
+        "scenario.advised_lane_change says whether the advised cars change lanes too)."
+    )
+    return Table("lane_changes", "Lane changes per vehicle-hour", columns, tuple(rows), footnote)

@@ -247,7 +247,8 @@ def time_space(
     max_points_per_panel: int = 60_000,
     advised: tuple[int, ...] = (),
 ) -> Figure:
-    """Time–space diagram, one panel per policy: ring position against time, coloured by speed.
+    """Time–space diagram, one panel per policy (and lane, on several lanes): ring position
+    against time, coloured by speed.
 
     With several advised cars, ``advised`` holds the vehicle indices of the ones after the
     ego: each is drawn as a thin black line too, so the diagram marks every advised car.
@@ -270,12 +271,17 @@ def time_space(
     policies = sorted(set(frame["policy"]), key=policy_rank)
     max_speed = float(frame["speed"].max())
     vmax = max_speed if math.isfinite(max_speed) and max_speed > 0 else 1.0
+    # Several lanes: a panel per policy and lane, each car in its lane at each sample.
+    lanes = sorted({int(x) for x in frame["lane"]}) if "lane" in frame.columns else [None]
+    cells = [(policy, lane) for policy in policies for lane in lanes]
 
-    figure = Figure(figsize=(10, 1.2 + 2.4 * len(policies)), dpi=90, layout="constrained")
-    panels = figure.subplots(len(policies), 1, sharex=True, squeeze=False)[:, 0]
+    figure = Figure(figsize=(10, 1.2 + 2.4 * len(cells)), dpi=90, layout="constrained")
+    panels = figure.subplots(len(cells), 1, sharex=True, squeeze=False)[:, 0]
     scatter = None
-    for axes, policy in zip(panels, policies, strict=True):
+    for axes, (policy, lane) in zip(panels, cells, strict=True):
         part = frame.loc[frame["policy"] == policy]
+        if lane is not None:
+            part = part.loc[part["lane"] == lane]
         ego_mask = part["is_ego"].astype(bool).to_numpy()
         others = part.loc[~ego_mask]
         steps = others["step"].to_numpy()
@@ -300,22 +306,33 @@ def time_space(
             )
             label = "other advised cars" if index == 0 else None
             axes.plot(time, position, color="black", linewidth=0.6, linestyle="--", label=label)
-        ego = part.loc[ego_mask].sort_values("step")
-        if not ego.empty:
-            time, position = _break_at_wraps(
-                ego["step"].to_numpy() * step_length, ego["position"].to_numpy(), circumference
-            )
-            axes.plot(time, position, color="black", linewidth=1.1, label="ego")
-            axes.legend(loc="upper right", fontsize="small", framealpha=0.8)
+        _draw_ego(axes, part.loc[ego_mask].sort_values("step"), lane, step_length, circumference)
         axes.set_ylim(0.0, circumference)
         axes.set_ylabel("position (m)")
-        axes.set_title(display_name(policy), loc="left", fontsize="medium")
+        name = display_name(policy) + ("" if lane is None else f", lane {lane}")
+        axes.set_title(name, loc="left", fontsize="medium")
     panels[-1].set_xlabel("time after warm-up (s)")
     if scatter is not None:
         figure.colorbar(scatter, ax=list(panels), label="speed (m/s)", shrink=0.9)
     figure.suptitle(title)
     _save(figure, path)
     return figure
+
+
+def _draw_ego(axes, ego: pd.DataFrame, lane: int | None, step_length: float, ring: float):
+    """The ego's trace in black: a line on one lane; points on a lane panel, which the ego
+    enters and leaves."""
+    if ego.empty:
+        return
+    if lane is not None:
+        seconds = ego["step"].to_numpy(dtype=float) * step_length
+        axes.scatter(seconds, ego["position"].to_numpy(), color="black", s=2, label="ego")
+    else:
+        time, position = _break_at_wraps(
+            ego["step"].to_numpy() * step_length, ego["position"].to_numpy(), ring
+        )
+        axes.plot(time, position, color="black", linewidth=1.1, label="ego")
+    axes.legend(loc="upper right", fontsize="small", framealpha=0.8)
 
 
 def time_space_title(delta: int, rollout: int, rollouts: pd.DataFrame | None = None) -> str:

@@ -2,7 +2,7 @@
 
 Five seeds give wide intervals, and a table of thirteen claims per ego tested at 95% each
 finds one "holds" by chance in about half of its columns. Two readings beside the verdicts
-(design §6.4):
+(design §6.5):
 
 - ``holm``: Holm's step-down correction over one ego's rows (statsmodels), so that the
   chance of any false "holds" or "fails" in that column stays at α;

@@ -1,4 +1,4 @@
-"""What a claim's test finds, and how a few seeds' verdicts are read (design §6.4).
+"""What a claim's test finds, and how a few seeds' verdicts are read (design §6.5).
 
 A ``Finding`` is one cell of the claims table: a verdict, the number and interval behind it,
 and the test behind the verdict (its p, the claimed side, the probability of improvement),

@@ -57,6 +57,8 @@ class StudyFile(_Grid):
     # Driver cells make a headroom study (design §6.6): name → the --set items of the driver
     # model that judges the baselines; only baselines are evaluated, nothing is trained.
     drivers: dict[str, tuple[str, ...]] = {}
+    # Scenario cells make a robustness study (perp_cli.runs.robustness): name → --set items.
+    scenarios: dict[str, tuple[str, ...]] = {}
     quick: _Grid = _Grid()
 
 
@@ -83,6 +85,8 @@ class Study:
     advised: tuple[int, ...] = (1,)
     #: A headroom study's driver cells: (name, the --set items of its driver model).
     drivers: tuple[tuple[str, tuple[str, ...]], ...] = ()
+    #: A robustness study's scenario cells: (name, the --set items of the ring judged on).
+    scenarios: tuple[tuple[str, tuple[str, ...]], ...] = ()
 
     def config_files(self, ego: Ego) -> list[Path]:
         """The config files of every job of ``ego``, in order: the ego, the shared ones,
@@ -155,6 +159,7 @@ def load(path: Path, quick: bool = False) -> Study:
         quick=quick,
         advised=tuple(sorted(advised)),
         drivers=tuple((name, tuple(spec.drivers[name])) for name in drivers),
+        scenarios=tuple((name, tuple(sets)) for name, sets in spec.scenarios.items()),
     )
 
 
@@ -211,8 +216,8 @@ def plan(run: Run, study: Study) -> list[Job]:
     from perp_cli import pipeline
     from perp_cli.runs import sweep
 
-    if study.drivers:
-        raise UserError(f"study {study.name} is a headroom study: perp_cli.runs.headroom plans it.")
+    if study.drivers or study.scenarios:
+        raise UserError(f"study {study.name} has cells: perp_cli.runs.headroom or robustness.")
     jobs: list[Job] = []
     trained = [v for v in study.variants if v in RESIDUAL_POLICIES]
     for ego, advised in ((e, k) for e in study.egos for k in study.advised):

@@ -35,17 +35,20 @@ class FleetRecorder:
         get_speed: Callable[[str], float],
         read_co2: Callable[[], float],
         get_distance: Callable[[str], float] | None = None,
+        get_lane: Callable[[str], int] | None = None,
     ) -> None:
         self._ids = list(vehicle_ids)
         self._get_speed = get_speed
         self._read_co2 = read_co2
         self._get_distance = get_distance
+        self._get_lane = get_lane
         # Flat buffers of doubles, row-major (H, N): a list of 40 floats per step is an
         # object the garbage collector tracks and rescans as the episode grows; the flat
         # buffers took record="all" from 0.54 to 0.66 of bare libsumo (sim_throughput.py).
         self.speeds = array("d")
         self.co2 = array("d")
         self.distances = array("d")
+        self.lanes = array("b")
 
     def record(self) -> float:
         """Read the state after one sim step (call right after ``simulationStep``);
@@ -57,6 +60,8 @@ class FleetRecorder:
         self.co2.append(self._read_co2())
         if self._get_distance is not None:
             self.distances.extend(map(self._get_distance, ids))
+        if self._get_lane is not None:
+            self.lanes.extend(map(self._get_lane, ids))
         return speeds[n]
 
     def __len__(self) -> int:
@@ -90,6 +95,12 @@ class FleetRecorder:
                 collision_step=collision_step,
             )
         }
+        lanes = None
+        if self._get_lane is not None:
+            lanes = np.frombuffer(self.lanes, dtype=np.int8).reshape(shape)
+            hours = len(self) * len(self._ids) * step_length / 3600.0
+            changes = int(np.count_nonzero(np.diff(lanes, axis=0)))
+            out["metrics"]["lane_changes"] = changes / hours if hours > 0 else float("nan")
         if self._get_distance is not None and start is not None:
             odometer = np.frombuffer(self.distances, dtype=np.float64).reshape(shape)
             position = np.mod(start + odometer, circumference)
@@ -98,6 +109,8 @@ class FleetRecorder:
                 "speed": speeds.astype(np.float32),
                 "ego_index": 0,
             }
+            if lanes is not None:
+                out["trajectory"]["lane"] = lanes.copy()
         return out
 
 

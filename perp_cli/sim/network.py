@@ -92,7 +92,7 @@ def network_key(scenario: ScenarioConfig) -> str:
         "circumference": scenario.circumference,
         "lane_speed_limit": scenario.lane_speed_limit,
         "arcs": NUM_ARCS,
-        "lanes": 1,
+        "lanes": scenario.lanes,
     }
     return sha256_of(fields)[:16]
 
@@ -150,17 +150,19 @@ def check_network(files: RingFiles, scenario: ScenarioConfig) -> None:
         root = ElementTree.parse(files.net_file).getroot()
     except (ElementTree.ParseError, OSError) as exc:
         raise bad(str(exc)) from None
-    lanes: dict[str, float] = {}
+    # Per arc, its lanes' lengths: every lane of the ring must add up to the circumference.
+    lanes: dict[str, list[float]] = {}
     for edge in root.iter("edge"):
         if edge.get("function") != "internal":
-            for lane in edge.iter("lane"):
-                lanes[edge.get("id", "")] = lanes.get(edge.get("id", ""), 0.0) + float(
-                    lane.get("length", "nan")
-                )
+            lanes[edge.get("id", "")] = [float(x.get("length", "nan")) for x in edge.iter("lane")]
+    width = scenario.lanes
     if root.tag != "net" or set(lanes) != set(files.edges):
-        raise bad(f"expected the edges {', '.join(files.edges)} with one lane each")
-    if not abs(sum(lanes.values()) - scenario.circumference) <= 0.5:
-        raise bad(f"its lanes do not add up to {scenario.circumference:g} m")
+        raise bad(f"expected the edges {', '.join(files.edges)}")
+    if any(len(arc) != width for arc in lanes.values()):
+        raise bad(f"expected {width} lane(s) on every edge")
+    for index in range(width):
+        if not abs(sum(arc[index] for arc in lanes.values()) - scenario.circumference) <= 0.5:
+            raise bad(f"its lane {index} does not add up to {scenario.circumference:g} m")
 
 
 def _build_network(scenario: ScenarioConfig, target: Path, binary: str) -> None:
@@ -213,7 +215,8 @@ def _edges_xml(scenario: ScenarioConfig, points_per_arc: int = 24) -> str:
         )
         # An explicit length: the polyline's chords are slightly shorter than the arc.
         lines.append(
-            f'    <edge id="{edge}" from="n{i}" to="n{(i + 1) % NUM_ARCS}" numLanes="1" '
+            f'    <edge id="{edge}" from="n{i}" to="n{(i + 1) % NUM_ARCS}" '
+            f'numLanes="{scenario.lanes}" '
             f'speed="{scenario.lane_speed_limit!r}" length="{arc_length!r}" shape="{shape}"/>'
         )
     lines.append("</edges>")
@@ -238,6 +241,20 @@ def _vtype_attributes(scenario: ScenarioConfig) -> dict[str, Any]:
         "length": scenario.vehicle_length,
         "sigma": scenario.sigma,
         "emissionClass": EMISSION_CLASS,
+    } | _lane_change_attributes(scenario)
+
+
+def _lane_change_attributes(scenario: ScenarioConfig) -> dict[str, Any]:
+    """LC2013 and its eagerness, on a ring of several lanes only: one lane's vType file
+    (and its cache key) stays what it was."""
+    if scenario.lanes == 1:
+        return {}
+    return {
+        "laneChangeModel": "LC2013",
+        "lcStrategic": scenario.lc_strategic,
+        "lcCooperative": scenario.lc_cooperative,
+        "lcSpeedGain": scenario.lc_speed_gain,
+        "lcKeepRight": scenario.lc_keep_right,
     }
 
 
@@ -362,14 +379,16 @@ def populate(
         sumo.route.add(f"ring_{start}", list(loop) * laps)
     ids = vehicle_ids(scenario.num_vehicles, scenario.advised)
     advised = {ids[i] for i in advised_indices(scenario.num_vehicles, scenario.advised)}
-    for vid, front in zip(ids, positions, strict=True):
+    for index, (vid, front) in enumerate(zip(ids, positions, strict=True)):
         arc = min(int(front // files.edge_length), len(edges) - 1)
         sumo.vehicle.add(
             vid,
             f"ring_{arc}",
             typeID=EGO_TYPE if vid in advised else HUMAN_TYPE,
             depart="now",
-            departLane="0",
+            # Several lanes: the cars in ring order take the lanes in turn (the ego lane 0),
+            # so each lane starts with the same share of the ring's cars and gaps.
+            departLane=str(index % scenario.lanes),
             departPos=repr(float(front - arc * files.edge_length)),
             departSpeed="0",
         )

@@ -69,9 +69,12 @@ class SumoRing:
             network.populate(self.api, self.files, self.scenario, draw.positions, laps)
             self._warm_up(self.vehicle_ids[draw.perturbed], keep_window)
             if advised:
+                kept = self.scenario.lanes > 1 and self.scenario.advised_lane_change == "kept"
                 for vid in self.advised_ids:
                     self.api.vehicle.setSpeedMode(vid, SPEED_MODES[self.options.safety])
                     self.api.vehicle.setMinGap(vid, self.scenario.ego_min_gap)
+                    if kept:  # no lane change of its own, cooperative or otherwise
+                        self.api.vehicle.setLaneChangeMode(vid, 0)
             count = self.api.vehicle.getIDCount()
         except self.sim.errors as exc:
             raise SimulationError(f"SUMO failed while building the episode: {exc}.") from None
@@ -86,11 +89,14 @@ class SumoRing:
         CO2 (``perp_cli.sim.emissions``)."""
         lookup = self.sim.native
         get_distance = lookup("vehicle", "getDistance") if self.options.trajectory else None
+        # Lane indices only where there is more than one lane: 40 reads a step more.
+        get_lane = lookup("vehicle", "getLaneIndex") if self.scenario.lanes > 1 else None
         recorder = FleetRecorder(
             self.vehicle_ids,
             lookup("vehicle", "getSpeed"),
             fleet_co2_rate(self.files.edges, lookup),
             get_distance,
+            get_lane,
         )
         return recorder, fuel_per_co2(self.vehicle_ids, self.api.vehicle)
 
@@ -189,6 +195,8 @@ class SumoRing:
 
     def raw_state(self, car: int = 0) -> State:
         """Advised car ``car``'s (v, v_leader, headway) now, m/s and m (car 0: the ego)."""
+        if self.scenario.lanes > 1:
+            return self._own_lane_state(car)
         get_speed = self.api.vehicle.getSpeed
         get_distance = self.api.vehicle.getDistance
         vid, leader = self.advised_ids[car], self._leader_ids[car]
@@ -196,6 +204,21 @@ class SumoRing:
             get_distance(leader) - get_distance(vid) + self._headway_offsets[car]
         ) % self.scenario.circumference
         return get_speed(vid), get_speed(leader), headway
+
+    def _own_lane_state(self, car: int) -> State:
+        """The state on several lanes: the leader is the car ahead in the advised car's own
+        lane (libsumo's ``getLeader``, looking a whole ring ahead), which a lane change can
+        make another car at any step. Its gap leaves out the follower's minGap, which is
+        added back for perp's bumper-to-bumper headway. Alone in its lane, the car follows
+        itself a ring ahead, as on one lane with one car."""
+        vehicle, ring = self.api.vehicle, self.scenario.circumference
+        vid = self.advised_ids[car]
+        speed = vehicle.getSpeed(vid)
+        found = vehicle.getLeader(vid, ring)
+        if not found or not found[0]:
+            return speed, speed, ring - self.scenario.vehicle_length
+        leader, gap = found
+        return speed, vehicle.getSpeed(leader), gap + vehicle.getMinGap(vid)
 
     def raw_states(self) -> np.ndarray:
         """Every advised car's state now, (k, 3)."""

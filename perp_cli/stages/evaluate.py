@@ -13,7 +13,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from perp_cli import pipeline
-from perp_cli.config import TRAITS
+from perp_cli.config import TRAITS, judged_scenario
 from perp_cli.errors import UserError
 from perp_cli.pipeline import Need, eval_config, ordered_policies
 from perp_cli.pipeline.rollouts import PolicySpec, RolloutTask, run_rollouts
@@ -82,16 +82,17 @@ def policy_specs(
     from perp_cli.policies.osl import equilibrium_speed
 
     specs, inputs = [], []
-    scenario = {"scenario": run.cfg.scenario}
+    # The ring the policies are judged on (eval.scenario over [scenario]); the trained ones
+    # are still those of [scenario], and OSL's constant is the judged ring's own.
+    judged = judged_scenario(run.cfg.scenario, run.cfg.eval.scenario)
+    scenario = {"scenario": judged}
     for name in ordered_policies(policies):
         if name == "human":
             specs.append(PolicySpec("human", "none", scenario))
         elif name == "osl":
-            specs.append(
-                PolicySpec("osl", "constant", scenario, advice=equilibrium_speed(run.cfg.scenario))
-            )
+            specs.append(PolicySpec("osl", "constant", scenario, advice=equilibrium_speed(judged)))
         elif name == "osl-oracle":
-            v_eq = equilibrium_speed(run.cfg.scenario)
+            v_eq = equilibrium_speed(judged)
             specs.append(PolicySpec(name, "constant", scenario, advice=v_eq, oracle=True))
         elif name in ("fs", "pi", "fs-oracle"):
             advisor = wave_damper(run, delta, name.removesuffix("-oracle"))
@@ -100,14 +101,14 @@ def policy_specs(
         elif name == "pcp":
             pcp = need(pipeline.pcp(delta))
             inputs.append(pcp)
-            advisor = pcp_policy.load(pcp, scenario=run.cfg.scenario)
+            advisor = pcp_policy.load(pcp, scenario=judged)
             levels = getattr(advisor, "env_kwargs", {})  # an authors' PCP has the paper's 18
             specs.append(PolicySpec("pcp", "pcp", scenario | levels, advisor=advisor))
         else:
             node = pipeline.residual(delta, name)
             residual = need(node)
             upstream = [need(i) for i in pipeline.inputs(run, node)]
-            kwargs = train_perp.env_kwargs(run, delta, name, upstream)
+            kwargs = train_perp.env_kwargs(run, delta, name, upstream, scenario=judged)
             inputs.append(residual)
             # Its DTI's latent size, so that a PeRP's first layer is checked before any rollout.
             advisor = residual_policy.load(residual, latent_dim=kwargs.get("latent_dim"))
@@ -121,7 +122,7 @@ def wave_damper(run: Run, delta: int, name: str):
     from perp_cli.policies import wave_dampers
     from perp_cli.policies.osl import equilibrium_speed
 
-    scenario = run.cfg.scenario
+    scenario = judged_scenario(run.cfg.scenario, run.cfg.eval.scenario)
     ring = {"circumference": scenario.circumference, "v_max": scenario.max_speed}
     if name == "fs":
         fs = run.cfg.fs
@@ -232,6 +233,9 @@ def _trajectory_frame(task: RolloutTask, trajectory: dict, stride: int):
     position = np.asarray(trajectory["position"], dtype=np.float32)[::stride]
     speed = np.asarray(trajectory["speed"], dtype=np.float32)[::stride]
     steps, vehicles = position.shape
+    lanes = {}
+    if "lane" in trajectory:  # several lanes: a panel per lane in the time–space diagram
+        lanes["lane"] = np.asarray(trajectory["lane"], dtype=np.int8)[::stride].reshape(-1)
     return pd.DataFrame(
         {
             "policy": task.policy.name,
@@ -241,6 +245,7 @@ def _trajectory_frame(task: RolloutTask, trajectory: dict, stride: int):
             "position": position.reshape(-1),
             "speed": speed.reshape(-1),
             "is_ego": np.tile(np.arange(vehicles) == trajectory["ego_index"], steps),
+            **lanes,
         }
     )
 

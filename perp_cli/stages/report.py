@@ -241,6 +241,7 @@ def _tables(
     with the quick-scale banner where the evals are ``quick``; and the summary behind them."""
     import pandas as pd
 
+    from perp_cli.report.delta_tables import lane_change_table
     from perp_cli.report.render import QUICK_SCALE_BANNER, build_tables
     from perp_cli.report.tables import by_trait, paired_comparisons, summarize
 
@@ -256,22 +257,45 @@ def _tables(
         sources=[a.id for a in evals],
         banner=QUICK_SCALE_BANNER if quick is not None else None,
     )
+    lanes = lane_change_table(rollouts, scenario.step_length, stats["resamples"], stats["seed"])
+    if lanes is not None:  # after collisions, where a reader looks for the ring's behaviour
+        at = next(i + 1 for i, t in enumerate(tables) if t.key == "collisions")
+        banner = QUICK_SCALE_BANNER if quick is not None else ""
+        tables.insert(at, dataclasses.replace(lanes, banner=banner))
     return judged_by([a.config for a in evals], tables), summary
 
 
 def judged_by(configs: list[dict], tables: list[Table]) -> list[Table]:
     """``tables`` with a footnote naming the driver model that judged the evals, where it is
-    not the paper's (``eval.driver``; a report of the paper's driver keeps every byte)."""
+    not the paper's (``eval.driver``), and the ring they were judged on, where it is not
+    the one their policies were trained on (``eval.scenario``); a report of the paper's
+    driver on the training ring keeps every byte."""
     from perp_cli.report.common import driver_label
 
     labels = sorted({driver_label(config) for config in configs} - {None})
-    if not labels:
+    rings = sorted({_judged_ring(config) for config in configs} - {None})
+    if not labels and not rings:
         return tables
-    note = f"Judged under the driver model {' and '.join(labels)} (eval.driver)."
+    notes = []
+    if labels:
+        notes.append(f"Judged under the driver model {' and '.join(labels)} (eval.driver).")
+    if rings:  # a robustness eval: the policies were trained on the config's own scenario
+        notes.append(
+            f"Judged on {' and on '.join(rings)} (eval.scenario); the trained policies are "
+            "the ones of the config's scenario section, trained on its ring."
+        )
+    note = " ".join(notes)
     return [
         dataclasses.replace(t, footnote=f"{t.footnote} {note}" if t.footnote else note)
         for t in tables
     ]
+
+
+def _judged_ring(config: dict) -> str | None:
+    """ "scenario.lanes = 2, scenario.num_vehicles = 50" where an eval judged on another ring
+    than its policies were trained on (``eval.scenario``), else None."""
+    judged = (config.get("eval") or {}).get("scenario") or {}
+    return ", ".join(f"scenario.{key} = {value!r}" for key, value in sorted(judged.items())) or None
 
 
 def _penetration(

@@ -38,6 +38,10 @@ def train_pcp(run: Run, delta: int) -> Artifact:
             f"pcp.source is 'authors': that PCP is imported, not trained; run "
             f"`{pipeline.command(run, pipeline.pcp(delta))}` with the authors' release directory."
         )
+    if run.cfg.pcp.backend == "twin":  # refused before the store is touched
+        from perp_cli.twin.ring import check_scenario
+
+        check_scenario(run.cfg.scenario)
     aid = pcp_id(run, delta)
     artifact, cached = build(
         run,

@@ -34,6 +34,10 @@ def train_residual(run: Run, delta: int, variant: str, need: Need) -> Artifact:
     """Train (or reuse) this config's residual; its PCP (and for PeRP its DTI) from ``need``."""
     if variant not in VARIANTS:
         raise UserError(f"--variant {variant!r} is not one of: {', '.join(VARIANTS)}.")
+    if run.cfg.residual.backend == "twin":  # refused before any input is built
+        from perp_cli.twin.ring import check_scenario
+
+        check_scenario(run.cfg.scenario)
     node = pipeline.residual(delta, variant)
     inputs = [need(i) for i in pipeline.inputs(run, node)]
     aid = residual_id(run, delta, variant)
@@ -56,8 +60,10 @@ def train_residual(run: Run, delta: int, variant: str, need: Need) -> Artifact:
     return artifact
 
 
-def env_kwargs(run: Run, delta: int, variant: str, inputs: list[Artifact]) -> dict:
-    """The RingEnv a residual of this variant trains and is evaluated on (less the horizon)."""
+def env_kwargs(run: Run, delta: int, variant: str, inputs: list[Artifact], scenario=None) -> dict:
+    """The RingEnv a residual of this variant trains and is evaluated on (less the horizon),
+    on ``scenario``'s ring (default: [scenario], the one it trains on)."""
+    scenario = scenario or run.cfg.scenario
     from perp_cli.dti import load as load_dti
     from perp_cli.policies import pcp as pcp_policy
 
@@ -72,13 +78,13 @@ def env_kwargs(run: Run, delta: int, variant: str, inputs: list[Artifact]) -> di
             by_kind["pcp"],
             sample=r.pcp_action == "sample",
             seed=derive_seed(run.cfg.seed, "residual-pcp", delta, variant),
-            scenario=run.cfg.scenario,
+            scenario=scenario,
         ),
         "observe": OBSERVE[variant],
         "reward": r.reward,
         "residual_bound": r.residual_bound,
         "record": "ego",
-        "scenario": run.cfg.scenario,
+        "scenario": scenario,
     }
     if variant == "perp":
         encoder = load_dti(by_kind["dti"])

@@ -78,6 +78,8 @@ ROLLOUTS = TableSchema(
         Column("fuel", "float"),
         # Only with several advised cars: the SUMO ids in the rollout's collision, "" if none.
         Column("collided_vehicles", "string", required=False),
+        # Only on a ring of several lanes (names.LANE_CHANGES).
+        Column("lane_changes", "float", required=False),
     ),
 )
 #: ``trajectories.parquet`` of an eval: what the time–space diagram draws.
@@ -91,6 +93,8 @@ TRAJECTORIES = TableSchema(
         Column("position", "float"),
         Column("speed", "float"),
         Column("is_ego", "boolean"),
+        # Only on a ring of several lanes: the lane index, 0 the rightmost.
+        Column("lane", "integer", required=False),
     ),
 )
 #: ``training_curve.parquet`` of a PCP or a residual: what the training-curve figure draws

@@ -76,6 +76,12 @@ EGO_MODES = (27, 31, 32)
 
 def check_scenario(scenario: ScenarioConfig) -> None:
     """Refuse what the twin does not copy from SUMO (one sentence, before any work)."""
+    if scenario.lanes > 1:
+        raise UserError(
+            f"the twin is a one-lane ring, not scenario.lanes = {scenario.lanes}: train on "
+            "SUMO, the backend that runs several lanes (pcp.backend = 'sumo', "
+            "residual.backend = 'sumo')."
+        )
     if scenario.perturbation_step is not None:
         raise UserError(
             "the twin has no perturbation (SUMO's slowDown): set scenario.perturbation_step "

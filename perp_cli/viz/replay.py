@@ -46,6 +46,8 @@ class Trajectory:
     ego_index: int
     circumference: float
     step_length: float
+    #: Each sample's lane per car (steps, cars) on a ring of several lanes, else None.
+    lanes: np.ndarray | None = None
 
 
 def load_trajectory(artifact: Artifact, policy: str, rollout: int | None = None) -> Trajectory:
@@ -94,6 +96,7 @@ def load_trajectory(artifact: Artifact, policy: str, rollout: int | None = None)
         ego_index=int(ego[0]) if len(ego) else 0,
         circumference=float(scenario.get("circumference", 640.0)),
         step_length=float(scenario.get("step_length", 0.1)),
+        lanes=part["lane"].to_numpy().reshape(shape) if "lane" in part.columns else None,
     )
 
 
@@ -119,6 +122,7 @@ def frames(trajectory: Trajectory) -> Iterator:
                 title=title,
                 note=NO_ADVICE_NOTE,
                 advice_recorded=False,
+                lanes=None if trajectory.lanes is None else trajectory.lanes[index],
             )
         )
 

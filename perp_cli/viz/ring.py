@@ -56,6 +56,9 @@ class RingFrame:
     note: str = ""
     advice_recorded: bool = True
     scale_label: str = ""
+    #: Each car's lane (0 the rightmost, drawn outermost) on a ring of several lanes; None
+    #: on one lane, whose frame is drawn as it always was.
+    lanes: np.ndarray | None = None
 
 
 @functools.cache
@@ -113,6 +116,14 @@ def _place(position: float, circumference: float, radius: float) -> tuple[float,
     return _CENTRE[0] + radius * math.sin(angle), _CENTRE[1] - radius * math.cos(angle)
 
 
+#: How far apart (px) the circles of a ring's lanes are drawn, lane 0 on the outer one.
+_LANE_SPACING = 16.0
+
+
+def _lane_radius(frame: RingFrame, index: int) -> float:
+    return _RADIUS if frame.lanes is None else _RADIUS - _LANE_SPACING * float(frame.lanes[index])
+
+
 def car_pixel(position: float, circumference: float) -> tuple[int, int]:
     """The (x, y) pixel at the centre of the car whose front bumper is at ``position``."""
     x, y = _place(position, circumference, _RADIUS)
@@ -164,13 +175,13 @@ def draw_ring_image(frame: RingFrame):
     for index, (position, speed) in enumerate(zip(positions, speeds, strict=True)):
         if index == frame.ego_index:
             continue  # drawn last, on top
-        x, y = _place(position, frame.circumference, _RADIUS)
+        x, y = _place(position, frame.circumference, _lane_radius(frame, index))
         r = _CAR_RADIUS
         draw.ellipse((x - r, y - r, x + r, y + r), fill=speed_colour(speed, frame.speed_scale),
                      outline=_MUTED)  # fmt: skip
     ego_position = float(positions[frame.ego_index])
     ego_speed = float(speeds[frame.ego_index])
-    x, y = _place(ego_position, frame.circumference, _RADIUS)
+    x, y = _place(ego_position, frame.circumference, _lane_radius(frame, frame.ego_index))
     r = _EGO_RADIUS
     draw.ellipse((x - r, y - r, x + r, y + r), fill=speed_colour(ego_speed, frame.speed_scale),
                  outline=_INK, width=3)  # fmt: skip

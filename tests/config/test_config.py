@@ -138,11 +138,18 @@ def test_the_keys_each_section_hashes_at_its_defaults():
     assert hashed["eval"] == {
         "rollouts", "warmup_steps", "horizon", "trajectory_rollout", "trajectory_stride"
     }  # fmt: skip
-    # Every scenario key but advised, added after the shipped stores (hashed once set).
-    scenario_keys = set(type(cfg.scenario).model_fields) - {"advised"}
+    # Every scenario key but advised and the lanes' keys, added after the shipped stores
+    # (hashed once set).
+    later = {"advised", "lanes", "advised_lane_change"}
+    later |= {"lc_strategic", "lc_cooperative", "lc_speed_gain", "lc_keep_right"}
+    scenario_keys = set(type(cfg.scenario).model_fields) - later
     assert set(stage_config(cfg, "scenario")["scenario"]) == scenario_keys
     four = resolve_config([], ["scenario.advised=4"])
     assert stage_config(four, "scenario")["scenario"]["advised"] == 4
+    two = resolve_config([], ["scenario.lanes=2", "scenario.lc_keep_right=0.5"])
+    assert {"lanes", "lc_keep_right"} <= set(stage_config(two, "scenario")["scenario"])
+    judged = resolve_config([], ["eval.scenario.lanes=2"])
+    assert stage_config(judged, "eval")["eval"]["scenario"] == {"lanes": 2}
     twin = resolve_config([], ["pcp.backend=twin", "residual.update=fast", "eval.seed=3"])
     assert {"backend", "twin_rings"} <= set(stage_config(twin, "pcp")["pcp"])
     assert "update" in stage_config(twin, "residual")["residual"]
