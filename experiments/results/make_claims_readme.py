@@ -60,6 +60,19 @@ def study_markdown(study_file: Path, quick: bool = False, store: Path | None = N
     return done.stdout
 
 
+def wanted_trajectories(run: Run, jobs: list, wanted: dict[str, tuple[str, ...]]):
+    """The trajectories of the policies ``wanted`` names per job key, and those evals'
+    rollouts (for the diagram's title), each concatenated (empty frames if none)."""
+    frames, rollouts = [pd.DataFrame()], [pd.DataFrame()]
+    for job in jobs:
+        if job.key in wanted:
+            artifact = run.store.open("eval", job.artifact_id)
+            trajectories = pd.read_parquet(artifact.file(TRAJECTORIES_FILE))
+            frames.append(trajectories.loc[trajectories.policy.isin(wanted[job.key])])
+            rollouts.append(pd.read_parquet(artifact.file(ROLLOUTS_FILE)))
+    return pd.concat(frames, ignore_index=True), pd.concat(rollouts, ignore_index=True)
+
+
 def diagrams(run: Run, spec: study.Study, jobs: list) -> list[str]:
     """One figure per ego: no advice (the baselines' eval), PCP and PeRP (seed 0's eval)."""
     out = []
@@ -68,22 +81,14 @@ def diagrams(run: Run, spec: study.Study, jobs: list) -> list[str]:
     for ego in spec.egos:
         wanted = {f"{ego.name}/eval-d{FIGURE_DELTA}-s{spec.seeds[0]}": ("pcp", "perp"),
                   f"{ego.name}/baselines-d{FIGURE_DELTA}": ("human",)}  # fmt: skip
-        frames, rollouts = [], []
-        for job in jobs:
-            if job.key in wanted:
-                artifact = run.store.open("eval", job.artifact_id)
-                trajectories = pd.read_parquet(artifact.file(TRAJECTORIES_FILE))
-                frames.append(trajectories.loc[trajectories.policy.isin(wanted[job.key])])
-                rollouts.append(pd.read_parquet(artifact.file(ROLLOUTS_FILE)))
-        if not frames:
+        frames, rollouts = wanted_trajectories(run, jobs, wanted)
+        if frames.empty:
             continue
         cfg = study.ego_run(run, spec, ego).cfg
         name = f"time_space_{ego.name}_d{FIGURE_DELTA}.png"
-        title = time_space_title(
-            FIGURE_DELTA, cfg.eval.trajectory_rollout, pd.concat(rollouts, ignore_index=True)
-        )
+        title = time_space_title(FIGURE_DELTA, cfg.eval.trajectory_rollout, rollouts)
         time_space(
-            pd.concat(frames, ignore_index=True),
+            frames,
             figures / name,
             cfg.scenario.circumference,
             f"{ego.name}: {title}",
@@ -99,14 +104,15 @@ LANES = 2
 def _walls(text: str, keys: set[str]) -> dict[str, list[float]]:
     """Per job kind (pcp, dataset, dti, perp, …, eval), the wall seconds of each job built."""
     walls: dict[str, list[float]] = defaultdict(list)
-    for key, seconds in re.findall(r"^(\S+): built \S+ in ([0-9.]+) s$", text, re.M):
+    # A key may hold spaces (a robustness study's cells: "human-gap/2 lanes, 40 cars/…").
+    for key, seconds in re.findall(r"^(.+?): built \S+ in ([0-9.]+) s$", text, re.M):
         if key in keys:
             walls[_kind(key)].append(float(seconds))
     return walls
 
 
 def _kind(key: str) -> str:
-    job = key.split("/", 1)[1]
+    job = key.rsplit("/", 1)[1]
     return "eval" if job.startswith("baselines-") else re.sub(r"-d\d+.*$|-s\d+$", "", job)
 
 

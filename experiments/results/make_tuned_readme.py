@@ -129,7 +129,7 @@ def _command(manifest) -> str:
         if word == "--artifacts":
             skip = True
             continue
-        if word in ("--no-progress", "--no-shipped", "--build-missing"):
+        if word in ("--no-progress", "--no-shipped", "--build-missing", "--force"):
             continue
         out.append(word.replace(f"{REPO}/", "").replace("/work/main/", ""))
     return " ".join(out)

@@ -28,6 +28,11 @@ SHIPPED_CLAIMS_STORE = EXPERIMENTS_DIR / "results" / "claims"
 SHIPPED_PENETRATION_STORE = EXPERIMENTS_DIR / "results" / "penetration"
 #: The headroom study's (``perp study experiments/headroom.toml``): what advice could do.
 SHIPPED_HEADROOM_STORE = EXPERIMENTS_DIR / "results" / "headroom"
+#: The tuned recipe's searches and SUMO judging, the claims study under it, and the
+#: robustness study's evals (``experiments/results/{tune,tuned,claims-tuned,robustness}``).
+SHIPPED_LATER_STORES = tuple(
+    EXPERIMENTS_DIR / "results" / name for name in ("tune", "tuned", "claims-tuned", "robustness")
+)
 
 
 def shipped_stores() -> list[Path]:
@@ -41,6 +46,7 @@ def shipped_stores() -> list[Path]:
         SHIPPED_CLAIMS_STORE,
         SHIPPED_PENETRATION_STORE,
         SHIPPED_HEADROOM_STORE,
+        *SHIPPED_LATER_STORES,
     ]
 
 
