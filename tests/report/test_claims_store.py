@@ -1,10 +1,12 @@
-"""The shipped claims store (`experiments/results/claims/`): whole, verified, and its README's
-claims table is what `perp report --claims` prints from it today, byte for byte."""
+"""The shipped claims stores (`experiments/results/claims/`, and `claims-tuned/` under the
+tuned PCP recipe): whole, verified, and each README's claims table is what `perp report
+--claims` prints from it today, byte for byte."""
 
 from __future__ import annotations
 
 import re
 
+import pytest
 from conftest import claims_markdown
 from typer.testing import CliRunner
 
@@ -12,32 +14,47 @@ from perp_cli.cli import app
 from perp_cli.config import resolve_config
 from perp_cli.pipeline.runtime import EXPERIMENTS_DIR, Run, open_store
 from perp_cli.runs import study
+from perp_cli.store import ArtifactStore
 
 runner = CliRunner()
 STORE = EXPERIMENTS_DIR / "results" / "claims"
 STUDY = EXPERIMENTS_DIR / "claims.toml"
 
 
-def test_the_shipped_claims_store_verifies():
-    result = runner.invoke(app, ["artifacts", "verify", "--artifacts", str(STORE), "--no-shipped"])
+SHIPPED = pytest.mark.parametrize("name", ["claims", "claims-tuned"])
+
+
+@SHIPPED
+def test_the_shipped_claims_store_verifies(name):
+    store = EXPERIMENTS_DIR / "results" / name
+    result = runner.invoke(app, ["artifacts", "verify", "--artifacts", str(store), "--no-shipped"])
     assert result.exit_code == 0, result.output
     assert "STALE" not in result.output
 
 
-def test_it_holds_every_eval_and_dti_of_the_study(tmp_path):
-    spec = study.load(STUDY)
+@SHIPPED
+def test_it_holds_every_eval_and_dti_of_the_study(name, tmp_path):
+    store = EXPERIMENTS_DIR / "results" / name
+    spec = study.load(EXPERIMENTS_DIR / f"{name}.toml")
     run = Run(cfg=resolve_config(), store=open_store(tmp_path))  # the shipped layers only
     jobs = study.plan(run, spec)
     needed = [j for j in jobs if j.kind in ("eval", "dti", "pcp", "residual")]
-    missing = [j.key for j in needed if not (STORE / j.kind / j.artifact_id).is_dir()]
+    missing = [j.key for j in needed if not (store / j.kind / j.artifact_id).is_dir()]
     assert not missing
     assert len(spec.seeds) >= 3  # a verdict needs three training seeds
 
 
-def test_report_claims_reproduces_the_readme_table(tmp_path):
-    tables = claims_markdown(STUDY, tmp_path)
+@SHIPPED
+def test_report_claims_reproduces_the_readme_table(name, tmp_path):
+    tables = claims_markdown(EXPERIMENTS_DIR / f"{name}.toml", tmp_path)
     assert "| Claim |" in tables
-    assert tables in (STORE / "README.md").read_text()
+    assert tables in (EXPERIMENTS_DIR / "results" / name / "README.md").read_text()
+
+
+def test_the_tuned_claims_store_was_built_in_portable_mode():
+    store = EXPERIMENTS_DIR / "results" / "claims-tuned"
+    manifests = list(ArtifactStore(store).manifests())
+    assert manifests and all(m.config.get("runtime") == {"portable": True} for m in manifests)
 
 
 def test_in_a_terminal_the_claims_table_is_compact_and_fits(tmp_path):
