@@ -1,7 +1,7 @@
 """Several lanes in the pictures (#41): the time–space diagram draws a panel per policy and
 lane, a replay's frame puts each car on its lane's circle. Stand-in trajectories (named as
 such): what is tested is the drawing, not a simulation (the SUMO two-lane chain is
-tests/cli/test_lanes_cli.py)."""
+tests/cli/test_multilane_cli.py)."""
 
 from __future__ import annotations
 
