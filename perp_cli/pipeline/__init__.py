@@ -156,8 +156,11 @@ def eval_config(run: Run, delta: int, policies: Sequence[str]) -> dict:
         # its input's id: an eval of the baselines is one artifact for every training seed.
         del config["seed"]
     config |= driver_tag(run, run.cfg.eval.driver) | portable.tag(run.cfg)
-    if judged_scenario(run.cfg.scenario, run.cfg.eval.scenario).advised != 1:
+    judged = judged_scenario(run.cfg.scenario, run.cfg.eval.scenario)
+    if judged.advised != 1:
         config["advised_eval_code"] = component_version("advised_eval")
+    if judged.lanes != 1:
+        config["lanes_eval_code"] = component_version("lanes_eval")
     # A wave damper's settings change its rollouts: hashed only when it is evaluated.
     for name in ("fs", "pi"):
         if name in policies or f"{name}-oracle" in policies:

@@ -17,12 +17,15 @@ from perp_cli.config import ScenarioConfig
 def equilibrium_speed(scenario: ScenarioConfig | None = None) -> float:
     """The speed (m/s) at which evenly spaced IDM vehicles circle the ring for ever.
 
-    0 when the mean gap is no larger than the jam distance s0 (the ring is jammed).
+    On several lanes (``scenario.lanes``) the cars share the lanes evenly, each lane a ring
+    of N / L cars. 0 when the mean gap is no larger than the jam distance s0 (the ring is
+    jammed).
     """
     from scipy.optimize import brentq
 
     scenario = scenario or ScenarioConfig()
-    gap = scenario.circumference / scenario.num_vehicles - scenario.vehicle_length
+    per_lane = scenario.num_vehicles / scenario.lanes
+    gap = scenario.circumference / per_lane - scenario.vehicle_length
     s0, headway_time = scenario.min_gap, scenario.tau
     v0, delta = scenario.lane_speed_limit, scenario.idm_delta
     if gap <= s0:

@@ -172,6 +172,8 @@ class EvalArtifactConfig(_Computed):
     pi: config.PISaturationConfig | None = None
     #: Present only with several advised cars (``pipeline.eval_config``).
     advised_eval_code: int | None = None
+    #: Present only on a ring of several lanes, trained on or judged on.
+    lanes_eval_code: int | None = None
 
 
 class ReportArtifactConfig(_Strict):

@@ -53,6 +53,12 @@ COMPONENTS: dict[str, tuple[str, ...]] = {
     # The rollouts of several advised cars (``scenario.advised`` > 1): in the id of such an
     # eval only (``pipeline.eval_config``), so a change to them never touches a one-car eval.
     "advised_eval": ("pipeline/rollouts.py",),
+    # A ring of several lanes (``scenario.lanes`` > 1, trained on or judged on): in the id of
+    # such an eval only, so a change to its code (its OSL speed, its leader, its lane
+    # changes) never touches a one-lane eval. Globs, not names: a module named outright
+    # would leave ``env``'s and ``policies``' globs, and these stay theirs too.
+    "lanes_eval": ("policies/osl.p[y]", "sim/network.p[y]", "sim/sumo_ring.p[y]",
+                   "sim/metrics.p[y]"),  # fmt: skip
     # ``names.py``: the display names and the metrics' labels and decimals a table prints.
     "report": (
         "stages/report.py",
