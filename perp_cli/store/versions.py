@@ -57,8 +57,12 @@ COMPONENTS: dict[str, tuple[str, ...]] = {
     # such an eval only, so a change to its code (its OSL speed, its leader, its lane
     # changes) never touches a one-lane eval. Globs, not names: a module named outright
     # would leave ``env``'s and ``policies``' globs, and these stay theirs too.
-    "lanes_eval": ("policies/osl.p[y]", "sim/network.p[y]", "sim/sumo_ring.p[y]",
-                   "sim/metrics.p[y]"),  # fmt: skip
+    "lanes_eval": (
+        "policies/osl.p[y]",
+        "sim/network.p[y]",
+        "sim/sumo_ring.p[y]",
+        "sim/metrics.p[y]",
+    ),
     # ``names.py``: the display names and the metrics' labels and decimals a table prints.
     "report": (
         "stages/report.py",
