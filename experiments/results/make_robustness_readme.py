@@ -5,7 +5,8 @@
 ``--from STORE`` first copies what the study built and ships (its evals and the PCPs it
 trained on two lanes; never the datasets, reports or what the claims store already holds)
 and its job logs into ``robustness/``; ``--log`` is the output of ``perp study`` (copied to
-``robustness/logs/study.log``).
+``robustness/logs/`` under its own name: ``study.log`` for the first build, ``study-*.log``
+for a later one on top of it).
 
 The robustness table is ``perp report --claims experiments/robustness.toml --format
 markdown``, run as a user would (the shipped stores as read-only layers), so the README's
@@ -60,7 +61,8 @@ def copy_study(source: Path, jobs: list, log: Path | None) -> None:
             shutil.copyfile(path, target)
     if log is not None:
         (STORE / "logs").mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(log, STORE / "logs" / "study.log")
+        # A later build's log goes beside the first's, under its own name (study-*.log).
+        shutil.copyfile(log, STORE / "logs" / log.name)
 
 
 def diagram(run: Run, spec: study.Study, jobs: list) -> list[str]:
@@ -93,7 +95,7 @@ def main() -> None:
     if "Robustness: the policies on other rings" not in tables:  # never ship without them
         raise SystemExit("perp report --claims printed no robustness table")
     notes = STORE / "NOTES.md"
-    logs = [STORE / "logs" / "study.log"]
+    logs = [STORE / "logs" / "study.log", *sorted((STORE / "logs").glob("study-*.log"))]
     parts = [
         "# Robustness: the claims policies on other rings",
         "",

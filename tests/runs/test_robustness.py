@@ -7,6 +7,7 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
+from conftest import claims_markdown
 from typer.testing import CliRunner
 
 from perp_cli.cli import app
@@ -67,3 +68,23 @@ def test_the_quick_robustness_study_builds_and_reports(tmp_path, monkeypatch):
     assert "Robustness: the policies on other rings, δ = 20, ego human-gap" in result.output
     row = next(line for line in result.output.splitlines() if line.startswith("| 2 lanes, 40"))
     assert "eval.scenario.lanes=2" in row and row.rstrip(" |").split("|")[-1].strip() != "–"
+
+
+SHIPPED = EXPERIMENTS_DIR / "results" / "robustness"
+
+
+def test_the_shipped_robustness_store_verifies_and_holds_the_plans_evals():
+    result = CliRunner().invoke(app, ["artifacts", "verify", "--artifacts", str(SHIPPED)])
+    assert result.exit_code == 0, result.output
+    assert "STALE" not in result.output
+    evals = [job for job in _plan()[2] if job.kind == "eval"]
+    assert all((SHIPPED / "eval" / job.artifact_id).is_dir() for job in evals)
+    two_lanes = [m for m in ArtifactStore(SHIPPED).manifests("eval")
+                 if m.config["eval"].get("scenario", {}).get("lanes") == 2]  # fmt: skip
+    assert two_lanes and all(m.config.get("lanes_eval_code") == 1 for m in two_lanes)
+
+
+def test_the_robustness_readme_tables_are_the_reports(tmp_path):
+    tables = claims_markdown(STUDY, tmp_path)
+    assert "Robustness: the policies on other rings" in tables
+    assert tables in (SHIPPED / "README.md").read_text()
