@@ -4,8 +4,9 @@ trial (issue #38, design §4.8).
 Runs, in one process and one fresh store: (a) ``--trials`` trials of a tune file (its own
 search space and scale, fewer trials) through ``perp_cli.tune.search``, as ``perp tune``
 does, and prints trials per hour; (b) as the baseline, the first trial's PCP trained again
-by itself in another fresh store (``train_pcp``, no tune around it), so (a)/(b) is what the
-search adds to training (the twin score, the pruning hook, the journal); (c) the best
+by itself in another fresh store (``train_pcp``, no tune around it), beside its training
+time inside the tune (what the pruning hook costs a training), and the tune's wall time
+against its trials' own training (what the twin score and the journal add); (c) the best
 trial's PCP judged in SUMO as the README judges it (``--driver perfect --policy pcp
 --baselines human,osl``) on ``--rollouts`` paired rollouts, its wall time and the time per
 50 rollouts. Usage:
@@ -62,8 +63,12 @@ def main() -> None:
         # (b) The first trial's PCP alone: its values as a layer, trained in a fresh store.
         import pandas as pd
 
-        trials = pd.read_parquet(artifact.file(search.TRIALS_FILE))
-        first = trials.sort_values("trial").iloc[0]
+        trials = pd.read_parquet(artifact.file(search.TRIALS_FILE)).sort_values("trial")
+        # Each trial's own training time, from its PCP's manifest: the rest is the search's.
+        walls = [
+            run.store.open("pcp", pcp).manifest.metrics["wall_seconds"] for pcp in trials["pcp"]
+        ]
+        first = trials.iloc[0]
         sets = [f"{c.removeprefix('param ')}={first[c]}" for c in trials if c.startswith("param ")]
         alone = _run(Path(tmp) / "alone", spec.configs, sets)
         start = time.perf_counter()
@@ -83,8 +88,10 @@ def main() -> None:
     print(f"(a) perp tune: {tune_s:.1f} s, {per_trial:.1f} s a trial = "
           f"{3600 / per_trial:.0f} trials per hour ({m['complete']} complete, "
           f"{m['pruned']} pruned)")  # fmt: skip
-    print(f"(b) the first trial's PCP trained alone: {alone_s:.1f} s "
-          f"(a)/(b) per trial = {per_trial / alone_s:.2f}")  # fmt: skip
+    print(f"    of which the trials' PCPs trained {sum(walls):.1f} s: (a) / that = "
+          f"{tune_s / sum(walls):.2f} (the twin score and journal add the rest)")  # fmt: skip
+    print(f"(b) the first trial's PCP trained alone: {alone_s:.1f} s, against "
+          f"{walls[0]:.1f} s inside the tune: ratio {walls[0] / alone_s:.2f}")  # fmt: skip
     print(f"(c) the best trial judged in SUMO, {args.rollouts} paired rollouts x 3 policies "
           f"(PCP training included where the tune did not keep it): {judge_s:.1f} s; "
           f"{judge_s * 50 / args.rollouts:.0f} s per 50 rollouts")  # fmt: skip
