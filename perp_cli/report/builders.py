@@ -78,13 +78,14 @@ def off_the_papers_ring(eval_configs: Iterable[Mapping[str, Any]]) -> str | None
     scenario's defaults; its driver, ``trait`` at offset std 1): "scenario.num_vehicles =
     50", "eval.driver = 'perfect'", or None where every eval ran the paper's. The
     paper's numbers beside another ring would read as a comparison that is not one."""
-    from perp_cli.config import ScenarioConfig
+    from perp_cli.config import ScenarioConfig, judged_scenario
 
     papers = ScenarioConfig().model_dump()
     for config in eval_configs:
         # The ring the rollouts ran on: eval.scenario's keys over the training one's.
-        judged = (config.get("scenario") or {}) | ((config.get("eval") or {}).get("scenario") or {})
-        ours = ScenarioConfig.model_validate(judged).model_dump()
+        trained_on = ScenarioConfig.model_validate(config.get("scenario") or {})
+        judged = judged_scenario(trained_on, (config.get("eval") or {}).get("scenario") or {})
+        ours = judged.model_dump()
         changed = [f"scenario.{key} = {ours[key]!r}" for key in papers if ours[key] != papers[key]]
         # The paper's numbers are of its driver too: a driver model or parameter away from
         # the paper's (in an eval's config only then, design §2.1) is another experiment.

@@ -61,8 +61,7 @@ def robustness_table(
         if LANE_CHANGES.key in human.columns:
             value = float(human[LANE_CHANGES.key].mean())
             lanes = Cell(f"{value:.{LANE_CHANGES.decimals}f}", value)
-        cells_ = (Cell(items), Cell(trained_on), speed, *gains, lanes)
-        rows.append(Row(name, cells_))
+        rows.append(Row(name, (Cell(items), Cell(trained_on), speed, *gains, lanes)))
     footnote = (
         "Each cell: the paired difference (m/s) to no advice on the same episodes, collided "
         "pairs dropped: for the advice that learns nothing, over one eval's rollouts with a "

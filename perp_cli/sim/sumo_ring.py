@@ -45,6 +45,8 @@ class SumoRing:
         self.windows: list[deque] | None = None
         #: Every front bumper's place at the episode's start (m), ego first.
         self.start: np.ndarray | None = None
+        if self.scenario.lanes > 1:  # chosen once: a state is read every sim step of a window
+            self.raw_state = self._own_lane_state
 
     # ----------------------------------------------------------------- an episode
 
@@ -194,9 +196,8 @@ class SumoRing:
     # ----------------------------------------------------------------- reading the ring
 
     def raw_state(self, car: int = 0) -> State:
-        """Advised car ``car``'s (v, v_leader, headway) now, m/s and m (car 0: the ego)."""
-        if self.scenario.lanes > 1:
-            return self._own_lane_state(car)
+        """Advised car ``car``'s (v, v_leader, headway) now, m/s and m (car 0: the ego).
+        On several lanes ``__init__`` puts ``_own_lane_state`` in its place."""
         get_speed = self.api.vehicle.getSpeed
         get_distance = self.api.vehicle.getDistance
         vid, leader = self.advised_ids[car], self._leader_ids[car]
@@ -205,7 +206,7 @@ class SumoRing:
         ) % self.scenario.circumference
         return get_speed(vid), get_speed(leader), headway
 
-    def _own_lane_state(self, car: int) -> State:
+    def _own_lane_state(self, car: int = 0) -> State:
         """The state on several lanes: the leader is the car ahead in the advised car's own
         lane (libsumo's ``getLeader``, looking a whole ring ahead), which a lane change can
         make another car at any step. Its gap leaves out the follower's minGap, which is

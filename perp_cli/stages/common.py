@@ -74,6 +74,17 @@ def build(
     )
 
 
+def refuse_unrunnable(run: Run, kinds: set[str]) -> None:
+    """Refuse a training of ``kinds`` that its backend cannot run (the twin on several
+    lanes) before the store is touched: a stage calls it first, and a plan before its first
+    step, rather than after the steps ahead of it were built."""
+    on_twin = {"pcp": run.cfg.pcp.backend, "residual": run.cfg.residual.backend}
+    if any(on_twin.get(kind) == "twin" for kind in kinds):
+        from perp_cli.twin.ring import check_scenario
+
+        check_scenario(run.cfg.scenario)
+
+
 def existing(run: Run, kind: str, artifact_id: str) -> Artifact | None:
     """The verified artifact if the store has it and it is not stale, else None."""
     return run.store.servable(kind, artifact_id)

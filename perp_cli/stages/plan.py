@@ -121,21 +121,11 @@ def missing(run: Run, steps: list[Step]) -> list[Step]:
     return todo
 
 
-def refuse_unrunnable(run: Run, kinds: set[str]) -> None:
-    """Refuse, before the first of a plan's steps runs, a training its backend cannot run
-    (the twin on several lanes), rather than after the steps before it were built."""
-    on_twin = {"pcp": run.cfg.pcp.backend, "residual": run.cfg.residual.backend}
-    if any(on_twin.get(kind) == "twin" for kind in kinds):
-        from perp_cli.twin.ring import check_scenario
-
-        check_scenario(run.cfg.scenario)
-
-
 def announce(run: Run, steps: list[Step]) -> None:
     """One plan line (on stderr) naming what will be built, if anything; a plan with a step
-    its backend cannot run is refused first (``refuse_unrunnable``)."""
+    its backend cannot run is refused first (``common.refuse_unrunnable``)."""
     todo = missing(run, steps)
-    refuse_unrunnable(run, {kind for kind, _, _ in todo})
+    common.refuse_unrunnable(run, {kind for kind, _, _ in todo})
     if todo:
         listed = "; ".join(f"{command} → {aid}" for _, aid, command in todo)
         run.log(f"plan: {len(todo)} artifact(s) to build: {listed}")

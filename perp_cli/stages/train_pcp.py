@@ -17,7 +17,7 @@ from perp_cli.pipeline import pcp_config
 from perp_cli.pipeline.runtime import Run
 from perp_cli.policies.trpo import decisions_per_iteration
 from perp_cli.stages import trials
-from perp_cli.stages.common import build, checkpoints, existing
+from perp_cli.stages.common import build, checkpoints, existing, refuse_unrunnable
 from perp_cli.stages.trials import CURVE_FILE as CURVE_FILE
 from perp_cli.store import Artifact
 
@@ -38,10 +38,7 @@ def train_pcp(run: Run, delta: int) -> Artifact:
             f"pcp.source is 'authors': that PCP is imported, not trained; run "
             f"`{pipeline.command(run, pipeline.pcp(delta))}` with the authors' release directory."
         )
-    if run.cfg.pcp.backend == "twin":  # refused before the store is touched
-        from perp_cli.twin.ring import check_scenario
-
-        check_scenario(run.cfg.scenario)
+    refuse_unrunnable(run, {"pcp"})
     aid = pcp_id(run, delta)
     artifact, cached = build(
         run,

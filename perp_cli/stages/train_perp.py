@@ -17,7 +17,7 @@ from perp_cli.pipeline.runtime import Run
 from perp_cli.policies.residual import OBSERVE
 from perp_cli.seeding import derive_seed
 from perp_cli.stages import trials
-from perp_cli.stages.common import build, checkpoints, existing
+from perp_cli.stages.common import build, checkpoints, existing, refuse_unrunnable
 from perp_cli.store import Artifact
 
 
@@ -34,10 +34,7 @@ def train_residual(run: Run, delta: int, variant: str, need: Need) -> Artifact:
     """Train (or reuse) this config's residual; its PCP (and for PeRP its DTI) from ``need``."""
     if variant not in VARIANTS:
         raise UserError(f"--variant {variant!r} is not one of: {', '.join(VARIANTS)}.")
-    if run.cfg.residual.backend == "twin":  # refused before any input is built
-        from perp_cli.twin.ring import check_scenario
-
-        check_scenario(run.cfg.scenario)
+    refuse_unrunnable(run, {"residual"})  # before any input is built
     node = pipeline.residual(delta, variant)
     inputs = [need(i) for i in pipeline.inputs(run, node)]
     aid = residual_id(run, delta, variant)
